@@ -1,0 +1,1 @@
+"""User-facing applications: the command line, the web demo and the HTTP server."""

@@ -1,0 +1,55 @@
+"""The ``graspsam`` console script: a thin layer over the Python API."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from graspsam import __version__
+from graspsam.apps.commands import COMMAND_MODULES
+
+
+class UsageError(Exception):
+    """Raised by a command for bad user input; printed without a traceback, exit code 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="graspsam",
+        description="Prompt-driven robotic grasp detection with Segment Anything (GraspSAM).",
+    )
+    parser.add_argument("--version", action="version", version=f"graspsam {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(f"graspsam.apps.commands.{name}")
+        except ModuleNotFoundError as exc:
+            # A command whose module is not written yet must not hide the others; an import error
+            # from inside an existing command module is a real bug and propagates.
+            if exc.name == f"graspsam.apps.commands.{name}":
+                continue
+            raise
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except UsageError as exc:
+        print(f"graspsam {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

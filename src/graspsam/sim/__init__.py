@@ -1,0 +1,1 @@
+"""graspsam.sim"""

@@ -1,0 +1,116 @@
+"""Prompts, in the vocabulary of segment-anything's predictor.
+
+Conventions (identical to ``SamPredictor.predict``):
+
+* ``point_coords``: ``(N, 2)`` float array of **(x, y)** pixel coordinates in the image the prompt
+  refers to (x = column, y = row, origin at the top-left pixel's corner).
+* ``point_labels``: ``(N,)`` int array, **1 = foreground, 0 = background**.
+* ``box``: length-4 float array **XYXY** (x_min, y_min, x_max, y_max) in the same pixels.
+* ``text``: a phrase, resolved to boxes by a language grounding model.
+
+A prompt may combine points and a box. ``text`` cannot be combined with geometric prompts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+class PromptError(ValueError):
+    """A prompt that cannot be used: wrong shape, outside the image, empty."""
+
+
+@dataclass
+class Prompt:
+    point_coords: np.ndarray | None = None
+    point_labels: np.ndarray | None = None
+    box: np.ndarray | None = None
+    text: str | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.point_coords is not None:
+            pts = np.asarray(self.point_coords, dtype=np.float32)
+            if pts.ndim == 1 and pts.shape[0] == 2:
+                pts = pts[None]
+            if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0:
+                raise PromptError(f"point_coords must have shape (N, 2) with N >= 1, got {pts.shape}")
+            if not np.isfinite(pts).all():
+                raise PromptError("point_coords contains NaN or infinite values")
+            labels = (
+                np.ones(len(pts), dtype=np.int64)
+                if self.point_labels is None
+                else np.asarray(self.point_labels, dtype=np.int64).reshape(-1)
+            )
+            if labels.shape[0] != pts.shape[0]:
+                raise PromptError(f"{pts.shape[0]} points but {labels.shape[0]} point_labels")
+            if not np.isin(labels, (0, 1)).all():
+                raise PromptError(f"point_labels must be 1 (foreground) or 0 (background), got {labels}")
+            self.point_coords, self.point_labels = pts, labels
+        elif self.point_labels is not None:
+            raise PromptError("point_labels given without point_coords")
+        if self.box is not None:
+            box = np.asarray(self.box, dtype=np.float32).reshape(-1)
+            if box.shape[0] != 4 or not np.isfinite(box).all():
+                raise PromptError(f"box must be 4 finite numbers XYXY, got {self.box!r}")
+            if box[2] < box[0] or box[3] < box[1]:
+                raise PromptError(f"box must be XYXY with x_max >= x_min and y_max >= y_min, got {box}")
+            self.box = box
+        if self.text is not None:
+            if not isinstance(self.text, str) or not self.text.strip():
+                raise PromptError("text prompt must be a non-empty string")
+            if self.point_coords is not None or self.box is not None:
+                raise PromptError("a text prompt cannot be combined with points or a box")
+        if self.is_empty:
+            raise PromptError("no prompt: give point_coords, a box or text")
+
+    @property
+    def is_empty(self) -> bool:
+        return self.point_coords is None and self.box is None and self.text is None
+
+    @property
+    def kind(self) -> str:
+        """'text', 'box', 'points', or 'mixed' (points and box)."""
+        if self.text is not None:
+            return "text"
+        if self.box is not None and self.point_coords is not None:
+            return "mixed"
+        return "box" if self.box is not None else "points"
+
+    def check_inside(self, height: int, width: int) -> None:
+        """Raise :class:`PromptError` naming the first coordinate outside a ``height x width`` image."""
+        if self.point_coords is not None:
+            for i, (x, y) in enumerate(self.point_coords):
+                if not (0 <= x <= width and 0 <= y <= height):
+                    raise PromptError(
+                        f"point {i} at (x={x:g}, y={y:g}) is outside the {width}x{height} image"
+                    )
+        if self.box is not None:
+            x0, y0, x1, y1 = self.box
+            if x0 < 0 or y0 < 0 or x1 > width or y1 > height:
+                raise PromptError(f"box {self.box.tolist()} is outside the {width}x{height} image")
+
+    def scaled(self, sx: float, sy: float) -> Prompt:
+        """The same prompt with x multiplied by ``sx`` and y by ``sy``."""
+        scale = np.array([sx, sy], dtype=np.float32)
+        return Prompt(
+            point_coords=None if self.point_coords is None else self.point_coords * scale,
+            point_labels=None if self.point_labels is None else self.point_labels.copy(),
+            box=None if self.box is None else self.box * np.tile(scale, 2),
+            text=self.text,
+            meta=dict(self.meta),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"kind": self.kind}
+        if self.point_coords is not None:
+            out["point_coords"] = self.point_coords.tolist()
+            out["point_labels"] = self.point_labels.tolist()
+        if self.box is not None:
+            out["box"] = self.box.tolist()
+        if self.text is not None:
+            out["text"] = self.text
+        return out
