@@ -1,1 +1,42 @@
-"""graspsam.inference"""
+"""graspsam.inference: prompt-driven inference on your images.
+
+``GraspPredictor`` (set_image once, predict per prompt), ``GraspResult`` (mask, maps, ranked grasps,
+plot / save / JSON / poses), robot poses (``grasps_to_poses``, ``CameraIntrinsics``), text prompts
+through Grounding DINO (``GroundingDINO``), the detector protocol used by evaluation
+(``build_detector``), and benchmarks. Names are imported on first use, so ``import graspsam.inference``
+stays cheap.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "GraspPredictor": "predictor",
+    "PostprocessConfig": "predictor",
+    "NoImageError": "predictor",
+    "ModelNotFoundError": "predictor",
+    "load_model": "predictor",
+    "list_models": "predictor",
+    "GraspResult": "results",
+    "GraspPose": "poses",
+    "CameraIntrinsics": "poses",
+    "grasps_to_poses": "poses",
+    "GroundingDINO": "language",
+    "NoObjectDetected": "language",
+    "LanguageModelUnavailable": "language",
+    "CATEGORY_AGNOSTIC_PROMPT": "language",
+    "GraspDetector": "detector",
+    "GraspPrediction": "detector",
+    "build_detector": "detector",
+    "list_detectors": "detector",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"graspsam.inference.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'graspsam.inference' has no attribute {name!r}")

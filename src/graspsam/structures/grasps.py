@@ -76,6 +76,65 @@ class Grasps:
         angle = np.arctan2(-axis[:, 1], axis[:, 0])
         return cls(center, angle, np.linalg.norm(axis, axis=1), np.linalg.norm(across, axis=1), quality)
 
+    # --- dataset formats ------------------------------------------------------------------------
+    # Jacquard and Grasp-Anything write the angle in degrees measured in image axes (y down), i.e.
+    # clockwise on screen; our angle is counter-clockwise on screen, hence the sign flip on both ways.
+
+    @classmethod
+    def from_jacquard(cls, rows: np.ndarray, quality: np.ndarray | float = 1.0) -> Grasps:
+        """From Jacquard ``(N, 5)`` rows ``x;y;theta_deg;opening;jaw`` (image pixels)."""
+        r = _as_rows(rows, 5, "Jacquard rows (x, y, theta_deg, opening, jaw)")
+        return cls(r[:, 0:2], -np.radians(r[:, 2]), r[:, 3], r[:, 4], quality)
+
+    def to_jacquard(self) -> np.ndarray:
+        """``(N, 5)`` rows ``x, y, theta_deg, opening, jaw`` as Jacquard writes them (theta y-down)."""
+        return np.stack(
+            [self.center[:, 0], self.center[:, 1], -np.degrees(self.angle), self.width, self.jaw], axis=1
+        ).reshape(-1, 5)
+
+    def to_jacquard_text(self) -> str:
+        """The ``*_grasps.txt`` body: one ``x;y;theta;opening;jaw`` line each, CRLF like the dataset."""
+        return "".join(
+            ";".join(np.format_float_positional(v, precision=5, trim="-") for v in row) + "\r\n"
+            for row in self.to_jacquard()
+        )
+
+    @classmethod
+    def from_grasp_anything(cls, rows: Any, keep_quality: bool = False) -> Grasps:
+        """From a Grasp-Anything ``(N, 6)`` tensor/array ``[q, x, y, w, h, theta_deg]``.
+
+        The file's ``q`` is a tiny positive score (~0.01) for positive labels, not a probability, so
+        ground truth gets quality 1 unless ``keep_quality``.
+        """
+        if hasattr(rows, "detach"):
+            rows = rows.detach().cpu().numpy()
+        r = _as_rows(rows, 6, "Grasp-Anything rows [q, x, y, w, h, theta_deg]")
+        return cls(r[:, 1:3], -np.radians(r[:, 5]), r[:, 3], r[:, 4], r[:, 0] if keep_quality else 1.0)
+
+    def to_grasp_anything(self) -> np.ndarray:
+        """``(N, 6)`` float32 ``[q, x, y, w, h, theta_deg]`` (theta y-down, in [0, 180))."""
+        theta = np.mod(-np.degrees(self.angle), 180.0)
+        return (
+            np.stack(
+                [self.quality, self.center[:, 0], self.center[:, 1], self.width, self.jaw, theta], axis=1
+            )
+            .reshape(-1, 6)
+            .astype(np.float32)
+        )
+
+    @classmethod
+    def from_cornell(cls, corners: np.ndarray) -> Grasps:
+        """From Cornell ``(N, 4, 2)`` (x, y) corners, p0->p1 along the grasp axis (as in ``cpos.txt``)."""
+        return cls.from_corners(corners)
+
+    def to_cornell(self) -> np.ndarray:
+        """``(N, 4, 2)`` (x, y) corners in Cornell's vertex order."""
+        return self.corners
+
+    def to_cornell_text(self) -> str:
+        """A ``pcd*cpos.txt`` body: four ``x y`` lines per rectangle, CRLF like the dataset."""
+        return "".join(f"{x:.3f} {y:.3f}\r\n" for x, y in self.corners.reshape(-1, 2))
+
     # --- views --------------------------------------------------------------------------------
     def __len__(self) -> int:
         return len(self.center)
@@ -151,3 +210,16 @@ class Grasps:
             np.array([g["jaw"] for g in items]),
             np.array([g["quality"] for g in items]),
         )
+
+
+def _as_rows(rows: Any, ncol: int, what: str) -> np.ndarray:
+    r = np.asarray(rows, dtype=np.float64)
+    if r.size == 0:
+        return np.zeros((0, ncol))
+    if r.ndim == 1 and r.shape[0] == ncol:
+        r = r[None]
+    if r.ndim != 2 or r.shape[1] != ncol:
+        raise ValueError(f"{what}: expected shape (N, {ncol}), got {r.shape}")
+    if not np.isfinite(r).all():
+        raise ValueError(f"{what}: contains NaN or infinite values")
+    return r

@@ -1,0 +1,127 @@
+"""``graspsam eval``: success rates on Base / New / H for models, datasets and prompt types."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+PROMPTS = ("1point", "3points", "5points", "10points", "box", "text")
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "eval",
+        help="success rate (top-1/top-k) on Base, New and H, laid out like the paper's tables",
+        description="Evaluate detectors on the Base and New test splits of one or more datasets. "
+        "--model takes a registered name (oracle, ggcnn, grconvnet, graspsam...) or a checkpoint folder.",
+    )
+    p.add_argument("--model", action="append", required=True, metavar="NAME|CHECKPOINT")
+    p.add_argument("--data", action="append", required=True, metavar="FORMAT:ROOT")
+    p.add_argument(
+        "--prompt",
+        default="10points",
+        help=f"one or more (comma-separated) of {', '.join(PROMPTS)}; default 10points",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--top-k", default="1", help="comma-separated k values, e.g. 1,5 (first one is the headline)"
+    )
+    p.add_argument("--splits", default="base,new", help="comma-separated splits (default base,new)")
+    p.add_argument("--max-samples", type=int, default=None, help="per split, for quick looks")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--sam-checkpoint", default=None, help="SAM weights for the two-stage baselines")
+    p.add_argument("--json", default=None, metavar="OUT", help="write the results as JSON ('-' = stdout)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
+
+
+def _parse_ints(text: str, name: str) -> list[int]:
+    from graspsam.apps.cli import UsageError
+
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UsageError(f"{name} must be comma-separated integers, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise UsageError(f"{name} must be positive integers, got {text!r}")
+    return values
+
+
+def run(args: argparse.Namespace) -> int:
+    from graspsam.apps.cli import UsageError
+
+    prompts = [p.strip() for p in args.prompt.split(",") if p.strip()]
+    bad = [p for p in prompts if p not in PROMPTS]
+    if bad or not prompts:
+        raise UsageError(f"--prompt {args.prompt!r}: choose from {', '.join(PROMPTS)}")
+    top_k = _parse_ints(args.top_k, "--top-k")
+    splits = [s.strip() for s in args.splits.split(",") if s.strip()]
+    for spec in args.data:
+        if ":" not in spec:
+            raise UsageError(f"--data {spec!r} must be FORMAT:ROOT, e.g. jacquard:/data/jacquard")
+    if "text" in prompts:
+        try:
+            import graspsam.inference.language  # noqa: F401
+        except ImportError as exc:
+            raise UsageError(
+                f"--prompt text needs the language prompt path (graspsam.inference.language): {exc}"
+            ) from None
+
+    from graspsam.data import build_dataset
+    from graspsam.evaluation.engine import evaluate, format_table
+    from graspsam.inference.detector import build_detector
+    from graspsam.utils.io import write_json
+
+    detectors = []
+    for spec in args.model:
+        kwargs: dict[str, Any] = {}
+        if args.device != "cpu":
+            kwargs["device"] = args.device
+        if args.sam_checkpoint:
+            kwargs["sam_checkpoint"] = args.sam_checkpoint
+        try:
+            det = build_detector(spec, **kwargs)
+        except (ValueError, FileNotFoundError) as exc:
+            raise UsageError(f"--model {spec}: {exc}") from None
+        detectors.append((spec, det))
+
+    results = []
+    for spec in args.data:
+        fmt, _, root = spec.partition(":")
+        try:
+            data = {s: build_dataset(fmt, root, split=s) for s in splits}
+        except (ValueError, FileNotFoundError) as exc:
+            raise UsageError(f"--data {spec}: {exc}") from None
+        for model_spec, det in detectors:
+            for prompt in prompts:
+                r = evaluate(
+                    det,
+                    data,
+                    prompt=prompt,
+                    seed=args.seed,
+                    top_k=top_k,
+                    dataset_name=fmt,
+                    max_samples=args.max_samples,
+                    progress=not args.no_progress,
+                )
+                r.model = model_spec
+                results.append(r)
+    print(format_table(results))
+    if len(top_k) > 1:
+        for k in top_k[1:]:
+            print(f"top-{k}:")
+            print(format_table(results, k=k))
+    first = results[0].to_dict()
+    report = {
+        "base": first["base"],
+        "new": first["new"],
+        "h": first["h"],
+        "model": first["model"],
+        "dataset": first["dataset"],
+        "prompt": first["prompt"],
+        "seed": args.seed,
+        "top_k": first["top_k"],
+        "results": [r.to_dict() for r in results],
+    }
+    write_json(report, args.json)
+    return 0

@@ -1,0 +1,330 @@
+"""``graspsam predict IMAGE``: grasps for points, boxes or text on one image -> overlay PNG + JSON.
+
+Prompt flags: every ``--point`` / ``--neg-point`` belongs to one point prompt (like clicks on one
+object in SAM); each ``--box`` is its own prompt, except that points plus exactly one box form one
+mixed prompt; ``--text`` grounds a phrase with Grounding DINO; ``--all-objects`` is the
+category-agnostic mode ("A rigid object."). Several prompts share one encoded image and are decoded
+in one batched call. With ``--depth`` and ``--intrinsics`` each grasp also gets a 6-DoF pose.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HELP = "grasps for point / box / text prompts on one image (overlay PNG + JSON)"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "predict", help=HELP, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("image", help="RGB image file (PNG, JPEG, ...)")
+    add_prompt_arguments(p)
+    add_model_arguments(p)
+    add_depth_arguments(p)
+    p.add_argument("--top-k", type=int, default=1, help="grasps per prompt (default 1)")
+    p.add_argument(
+        "--out", default="runs/predict", help="folder for the overlay and JSON (default runs/predict)"
+    )
+    p.add_argument("--json", default=None, metavar="OUT", help="also write the report here ('-' = stdout)")
+    p.set_defaults(func=run)
+
+
+def add_prompt_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("prompts (original image pixels)")
+    g.add_argument(
+        "--point", action="append", default=[], metavar="X,Y", help="foreground point (repeatable)"
+    )
+    g.add_argument("--neg-point", action="append", default=[], metavar="X,Y", help="background point")
+    g.add_argument(
+        "--box", action="append", default=[], metavar="X1,Y1,X2,Y2", help="box prompt (repeatable)"
+    )
+    g.add_argument("--text", action="append", default=[], help="text prompt, grounded by Grounding DINO")
+    g.add_argument(
+        "--all-objects",
+        action="store_true",
+        help='category-agnostic: grasp every box Grounding DINO finds for "A rigid object."',
+    )
+
+
+def add_model_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("model")
+    g.add_argument(
+        "--model",
+        default="graspsam_default",
+        help="checkpoint folder / .safetensors, bundled or registered name (default graspsam_default)",
+    )
+    g.add_argument(
+        "--grounding-model",
+        default=None,
+        help="Grounding DINO folder or hub id for text prompts (default IDEA-Research/grounding-dino-tiny)",
+    )
+    g.add_argument("--box-threshold", type=float, default=0.35, help="Grounding DINO box threshold")
+    g.add_argument("--precision", choices=("float32", "bfloat16"), default="float32")
+    g.add_argument("--device", default="cpu")
+    g.add_argument("--mask-gate", action="store_true", help="only keep grasps inside the predicted mask")
+
+
+def add_depth_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("robot poses")
+    g.add_argument("--depth", default=None, help="depth image (.npy, 16-bit PNG, TIFF), same size as IMAGE")
+    g.add_argument(
+        "--depth-scale",
+        type=float,
+        default=None,
+        help="metres per depth unit (default: 0.001 for integer images, 1 for float)",
+    )
+    g.add_argument(
+        "--intrinsics",
+        default=None,
+        help="fx,fy,cx,cy or 9 numbers of K, or a JSON file with fx/fy/cx/cy or K",
+    )
+    g.add_argument(
+        "--camera-to-base", default=None, help="JSON file or 16 numbers: 4x4 base <- camera transform"
+    )
+
+
+# --- parsing helpers (shared with demo / serve) ---------------------------------------------------
+
+
+def _usage_error() -> type[Exception]:
+    from graspsam.apps.cli import UsageError
+
+    return UsageError
+
+
+def parse_numbers(text: str, n: int | tuple[int, ...], what: str) -> list[float]:
+    counts = (n,) if isinstance(n, int) else n
+    try:
+        values = [float(v) for v in text.replace(";", ",").split(",") if v.strip()]
+    except ValueError:
+        raise _usage_error()(f"{what} {text!r}: expected {' or '.join(map(str, counts))} numbers") from None
+    if len(values) not in counts or not all(np.isfinite(values)):
+        raise _usage_error()(f"{what} {text!r}: expected {' or '.join(map(str, counts))} finite numbers")
+    return values
+
+
+def load_rgb(path: str | Path) -> np.ndarray:
+    """An image file as HWC uint8 RGB; grey or RGBA files are refused with their mode named."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise _usage_error()(f"image {path} does not exist")
+    try:
+        with Image.open(path) as im:
+            im.load()
+            if im.mode == "P":  # palette PNGs are RGB images stored compactly
+                im = im.convert("RGB")
+            if im.mode != "RGB":
+                raise _usage_error()(f"image {path} has mode {im.mode!r}; an RGB image is expected")
+            return np.asarray(im).copy()
+    except (UnidentifiedImageError, OSError) as exc:
+        raise _usage_error()(f"{path} is not a readable image: {exc}") from None
+
+
+def load_depth(path: str | Path) -> np.ndarray:
+    path = Path(path)
+    if not path.is_file():
+        raise _usage_error()(f"depth {path} does not exist")
+    if path.suffix == ".npy":
+        return np.load(path, allow_pickle=False)
+    if path.suffix.lower() in (".tif", ".tiff"):
+        try:
+            import tifffile
+
+            return tifffile.imread(path)
+        except ImportError:
+            pass
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im).copy()
+    except OSError as exc:
+        raise _usage_error()(f"{path} is not a readable depth image: {exc}") from None
+
+
+def parse_intrinsics(text: str) -> Any:
+    path = Path(text)
+    if path.suffix == ".json" or path.is_file():
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise _usage_error()(f"intrinsics file {text}: {exc}") from None
+        return data.get("intrinsics", data) if isinstance(data, dict) else data
+    return parse_numbers(text, (4, 9), "--intrinsics")
+
+
+def parse_transform(text: str) -> np.ndarray:
+    path = Path(text)
+    if path.is_file():
+        data = json.loads(path.read_text())
+        data = data.get("T_base_cam", data) if isinstance(data, dict) else data
+        return np.asarray(data, dtype=np.float64).reshape(4, 4)
+    return np.asarray(parse_numbers(text, 16, "--camera-to-base")).reshape(4, 4)
+
+
+def build_prompts(args: argparse.Namespace) -> list[Any]:
+    from graspsam.structures.prompts import Prompt
+
+    pts = [parse_numbers(p, 2, "--point") for p in args.point]
+    neg = [parse_numbers(p, 2, "--neg-point") for p in args.neg_point]
+    boxes = [parse_numbers(b, 4, "--box") for b in args.box]
+    prompts: list[Any] = []
+    coords = pts + neg
+    labels = [1] * len(pts) + [0] * len(neg)
+    if coords and not pts:
+        raise _usage_error()("--neg-point needs at least one --point (a prompt needs a foreground point)")
+    if coords and len(boxes) == 1:
+        prompts.append(Prompt(point_coords=coords, point_labels=labels, box=boxes[0]))
+    else:
+        if coords:
+            prompts.append(Prompt(point_coords=coords, point_labels=labels))
+        prompts.extend(Prompt(box=b) for b in boxes)
+    prompts.extend(Prompt(text=t) for t in args.text)
+    return prompts
+
+
+def make_predictor(args: argparse.Namespace) -> Any:
+    from graspsam.inference.predictor import GraspPredictor, ModelNotFoundError, load_model
+
+    UsageError = _usage_error()
+    try:
+        model = load_model(args.model, device=args.device)
+    except ModelNotFoundError as exc:
+        raise UsageError(str(exc)) from None
+    except ValueError as exc:  # CheckpointError and friends
+        raise UsageError(f"cannot load model {args.model!r}: {exc}") from None
+    text_detector = None
+    if getattr(args, "text", None) or getattr(args, "all_objects", False):
+        from graspsam.inference.language import (
+            DEFAULT_GROUNDING_MODEL,
+            GroundingDINO,
+            LanguageModelUnavailable,
+        )
+
+        try:
+            text_detector = GroundingDINO(
+                args.grounding_model or DEFAULT_GROUNDING_MODEL,
+                box_threshold=args.box_threshold,
+                device=args.device,
+            )
+        except LanguageModelUnavailable as exc:
+            raise UsageError(str(exc)) from None
+    return GraspPredictor(
+        model,
+        device=args.device,
+        text_detector=text_detector,
+        precision=args.precision,
+        mask_gate=args.mask_gate,
+    )
+
+
+def overlay(image: np.ndarray, results: list[Any]) -> np.ndarray:
+    """All results on one image, one colour per prompt."""
+    from graspsam.inference.results import PALETTE, draw_grasps
+
+    out = image
+    for i, r in enumerate(results):
+        out = draw_grasps(out, r.grasps, r.mask, color=PALETTE[i % len(PALETTE)], prompt=r.prompt)
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from PIL import Image
+
+    from graspsam.inference.language import NoObjectDetected
+    from graspsam.structures.prompts import PromptError
+    from graspsam.utils.io import write_json
+
+    UsageError = _usage_error()
+    if args.top_k < 1:
+        raise UsageError(f"--top-k must be >= 1, got {args.top_k}")
+    image = load_rgb(args.image)
+    try:
+        prompts = build_prompts(args)
+    except PromptError as exc:
+        raise UsageError(str(exc)) from None
+    if not prompts and not args.all_objects:
+        raise UsageError("no prompt: give --point X,Y, --box X1,Y1,X2,Y2, --text TEXT or --all-objects")
+    if (args.depth is None) != (args.intrinsics is None):
+        raise UsageError("--depth and --intrinsics go together (poses need both)")
+    depth = load_depth(args.depth) if args.depth else None
+    predictor = make_predictor(args)
+    try:
+        predictor.set_image(image, depth=depth)
+        results = list(predictor.predict_batch(prompts, top_k=args.top_k)) if prompts else []
+        if args.all_objects:
+            results += predictor.predict_all_objects(top_k=args.top_k)
+    except NoObjectDetected as exc:
+        report = {"image": str(args.image), "model": str(args.model), "success": False, "error": str(exc)}
+        write_json(report, args.json)
+        print(f"graspsam predict: failure: {exc}")
+        return 1
+    except (PromptError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+
+    report = make_report(args, image, results, depth)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = Path(args.image).stem
+    Image.fromarray(overlay(image, results)).save(out / f"{stem}_grasps.png")
+    write_json(report, out / f"{stem}_grasps.json")
+    write_json(report, args.json)
+    for i, r in enumerate(results):
+        best = r.grasps.to_dict()["grasps"][:1]
+        desc = (
+            (
+                f"centre ({best[0]['center'][0]:.1f}, {best[0]['center'][1]:.1f}) "
+                f"angle {best[0]['angle_deg']:.1f} deg "
+                f"opening {best[0]['width']:.1f} px quality {best[0]['quality']:.3f}"
+            )
+            if best
+            else "no grasp"
+        )
+        print(f"prompt {i} ({r.prompt.kind}): {len(r.grasps)} grasp(s); best {desc}")
+    print(f"wrote {out / f'{stem}_grasps.png'} and {out / f'{stem}_grasps.json'}")
+    return 0
+
+
+def make_report(
+    args: argparse.Namespace,
+    image: np.ndarray,
+    results: list[Any],
+    depth: np.ndarray | None,
+    depth_scale: float | None = None,
+    intrinsics: Any = None,
+) -> dict[str, Any]:
+    poses_for = None
+    if depth is not None:
+        scale = depth_scale if depth_scale is not None else args.depth_scale
+        if scale is None:
+            scale = 0.001 if np.issubdtype(np.asarray(depth).dtype, np.integer) else 1.0
+        k = intrinsics if intrinsics is not None else parse_intrinsics(args.intrinsics)
+        t = parse_transform(args.camera_to_base) if getattr(args, "camera_to_base", None) else None
+
+        def poses_for(r: Any) -> list[dict[str, Any]]:
+            try:
+                return [p.to_dict() for p in r.to_poses(depth, k, depth_scale=scale, T_base_cam=t)]
+            except ValueError as exc:
+                raise _usage_error()(str(exc)) from None
+
+    items = []
+    for r in results:
+        item = r.to_dict()
+        if poses_for is not None:
+            item["poses"] = poses_for(r)
+        items.append(item)
+    return {
+        "image": str(getattr(args, "image", "")),
+        "model": str(args.model),
+        "image_size": list(image.shape[:2]),
+        "success": True,
+        "results": items,
+    }

@@ -1,0 +1,78 @@
+"""``graspsam serve``: the HTTP API and the click-to-grasp web page (FastAPI + uvicorn, ``[demo]`` extra).
+
+Open ``http://HOST:PORT/`` for the page, ``/docs`` for the interactive OpenAPI documentation.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "HTTP API + web page: upload an image, click, get grasps as JSON"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "serve", help=HELP, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument(
+        "--model",
+        action="append",
+        default=None,
+        help="model name or checkpoint (repeatable; the first is the default; default graspsam_default)",
+    )
+    p.add_argument(
+        "--grounding-model",
+        default=None,
+        help="Grounding DINO folder or hub id for text prompts (loaded on the first text prompt)",
+    )
+    p.add_argument("--box-threshold", type=float, default=0.35)
+    p.add_argument("--max-upload-mb", type=float, default=20.0, help="largest accepted request body")
+    p.add_argument("--cache-size", type=int, default=8, help="encoded images kept per model")
+    p.add_argument("--precision", choices=("float32", "bfloat16"), default="float32")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from graspsam.apps.cli import UsageError
+
+    try:
+        import uvicorn
+
+        from graspsam.apps.server import create_app
+    except ImportError as exc:
+        raise UsageError(f"serve needs the demo extra: pip install 'graspsam[demo]' ({exc})") from None
+    from graspsam.inference.predictor import GraspPredictor, ModelNotFoundError, load_model
+
+    specs = args.model or ["graspsam_default"]
+    if args.max_upload_mb <= 0 or args.cache_size < 1:
+        raise UsageError("--max-upload-mb must be > 0 and --cache-size >= 1")
+    # Load every model now, so a bad name fails here with a message rather than on the first request.
+    models = {}
+    for spec in specs:
+        try:
+            model = load_model(spec, device=args.device)
+        except ModelNotFoundError as exc:
+            raise UsageError(str(exc)) from None
+        except ValueError as exc:
+            raise UsageError(f"cannot load model {spec!r}: {exc}") from None
+        models[str(spec)] = GraspPredictor(model, device=args.device, precision=args.precision)
+
+    factory = None
+    if args.grounding_model:
+        from graspsam.inference.language import GroundingDINO
+
+        def factory():
+            return GroundingDINO(args.grounding_model, box_threshold=args.box_threshold, device=args.device)
+
+    app = create_app(
+        models,
+        max_upload_bytes=int(args.max_upload_mb * 1024 * 1024),
+        cache_size=args.cache_size,
+        text_detector_factory=factory,
+    )
+    print(f"graspsam serve: http://{args.host}:{args.port}/ (API docs at /docs), models: {', '.join(models)}")
+    uvicorn.run(app, host=args.host, port=args.port, log_level="info")
+    return 0

@@ -1,0 +1,122 @@
+"""``graspsam sim generate`` (datasets by simulated grasp trials) and ``graspsam sim-eval`` (physical
+evaluation of a grasp detector in Bullet).
+
+    graspsam sim generate OUT --kind single|clutter --scenes N --seed S [--workers W] [--shard i/N]
+    graspsam sim-eval --predictor NAME|CHECKPOINT --scenes N --seed S --json OUT
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    sim = subparsers.add_parser("sim", help="simulated grasping world: generate datasets",
+                                description="Simulated grasping world (Bullet).")
+    sim_sub = sim.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
+    gen = sim_sub.add_parser(
+        "generate", help="generate a Jacquard- or Grasp-Anything-layout dataset by grasp trials",
+        description="Generate scenes, annotate them by simulated grasp trials and write them in the "
+        "Jacquard layout (--kind single) or the Grasp-Anything layout (--kind clutter). Resumable: "
+        "rerun the same command to finish an interrupted run.",
+    )
+    gen.add_argument("out", metavar="OUT", help="output folder (the dataset root)")
+    gen.add_argument("--kind", choices=("single", "clutter"), default="single")
+    gen.add_argument("--scenes", type=int, default=10, help="number of scenes (default 10)")
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--workers", type=int, default=1, help="parallel processes on this machine")
+    gen.add_argument("--shard", default="0/1", metavar="i/N",
+                     help="take scenes with index %% N == i (0-based), for job arrays (default 0/1)")
+    gen.add_argument("--image-size", type=int, default=None,
+                     help="square image size in pixels (default 1024 single, 416 clutter)")
+    gen.add_argument("--objects", choices=("random_urdfs", "everyday", "all"), default="random_urdfs",
+                     help="object set (default random_urdfs)")
+    gen.add_argument("--split", choices=("base", "new", "all"), default="base",
+                     help="Base (training) objects, New (held-out) objects, or both (default base)")
+    gen.add_argument("--candidates", type=int, default=None,
+                     help="grasp candidates tried per object (default 32 single, 12 clutter)")
+    gen.add_argument("--no-randomize", action="store_true",
+                     help="fixed top-down camera, light and table instead of randomised ones")
+    gen.add_argument("--quiet", action="store_true", help="no progress lines")
+    gen.add_argument("--json", metavar="OUT", default=None,
+                     help="write the run summary as JSON ('-' = stdout)")
+    gen.set_defaults(func=run_generate)
+    sim.set_defaults(func=lambda args: (sim.print_help(), 2)[1])
+
+    ev = subparsers.add_parser(
+        "sim-eval", help="evaluate a grasp detector by simulated grasps (the paper's robot protocol)",
+        description="The paper's robot protocol in Bullet: 6 cluttered objects from a 20-object set, a "
+        "prompted target, the detector's top grasp executed and lifted 20 cm; wrong object = failure.",
+    )
+    ev.add_argument("--predictor", required=True, metavar="NAME|CHECKPOINT",
+                    help="a registered detector name (e.g. oracle) or a checkpoint path")
+    ev.add_argument("--scenes", type=int, default=100, help="scenarios (default 100 = 5 per object)")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--prompt", choices=("points10", "point1", "box", "text"), default="points10",
+                    help="prompt made from the target (default points10: 10 random clicks)")
+    ev.add_argument("--image-size", type=int, default=512)
+    ev.add_argument("--pictures", metavar="DIR", default=None,
+                    help="folder for one picture per attempt (default: <json dir>/sim_eval_pictures when "
+                    "--json is a file)")
+    ev.add_argument("--quiet", action="store_true", help="no progress lines")
+    ev.add_argument("--json", metavar="OUT", default=None, help="write the report as JSON ('-' = stdout)")
+    ev.set_defaults(func=run_eval)
+
+
+def _usage_error(message: str) -> Exception:
+    from graspsam.apps.cli import UsageError
+
+    return UsageError(message)
+
+
+def run_generate(args: argparse.Namespace) -> int:
+    from graspsam.sim.generate import GenerateConfig, generate, parse_shard, print_progress
+    from graspsam.utils.io import write_json
+
+    try:
+        config = GenerateConfig(
+            kind=args.kind, scenes=args.scenes, seed=args.seed, image_size=args.image_size,
+            objects=args.objects, split=args.split, candidates_per_object=args.candidates,
+            randomize_appearance=not args.no_randomize, workers=args.workers,
+            shard=parse_shard(args.shard),
+        )
+        summary = generate(args.out, config, progress=None if args.quiet else print_progress)
+    except ValueError as exc:
+        raise _usage_error(str(exc)) from exc
+    if args.json is not None:
+        write_json(summary, args.json)
+    if args.json != "-":
+        print(f"{summary['scenes_done']} scenes in {summary['out']}: {summary['samples']} samples "
+              f"({summary['base']} base, {summary['new']} new), {summary['positives']} positive grasps of "
+              f"{summary['trials']} trials")
+    return 0
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    from graspsam.inference.detector import build_detector
+    from graspsam.sim.evaluate import SimEvalConfig, print_progress, sim_eval
+    from graspsam.utils.io import write_json
+
+    try:
+        config = SimEvalConfig(scenes=args.scenes, seed=args.seed, prompt=args.prompt,
+                               image_size=args.image_size)
+        detector: Any = build_detector(args.predictor)
+    except ValueError as exc:
+        raise _usage_error(str(exc)) from exc
+    pictures = args.pictures
+    if pictures is None and args.json not in (None, "-"):
+        pictures = Path(args.json).parent / "sim_eval_pictures"
+    report = sim_eval(detector, config, pictures=pictures, progress=None if args.quiet else print_progress)
+    write_json(report, args.json)
+    b, n = report["base"], report["new"]
+
+    def pct(x: float | None) -> str:
+        return "n/a" if x is None else f"{100 * x:.1f}%"
+
+    print(f"sim-eval {report['predictor']}: {report['successes']}/{report['attempts']} = "
+          f"{pct(report['success_rate'])} (base {pct(b['success_rate'])}, new {pct(n['success_rate'])})",
+          file=sys.stderr)
+    return 0

@@ -1,0 +1,255 @@
+"""The evaluation engine behind ``graspsam eval``: success rates on Base, New and H, as in the paper.
+
+For every (image, object) sample of the Base and the New test splits, a prompt is drawn from the
+ground-truth mask (seeded by ``(seed, split, index)``, so a run is repeatable and independent of
+order), the detector predicts ranked grasps (and the object's mask), and
+:class:`graspsam.evaluation.metric.GraspSuccessMetric` scores them: IoU > 0.25 within 30° of any
+ground-truth rectangle of that object; a predicted mask of another object is a failure.
+
+Rates are reported as fractions in [0, 1], the way the paper's tables print them; ``H`` is the
+harmonic mean of Base and New. ``text`` prompts use the sample's object name / instruction through
+the language path (Grounding DINO -> the best box), as for Grasp-Anything++ in the paper.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from graspsam.evaluation.metric import GraspSuccessMetric
+from graspsam.inference.detector import GraspDetector, GroundTruth
+from graspsam.structures.prompts import Prompt, PromptError
+
+EVAL_PROMPTS = ("1point", "3points", "5points", "10points", "box", "text")
+# The data package's sampler spells modes in the singular ("10point").
+_SAMPLER_MODE = {
+    "1point": "1point",
+    "3points": "3point",
+    "5points": "5point",
+    "10points": "10point",
+    "box": "box",
+}
+PROMPT_TITLES = {
+    "1point": "1 point",
+    "3points": "3 points",
+    "5points": "5 points",
+    "10points": "10 points",
+    "box": "Box",
+    "text": "Text",
+}
+SPLITS = ("base", "new")
+
+
+@dataclass
+class EvalResult:
+    """One (detector, dataset, prompt) cell: fractions per split and top-k."""
+
+    model: str
+    dataset: str
+    prompt: str
+    seed: int
+    top_k: tuple[int, ...]
+    rates: dict[str, dict[int, float]]  # split -> k -> fraction
+    samples: dict[str, int]
+    details: dict[str, Any] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    @property
+    def base(self) -> float | None:
+        return self.rates.get("base", {}).get(self.top_k[0])
+
+    @property
+    def new(self) -> float | None:
+        return self.rates.get("new", {}).get(self.top_k[0])
+
+    def h(self, k: int | None = None) -> float | None:
+        k = self.top_k[0] if k is None else k
+        b, n = self.rates.get("base", {}).get(k), self.rates.get("new", {}).get(k)
+        if b is None or n is None:
+            return None
+        return 0.0 if b + n <= 0 else 2 * b * n / (b + n)
+
+    def to_dict(self) -> dict[str, Any]:
+        total = sum(self.samples.values())
+        out: dict[str, Any] = {
+            "model": self.model,
+            "dataset": self.dataset,
+            "prompt": self.prompt,
+            "seed": self.seed,
+            "base": self.base,
+            "new": self.new,
+            "h": self.h(),
+            "samples": self.samples,
+            "top_k": {
+                str(k): {
+                    "base": self.rates.get("base", {}).get(k),
+                    "new": self.rates.get("new", {}).get(k),
+                    "h": self.h(k),
+                }
+                for k in self.top_k
+            },
+            "seconds": self.seconds,
+            "samples_per_s": total / self.seconds if self.seconds > 0 else None,
+        }
+        out.update(self.details)
+        return out
+
+
+class TextPrompts:
+    """Turns the sample's text into a box prompt through a grounding model (loaded on first use)."""
+
+    def __init__(self, grounder: Callable[[np.ndarray, str], Any] | None = None) -> None:
+        self._grounder = grounder
+
+    def __call__(self, image: np.ndarray, text: str | None, index: int) -> Prompt | None:
+        if not text:
+            raise PromptError(f"sample {index} has no text (object name / instruction) for a text prompt")
+        if self._grounder is None:
+            try:
+                from graspsam.inference.language import GroundingDINO
+            except ImportError as exc:
+                raise RuntimeError(
+                    "text prompts need graspsam.inference.language (Grounding DINO) and the [language] "
+                    f"extra: {exc}"
+                ) from exc
+            self._grounder = GroundingDINO()
+        found = self._grounder(image, text)
+        if len(found) == 0:
+            return None  # nothing grounded: a failure, never skipped
+        return Prompt(box=np.asarray(found.boxes[0], np.float32), meta={"text": text})
+
+
+def make_prompt(
+    sample: dict[str, Any],
+    prompt: str,
+    seed: int,
+    split: str,
+    index: int,
+    text_prompts: TextPrompts | None = None,
+) -> Prompt | None:
+    """The prompt for one sample; ``None`` when a text prompt grounds to nothing (a failure)."""
+    if prompt == "text":
+        return (text_prompts or TextPrompts())(sample["image"], sample.get("text"), index)
+    if prompt not in _SAMPLER_MODE:
+        raise ValueError(f"unknown prompt {prompt!r}; choose from {', '.join(EVAL_PROMPTS)}")
+    from graspsam.data.prompts import PromptSampler
+
+    # One stream per split: the Base and New sets never share prompt draws.
+    split_id = SPLITS.index(split) if split in SPLITS else 2
+    return PromptSampler(_SAMPLER_MODE[prompt], seed=seed * 7 + split_id)(sample["mask"], index)
+
+
+def evaluate(
+    detector: GraspDetector,
+    splits: dict[str, Sequence[dict[str, Any]]],
+    *,
+    prompt: str = "10points",
+    seed: int = 0,
+    top_k: Sequence[int] = (1,),
+    dataset_name: str = "",
+    max_samples: int | None = None,
+    progress: bool = False,
+    text_prompts: TextPrompts | None = None,
+    metric_kwargs: dict[str, Any] | None = None,
+) -> EvalResult:
+    """Score ``detector`` on each split (``{"base": dataset, "new": dataset}``), one prompt type."""
+    if prompt not in EVAL_PROMPTS:
+        raise ValueError(f"unknown prompt {prompt!r}; choose from {', '.join(EVAL_PROMPTS)}")
+    top_k = tuple(sorted({int(k) for k in top_k}))
+    metric = GraspSuccessMetric(top_k=top_k, **(metric_kwargs or {}))
+    samples: dict[str, int] = {}
+    skipped = {"no_ground_truth": 0, "empty_mask": 0}
+    no_text_box = 0
+    t0 = time.perf_counter()
+    for split, data in splits.items():
+        n = len(data) if max_samples is None else min(len(data), max_samples)
+        indices: Iterable[int] = range(n)
+        if progress:
+            from tqdm import tqdm
+
+            indices = tqdm(indices, desc=f"{dataset_name or 'eval'} {split} {prompt}", leave=False)
+        count = 0
+        for i in indices:
+            sample = data[i]
+            gt_grasps = sample["grasps"]
+            mask = np.asarray(sample["mask"], bool)
+            if len(gt_grasps) == 0:
+                skipped["no_ground_truth"] += 1
+                continue
+            if not mask.any():
+                skipped["empty_mask"] += 1
+                continue
+            p = make_prompt(sample, prompt, seed, split, i, text_prompts)
+            count += 1
+            if p is None:
+                no_text_box += 1
+                from graspsam.structures.grasps import Grasps
+
+                metric.update(Grasps.empty(), gt_grasps, split)
+                continue
+            pred = detector.predict(
+                sample["image"],
+                [p],
+                depth=sample.get("depth"),
+                ground_truth=[GroundTruth(mask, gt_grasps)],
+                top_k=max(top_k),
+            )[0]
+            metric.update(pred.grasps, gt_grasps, split, pred_mask=pred.mask, gt_mask=mask)
+        samples[split] = count
+    seconds = time.perf_counter() - t0
+    computed = metric.compute()
+    rates = {s: {k: computed[s][f"success_rate@{k}"] / 100.0 for k in top_k} for s in splits if s in computed}
+    details = {
+        "skipped": skipped,
+        "text_not_grounded": no_text_box,
+        "wrong_object": {s: computed[s]["wrong_object"] for s in rates},
+        "no_prediction": {s: computed[s]["no_prediction"] for s in rates},
+        "metric": computed["settings"],
+    }
+    return EvalResult(
+        getattr(detector, "name", type(detector).__name__),
+        dataset_name,
+        prompt,
+        seed,
+        top_k,
+        rates,
+        samples,
+        details,
+        seconds,
+    )
+
+
+def _fmt(x: float | None) -> str:
+    return "  -  " if x is None else f"{x:.2f}"
+
+
+def format_table(results: list[EvalResult], k: int | None = None) -> str:
+    """The paper's layout: one row per model (and prompt), Base / New / H under each dataset."""
+    datasets = list(dict.fromkeys(r.dataset for r in results))
+    rows = list(dict.fromkeys((r.model, r.prompt) for r in results))
+    by = {(r.model, r.prompt, r.dataset): r for r in results}
+    multi_prompt = len({p for _, p in rows}) > 1
+    names = [f"{m} ({PROMPT_TITLES.get(p, p)})" if multi_prompt else m for m, p in rows]
+    w0 = max([len("Methods"), *map(len, names)]) + 2
+    cell = 20
+    line1 = "Methods".ljust(w0) + "".join(f"| {d[: cell - 2]:^{cell - 2}} " for d in datasets)
+    line2 = "".ljust(w0) + "".join("| " + "Base  New   H   ".center(cell - 2) + " " for _ in datasets)
+    sep = "-" * len(line1)
+    out = [sep, line1, line2, sep]
+    for (m, p), name in zip(rows, names):
+        s = name.ljust(w0)
+        for d in datasets:
+            r = by.get((m, p, d))
+            if r is None:
+                s += "| " + "".center(cell - 2) + " "
+                continue
+            kk = r.top_k[0] if k is None else k
+            vals = [r.rates.get("base", {}).get(kk), r.rates.get("new", {}).get(kk), r.h(kk)]
+            s += "| " + " ".join(_fmt(v) for v in vals).center(cell - 2) + " "
+        out.append(s)
+    out.append(sep)
+    return "\n".join(out)

@@ -1,0 +1,95 @@
+"""GraspSAM behind the :class:`~graspsam.inference.detector.GraspDetector` protocol.
+
+Registers the ``graspsam`` detector (``build_detector("graspsam", model="graspsam_default")``) and a
+checkpoint loader, so ``build_detector("runs/x/checkpoint")`` on a folder or ``model.safetensors``
+written by ``save_graspsam`` gives a GraspSAM detector. ``graspsam eval`` and ``graspsam sim-eval``
+use it through that registry. The image is encoded once per ``predict`` call and all its prompts
+are decoded in one batched call.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graspsam.inference.detector import (
+    GraspPrediction,
+    GroundTruth,
+    register_checkpoint_loader,
+    register_detector,
+)
+from graspsam.inference.predictor import DEFAULT_MODEL, GraspPredictor, PostprocessConfig, load_model
+from graspsam.structures.prompts import Prompt
+
+
+class GraspSAMDetector:
+    """Adapter: a :class:`GraspPredictor` answering ``GraspDetector.predict``."""
+
+    def __init__(self, predictor: GraspPredictor, name: str = "graspsam") -> None:
+        self.predictor = predictor
+        self.name = name
+
+    def predict(
+        self,
+        image: np.ndarray,
+        prompts: list[Prompt],
+        *,
+        depth: np.ndarray | None = None,
+        ground_truth: list[GroundTruth] | None = None,
+        top_k: int = 1,
+    ) -> list[GraspPrediction]:
+        # ground_truth is never looked at: it exists for the oracle only.
+        if not prompts:
+            return []
+        self.predictor.set_image(image, depth=depth)
+        results = self.predictor.predict_batch(list(prompts), top_k=top_k)
+        return [GraspPrediction(grasps=r.grasps, mask=r.mask, timings=dict(r.timings)) for r in results]
+
+
+def is_graspsam_checkpoint(path: str | Path) -> bool:
+    """True for a folder with a GraspSAM ``config.json`` or a safetensors file with a GraspSAM header."""
+    path = Path(path)
+    try:
+        if path.is_dir():
+            config = path / "config.json"
+            return config.is_file() and json.loads(config.read_text()).get("format") == "graspsam"
+        if path.suffix == ".safetensors" and path.is_file():
+            from safetensors import safe_open
+
+            with safe_open(str(path), framework="pt") as f:
+                return "graspsam" in (f.metadata() or {})
+    except (OSError, ValueError):
+        return False
+    return False
+
+
+@register_detector("graspsam")
+def build_graspsam_detector(
+    model: str | Path = DEFAULT_MODEL,
+    *,
+    device: str | None = None,
+    precision: str = "float32",
+    mask_gate: bool = False,
+    postprocess: PostprocessConfig | None = None,
+    **_: Any,
+) -> GraspSAMDetector:
+    """A GraspSAM detector from a registered model name or a checkpoint path."""
+    predictor = GraspPredictor(
+        load_model(model, device=device),
+        device=device,
+        precision=precision,
+        mask_gate=mask_gate,
+        postprocess=postprocess,
+    )
+    return GraspSAMDetector(predictor, name=f"graspsam[{Path(str(model)).name}]")
+
+
+@register_checkpoint_loader
+def load_graspsam_detector(path: Path, **kwargs: Any) -> GraspSAMDetector | None:
+    if not is_graspsam_checkpoint(path):
+        return None
+    kwargs.pop("model", None)
+    return build_graspsam_detector(path, **kwargs)

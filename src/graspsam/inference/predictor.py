@@ -1,0 +1,579 @@
+"""``GraspPredictor``: segment-anything's predictor, for grasps.
+
+::
+
+    predictor = GraspPredictor(build_graspsam("graspsam_mobile_sam_rein"))   # or from_pretrained(path)
+    predictor.set_image(rgb)                          # HWC uint8; encodes once
+    res = predictor.predict(point_coords=[[412, 230]], point_labels=[1], top_k=5)
+    res.grasps, res.mask, res.plot(), res.to_json(), res.to_poses(depth, K, depth_scale=0.001)
+    many = predictor.predict_batch([{"box": [...]}, {"point_coords": [[x, y]]}])  # one decoder call
+
+Everything the user passes and gets back is in original image pixels; resizing, padding and the
+coordinate mapping stay inside. The image embedding and the prompt-independent half of the decoder
+(``ImageFeatures``) are computed once in :meth:`GraspPredictor.set_image`; each prompt then costs only
+the prompt encoder, the two-way transformer and the heads, and several prompts share one batched call.
+
+Post-processing (maps -> ranked grasps) follows the official recipe, expressed at the map
+resolution instead of after a nearest x4 upsampling (the same filter, 4x fewer pixels per side):
+Gaussian smoothing with sigma 2 / 2 / 1 input pixels on quality / angle / width, local maxima at least
+20 input pixels apart with quality >= 0.2 away from the border, jaw = opening / 2. One fix: the angle
+is smoothed through (cos 2θ, sin 2θ) rather than as an angle, so smoothing never averages across the
+±pi/2 wrap. Set ``mask_gate=True`` to only keep grasps inside the predicted mask (the official code
+ignores the mask).
+
+Not thread-safe: one predictor holds one image; the server serialises calls with a lock.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from graspsam.inference.results import GraspResult
+from graspsam.structures.grasps import Grasps
+from graspsam.structures.prompts import Prompt, PromptError
+
+PRECISIONS = ("float32", "bfloat16")
+
+
+class NoImageError(RuntimeError):
+    """``predict`` was called before ``set_image``."""
+
+
+@dataclass(frozen=True)
+class PostprocessConfig:
+    """Maps -> grasps. Distances in model-input pixels (1024-px frame for the full models)."""
+
+    sigma_quality: float = 2.0
+    sigma_angle: float = 2.0
+    sigma_width: float = 1.0
+    min_distance: float = 20.0
+    threshold: float = 0.2
+    exclude_border: bool = True
+    jaw_ratio: float = 0.5  # jaw = opening * jaw_ratio (official: length / 2)
+    # 'map': search peaks on the S/4 output maps with the distances scaled down (fast, the default);
+    # 'input': nearest-upsample to the model input first, as the official eval does (slower).
+    resolution: str = "map"
+
+    def __post_init__(self) -> None:
+        if min(self.sigma_quality, self.sigma_angle, self.sigma_width, self.min_distance) < 0:
+            raise ValueError("post-processing sigmas and min_distance must be >= 0")
+        if self.resolution not in ("map", "input"):
+            raise ValueError(f"resolution must be 'map' or 'input', got {self.resolution!r}")
+        if self.jaw_ratio <= 0:
+            raise ValueError(f"jaw_ratio must be > 0, got {self.jaw_ratio}")
+
+
+@dataclass
+class ImageState:
+    """Everything ``set_image`` computed; swap images without re-encoding via ``set_image_state``."""
+
+    features: Any
+    image: np.ndarray
+    depth: np.ndarray | None
+    original_size: tuple[int, int]
+    scale: tuple[float, float]  # model-input pixels per original pixel, (sx, sy)
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def _as_rgb_uint8(image: Any, image_format: str) -> np.ndarray:
+    """Validate an image into a contiguous HWC uint8 RGB array; errors name what is wrong."""
+    if image_format not in ("RGB", "BGR"):
+        raise ValueError(f"image_format must be 'RGB' or 'BGR', got {image_format!r}")
+    try:
+        from PIL import Image as PILImage
+
+        if isinstance(image, PILImage.Image):
+            if image.mode != "RGB":
+                raise ValueError(
+                    f"PIL image mode is {image.mode!r}; expected 'RGB' (use image.convert('RGB'))"
+                )
+            image = np.asarray(image)
+    except ImportError:  # pragma: no cover - pillow is a core dependency
+        pass
+    if isinstance(image, torch.Tensor):
+        raise TypeError("image must be a numpy HWC uint8 array (not a torch tensor); use tensor.numpy()")
+    if not isinstance(image, np.ndarray):
+        raise TypeError(f"image must be a numpy array (HWC uint8 RGB), got {type(image).__name__}")
+    if image.ndim == 2:
+        raise ValueError(f"image has shape {image.shape}: a single-channel image; expected (H, W, 3) RGB")
+    if image.ndim != 3:
+        raise ValueError(f"image must be (H, W, 3), got shape {image.shape}")
+    if image.shape[2] != 3:
+        raise ValueError(f"image has {image.shape[2]} channels (shape {image.shape}); expected 3 (RGB)")
+    if image.dtype != np.uint8:
+        raise ValueError(f"image dtype is {image.dtype}; expected uint8 (0-255)")
+    if image.shape[0] < 2 or image.shape[1] < 2:
+        raise ValueError(f"image is too small: {image.shape[1]}x{image.shape[0]} pixels")
+    if image_format == "BGR":
+        image = image[..., ::-1]
+    return np.ascontiguousarray(image)
+
+
+def _as_prompt(value: Prompt | dict[str, Any]) -> Prompt:
+    if isinstance(value, Prompt):
+        return value
+    if not isinstance(value, dict):
+        raise PromptError(f"a prompt must be a Prompt or a dict, got {type(value).__name__}")
+    unknown = set(value) - {"point_coords", "point_labels", "box", "text", "meta"}
+    if unknown:
+        raise PromptError(f"unknown prompt keys {sorted(unknown)}; use point_coords, point_labels, box, text")
+    try:
+        return Prompt(**value)
+    except PromptError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise PromptError(f"invalid prompt {value!r}: {exc}") from exc
+
+
+class GraspPredictor:
+    """Encode an image once, then ask for grasps with points, boxes or text.
+
+    Args:
+        model: a ``GraspSAM`` (``preprocess``, ``encode_image``, ``decode``, ``width_scale``).
+        device: where to run; default: the model's device.
+        text_detector: a text -> boxes grounder (e.g. :class:`graspsam.inference.language.GroundingDINO`)
+            for ``text=`` prompts; built lazily with default weights on the first text prompt if None.
+        postprocess: :class:`PostprocessConfig`.
+        mask_threshold: mask logit threshold (SAM: 0.0).
+        mask_gate: keep only grasp peaks inside the predicted mask.
+        precision: ``"float32"`` or ``"bfloat16"`` (autocast; on CPUs with AVX512-BF16/AMX and GPUs).
+    """
+
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        *,
+        device: str | torch.device | None = None,
+        text_detector: Any | None = None,
+        postprocess: PostprocessConfig | None = None,
+        mask_threshold: float = 0.0,
+        mask_gate: bool = False,
+        precision: str = "float32",
+    ) -> None:
+        for attr in ("preprocess", "encode_image", "decode"):
+            if not callable(getattr(model, attr, None)):
+                raise TypeError(
+                    f"GraspPredictor needs a GraspSAM-like model with {attr}(), got {type(model).__name__}"
+                )
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        self.model = model.eval()
+        if device is not None:
+            self.model.to(device)
+        self.text_detector = text_detector
+        self.postprocess_config = postprocess or PostprocessConfig()
+        self.mask_threshold = float(mask_threshold)
+        self.mask_gate = mask_gate
+        self.precision = precision
+        self._state: ImageState | None = None
+
+    # --- construction ---------------------------------------------------------------------------
+    @classmethod
+    def from_pretrained(cls, spec: str | Path, **kwargs: Any) -> GraspPredictor:
+        """From a checkpoint path (``save_graspsam`` output) or a registered model name."""
+        device = kwargs.pop("device", None)
+        return cls(load_model(spec, device=device), device=device, **kwargs)
+
+    @property
+    def device(self) -> torch.device:
+        try:
+            return next(self.model.parameters()).device
+        except StopIteration:  # pragma: no cover - a model without parameters
+            return torch.device("cpu")
+
+    @property
+    def img_size(self) -> int:
+        return int(self.model.img_size)
+
+    @property
+    def is_image_set(self) -> bool:
+        return self._state is not None
+
+    @property
+    def image_state(self) -> ImageState | None:
+        return self._state
+
+    def set_image_state(self, state: ImageState) -> None:
+        """Restore a state from :attr:`image_state` (e.g. a cache of encoded images)."""
+        if not isinstance(state, ImageState):
+            raise TypeError(f"expected an ImageState, got {type(state).__name__}")
+        self._state = state
+
+    def reset_image(self) -> None:
+        self._state = None
+
+    @contextlib.contextmanager
+    def _autocast(self) -> Iterator[None]:
+        if self.precision == "bfloat16":
+            with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16):
+                yield
+        else:
+            yield
+
+    # --- image ----------------------------------------------------------------------------------
+    def set_image(self, image: Any, image_format: str = "RGB", depth: np.ndarray | None = None) -> None:
+        """Validate, preprocess and encode ``image`` (HWC uint8); the embedding is kept for ``predict``.
+
+        ``depth`` (optional, (H, W) like the image) is kept for :meth:`GraspResult.to_poses`.
+        """
+        t0 = time.perf_counter()
+        rgb = _as_rgb_uint8(image, image_format)
+        h, w = rgb.shape[:2]
+        if depth is not None:
+            depth = np.asarray(depth)
+            if (
+                depth.shape[:2] != (h, w)
+                or depth.ndim not in (2, 3)
+                or (depth.ndim == 3 and depth.shape[2] != 1)
+            ):
+                raise ValueError(f"depth shape {depth.shape} does not match the image ({h}, {w})")
+            if not (np.issubdtype(depth.dtype, np.floating) or np.issubdtype(depth.dtype, np.integer)):
+                raise ValueError(f"depth must be numeric, got dtype {depth.dtype}")
+        self._state = None  # a failed encode must not leave the previous image looking current
+        tensor, transform = self.model.preprocess(rgb)
+        tensor = tensor.to(self.device)
+        t1 = time.perf_counter()
+        with torch.inference_mode(), self._autocast():
+            features = self.model.encode_image(tensor)
+        _sync(self.device)
+        t2 = time.perf_counter()
+        self._state = ImageState(
+            features=features,
+            image=rgb,
+            depth=depth,
+            original_size=(h, w),
+            scale=self._input_scale(h, w, transform),
+            timings={"preprocess": (t1 - t0) * 1e3, "encode": (t2 - t1) * 1e3},
+        )
+
+    def _input_scale(self, h: int, w: int, transform: Any = None) -> tuple[float, float]:
+        """Model-input pixels per original pixel: MobileSAM letterboxes, EfficientSAM stretches."""
+        if hasattr(transform, "scale_xy"):  # the backbone's own numbers, rounding included
+            sx, sy = transform.scale_xy
+            return float(sx), float(sy)
+        s = self.img_size
+        if getattr(self.model, "family", "mobile_sam") == "efficient_sam":
+            return s / w, s / h
+        k = s / max(h, w)
+        return k, k
+
+    # --- prompts --------------------------------------------------------------------------------
+    def predict(
+        self,
+        point_coords: Any = None,
+        point_labels: Any = None,
+        box: Any = None,
+        text: str | None = None,
+        *,
+        top_k: int = 1,
+        prompt: Prompt | None = None,
+    ) -> GraspResult:
+        """Grasps for one prompt: points (Nx2 XY, labels 1 fg / 0 bg), a box (XYXY), both, or text.
+
+        A text prompt is grounded to boxes and the best-scoring box is used (see :meth:`predict_text`
+        for every box). Raises :class:`PromptError` for a bad or empty prompt, one outside the image, or
+        text that grounds to nothing (:class:`~graspsam.inference.language.NoObjectDetected`).
+        """
+        if prompt is None:
+            try:
+                prompt = Prompt(point_coords=point_coords, point_labels=point_labels, box=box, text=text)
+            except PromptError:
+                raise
+            except (TypeError, ValueError) as exc:
+                raise PromptError(f"invalid prompt: {exc}") from exc
+        return self.predict_batch([prompt], top_k=top_k)[0]
+
+    def predict_text(self, text: str, *, top_k: int = 1, all_boxes: bool = True) -> list[GraspResult]:
+        """Ground ``text`` to boxes and grasp each (category-agnostic mode: ``"A rigid object."``).
+
+        Raises :class:`~graspsam.inference.language.NoObjectDetected` when no box is found: that is a
+        failure, never an empty success.
+        """
+        state = self._require_image()
+        found = self._ground(state, text)
+        n = len(found) if all_boxes else 1
+        prompts = [
+            Prompt(
+                box=found.boxes[i],
+                meta={"text": found.text, "score": float(found.scores[i]), "label": found.labels[i]},
+            )
+            for i in range(n)
+        ]
+        return self.predict_batch(prompts, top_k=top_k)
+
+    def predict_all_objects(self, *, text: str | None = None, top_k: int = 1) -> list[GraspResult]:
+        """Category-agnostic grasping: every box Grounding DINO finds for ``"A rigid object."``."""
+        from graspsam.inference.language import CATEGORY_AGNOSTIC_PROMPT
+
+        return self.predict_text(text or CATEGORY_AGNOSTIC_PROMPT, top_k=top_k, all_boxes=True)
+
+    def _ground(self, state: ImageState, text: str) -> Any:
+        from graspsam.inference.language import GroundingDINO, NoObjectDetected
+
+        if self.text_detector is None:
+            self.text_detector = GroundingDINO(device=str(self.device))
+        found = self.text_detector(state.image, text)
+        if len(found) == 0:
+            raise NoObjectDetected(f"no object detected for the text prompt {text!r}")
+        return found
+
+    def _require_image(self) -> ImageState:
+        if self._state is None:
+            raise NoImageError("no image set: call set_image(image) before predict")
+        return self._state
+
+    def predict_batch(
+        self, prompts: Sequence[Prompt | dict[str, Any]], *, top_k: int = 1
+    ) -> list[GraspResult]:
+        """Grasps for several prompts on the current image, in as few decoder calls as possible.
+
+        One batched call per prompt *shape* (box or not, number of points): the usual case, P prompts
+        of the same kind, is a single call. Prompts are never padded to a common length, because
+        SAM's padding tokens take part in attention and would change the answer; so a prompt gives the
+        same result alone or in a batch. Text prompts are grounded first and use their best box.
+        Results keep the input order.
+        """
+        state = self._require_image()
+        if isinstance(prompts, (Prompt, dict)):
+            prompts = [prompts]
+        if len(prompts) == 0:
+            raise PromptError("no prompt: give at least one prompt (points, a box or text)")
+        if isinstance(top_k, bool) or not isinstance(top_k, (int, np.integer)) or top_k < 1:
+            raise ValueError(f"top_k must be a positive integer, got {top_k!r}")
+        h, w = state.original_size
+        resolved: list[Prompt] = []
+        detections: list[dict[str, Any] | None] = []
+        for i, raw in enumerate(prompts):
+            p = _as_prompt(raw)
+            det = None
+            if p.text is not None:
+                found = self._ground(state, p.text)
+                det = {
+                    "text": found.text,
+                    "box": found.boxes[0].tolist(),
+                    "score": float(found.scores[0]),
+                    "label": found.labels[0],
+                }
+                p = Prompt(box=found.boxes[0], meta={**p.meta, "text": p.text})
+            elif "text" in p.meta:
+                det = {k: p.meta[k] for k in ("text", "score", "label") if k in p.meta}
+                det["box"] = p.box.tolist() if p.box is not None else None
+            try:
+                p.check_inside(h, w)
+            except PromptError as exc:
+                raise PromptError(f"prompt {i}: {exc}" if len(prompts) > 1 else str(exc)) from None
+            resolved.append(p)
+            detections.append(det)
+
+        results: list[GraspResult | None] = [None] * len(resolved)
+        groups: dict[tuple[bool, int], list[int]] = {}
+        for i, p in enumerate(resolved):
+            n = 0 if p.point_coords is None else len(p.point_coords)
+            groups.setdefault((p.box is not None, n), []).append(i)
+        for idx in groups.values():
+            for i, res in zip(idx, self._run_group(state, [resolved[i] for i in idx], top_k)):
+                res.detection = detections[i]
+                results[i] = res
+        return results  # type: ignore[return-value]
+
+    # --- core -----------------------------------------------------------------------------------
+    def _run_group(self, state: ImageState, prompts: list[Prompt], top_k: int) -> list[GraspResult]:
+        sx, sy = state.scale
+        coords = labels = boxes = None
+        n_max = max((len(p.point_coords) if p.point_coords is not None else 0) for p in prompts)
+        if n_max:
+            coords = torch.zeros(1, len(prompts), n_max, 2)
+            labels = torch.full((1, len(prompts), n_max), -1, dtype=torch.long)
+            for j, p in enumerate(prompts):
+                if p.point_coords is not None:
+                    n = len(p.point_coords)
+                    coords[0, j, :n] = torch.from_numpy(_to_model(p.point_coords, sx, sy)).float()
+                    labels[0, j, :n] = torch.from_numpy(p.point_labels)
+        if prompts[0].box is not None:
+            boxes = torch.stack(
+                [torch.from_numpy(_to_model(p.box.reshape(2, 2), sx, sy).reshape(4)).float() for p in prompts]
+            )[None]
+        t0 = time.perf_counter()
+        with torch.inference_mode(), self._autocast():
+            out = self.model.decode(state.features, point_coords=coords, point_labels=labels, boxes=boxes)
+        _sync(self.device)
+        t1 = time.perf_counter()
+        results = self._postprocess(state, out, prompts, top_k)
+        t2 = time.perf_counter()
+        n = len(prompts)
+        for r in results:
+            r.timings.update(state.timings)
+            r.timings["decode"] = (t1 - t0) * 1e3 / n
+            r.timings["postprocess"] = (t2 - t1) * 1e3 / n
+        return results
+
+    def _postprocess(
+        self, state: ImageState, out: Any, prompts: list[Prompt], top_k: int
+    ) -> list[GraspResult]:
+        from graspsam.structures.grasp_maps import decode_grasp_maps
+
+        cfg = self.postprocess_config
+        h, w = state.original_size
+        sx, sy = state.scale
+        s = self.img_size
+        mask_logits = out.mask[0].float()  # [P, s4, s4]
+        s4 = mask_logits.shape[-1]
+        px = s / s4  # model-input pixels per map pixel
+        # Part of the map that covers the image (MobileSAM pads bottom/right).
+        mh = min(s4, int(np.ceil(h * sy / px)))
+        mw = min(s4, int(np.ceil(w * sx / px)))
+
+        # Masks in original pixels: upsample the whole map, crop the padding (SAM's postprocess).
+        full_h, full_w = round(s4 * px / sy), round(s4 * px / sx)
+        up = F.interpolate(mask_logits[:, None], size=(full_h, full_w), mode="bilinear", align_corners=False)
+        masks = (up[:, 0, :h, :w] > self.mask_threshold).cpu().numpy()
+        probs = torch.sigmoid(mask_logits[:, :mh, :mw]).cpu().numpy()
+
+        def crop(t: torch.Tensor) -> torch.Tensor:
+            return t[0, :, :mh, :mw].float()
+
+        maps = {k: crop(getattr(out, k)) for k in ("quality", "angle_cos", "angle_sin", "width")}
+        if self.mask_gate:
+            maps["quality"] = maps["quality"] * (mask_logits[:, :mh, :mw] > self.mask_threshold)
+        # The recipe's distances are in the official 1024-px input frame; ``unit`` converts them to the
+        # pixels the peaks are searched in (map pixels, or model-input pixels for resolution='input').
+        if cfg.resolution == "input":
+            grid = {k: v.repeat_interleave(int(px), 1).repeat_interleave(int(px), 2) for k, v in maps.items()}
+            step, unit = 1.0, s / 1024.0
+        else:
+            grid, step, unit = maps, px, s / 1024.0 / px
+        found = decode_grasp_maps(
+            grid["quality"],
+            grid["angle_cos"],
+            grid["angle_sin"],
+            grid["width"],
+            width_scale=float(self.model.width_scale),
+            top_k=top_k,
+            stride=step,
+            sigma_quality=cfg.sigma_quality * unit,
+            sigma_angle=cfg.sigma_angle * unit,
+            sigma_width=cfg.sigma_width * unit,
+            min_distance=max(1, round(cfg.min_distance * unit)),
+            threshold=cfg.threshold,
+            exclude_border=cfg.exclude_border,
+        )
+        angle = (0.5 * torch.atan2(maps["angle_sin"], maps["angle_cos"])).cpu().numpy()
+        quality = maps["quality"].cpu().numpy()
+        width = (maps["width"] * float(self.model.width_scale) / sx).cpu().numpy()  # original px (x)
+        results = []
+        for j, prompt in enumerate(prompts):
+            g = found[j]
+            if cfg.jaw_ratio != 0.5 and len(g):
+                g = Grasps(g.center, g.angle, g.width, g.width * cfg.jaw_ratio, g.quality)
+            pj = probs[j]
+            results.append(
+                GraspResult(
+                    grasps=_grasps_to_original(g, sx, sy),
+                    mask=masks[j],
+                    image_size=(h, w),
+                    mask_score=float(pj[pj > 0.5].mean()) if (pj > 0.5).any() else 0.0,
+                    maps={"quality": quality[j], "angle": angle[j], "width": width[j]},
+                    maps_scale=(px / sx, px / sy),
+                    prompt=prompt,
+                    image=state.image,
+                )
+            )
+        return results
+
+
+def _to_model(xy: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """Original -> model-input pixels. Integer coordinates are pixel centres (as in K and the maps)."""
+    return (np.asarray(xy, np.float64) + 0.5) * np.array([sx, sy]) - 0.5
+
+
+def _grasps_to_original(g: Grasps, sx: float, sy: float) -> Grasps:
+    if len(g) == 0:
+        return g
+    return g.translated(0.5, 0.5).scaled(1 / sx, 1 / sy).translated(-0.5, -0.5)
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+DEFAULT_MODEL = "graspsam_default"
+
+
+class ModelNotFoundError(ValueError):
+    """A model name that is neither a checkpoint path, a bundled model nor a registered config."""
+
+
+def bundled_model_path(name: str) -> Path | None:
+    """``src/graspsam/weights/<name>`` (a ``save_graspsam`` folder) or ``<name>.safetensors``, if shipped."""
+    root = Path(__file__).resolve().parents[1] / "weights"
+    for candidate in (root / name, root / f"{name}.safetensors"):
+        if candidate.exists():
+            return candidate
+    return None
+
+
+def list_models() -> list[str]:
+    """Names ``load_model`` accepts: bundled checkpoints first, then registered (random-weight) configs."""
+    from graspsam.modeling.graspsam import list_graspsam_models
+
+    root = Path(__file__).resolve().parents[1] / "weights"
+    bundled = (
+        sorted(
+            p.name.removesuffix(".safetensors")
+            for p in root.glob("*")
+            if (p.is_dir() and (p / "config.json").is_file()) or p.suffix == ".safetensors"
+        )
+        if root.is_dir()
+        else []
+    )
+    return bundled + [n for n in list_graspsam_models() if n not in bundled]
+
+
+def load_model(spec: str | Path, device: str | torch.device | None = None) -> torch.nn.Module:
+    """A GraspSAM from a checkpoint path (``save_graspsam`` output), a bundled model or a registry name.
+
+    Resolution order: an existing path; a model shipped in ``graspsam/weights/`` (``graspsam_default``);
+    a registered configuration (``list_graspsam_models()``: random weights, fine for timing and tests).
+    """
+    path = Path(spec)
+    if path.exists():
+        from graspsam.modeling.serialization import load_graspsam
+
+        model = load_graspsam(path)
+    else:
+        name = str(spec)
+        if any(sep in name for sep in ("/", "\\")) or path.suffix in (".safetensors", ".pt", ".pth"):
+            raise ModelNotFoundError(f"model checkpoint {name!r} does not exist")
+        bundled = bundled_model_path(name)
+        if bundled is not None:
+            from graspsam.modeling.serialization import load_graspsam
+
+            model = load_graspsam(bundled)
+        else:
+            from graspsam.modeling.graspsam import build_graspsam, list_graspsam_models
+
+            known = list_graspsam_models()
+            if name not in known:
+                if name == DEFAULT_MODEL:
+                    raise ModelNotFoundError(
+                        f"the bundled model {DEFAULT_MODEL!r} is missing from this installation "
+                        f"(expected under {Path(__file__).resolve().parents[1] / 'weights'}); pass a "
+                        f"checkpoint path or a registered name with --model / model=, e.g. graspsam_tiny_rein"
+                    )
+                raise ModelNotFoundError(
+                    f"unknown model {name!r}: not a file, and not one of {list_models()}"
+                )
+            model = build_graspsam(name)
+    if device is not None:
+        model.to(device)
+    return model.eval()

@@ -1,0 +1,107 @@
+"""Small building blocks shared by the Segment Anything backbones.
+
+The module and attribute names here are part of the checkpoint format: the official MobileSAM and
+EfficientSAM state dicts address parameters through them (e.g. ``layers.0.weight`` for SAM's MLP but
+``layers.0.0.weight`` + ``fc.weight`` for EfficientSAM's), so renaming an attribute breaks loading.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+__all__ = ["ACTIVATIONS", "FeedForward", "LayerNorm2d", "LinearActMLP", "SamMLP", "get_activation"]
+
+# Both official code bases use the exact (erf) GELU, never the tanh approximation.
+ACTIVATIONS: dict[str, type[nn.Module]] = {"gelu": nn.GELU, "relu": nn.ReLU}
+
+
+def get_activation(name: str) -> type[nn.Module]:
+    try:
+        return ACTIVATIONS[name]
+    except KeyError:
+        raise ValueError(f"unknown activation {name!r}; expected one of {sorted(ACTIVATIONS)}") from None
+
+
+class LayerNorm2d(nn.Module):
+    """LayerNorm over the channel axis of a ``[B, C, H, W]`` tensor (each pixel on its own).
+
+    eps = 1e-6 as in SAM, MobileSAM and EfficientSAM (``nn.LayerNorm`` uses 1e-5). Written out rather
+    than permuting into ``F.layer_norm`` so that the arithmetic order follows the reference (biased
+    variance of the centred values), which keeps float32 results within a few ulps of it.
+    """
+
+    def __init__(self, num_channels: int, eps: float = 1e-6) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.ones(num_channels))
+        self.bias = nn.Parameter(torch.zeros(num_channels))
+        self.eps = eps
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        u = x.mean(1, keepdim=True)
+        s = (x - u).pow(2).mean(1, keepdim=True)
+        x = (x - u) / torch.sqrt(s + self.eps)
+        return self.weight[:, None, None] * x + self.bias[:, None, None]
+
+
+class SamMLP(nn.Module):
+    """SAM's output MLP: ``num_layers`` Linear layers with ReLU between them (keys ``layers.{i}``).
+
+    Used for the hypernetwork and IoU heads of the SAM/MobileSAM mask decoder.
+    """
+
+    def __init__(
+        self, input_dim: int, hidden_dim: int, output_dim: int, num_layers: int, sigmoid_output: bool = False
+    ) -> None:
+        super().__init__()
+        if num_layers < 1:
+            raise ValueError(f"num_layers must be >= 1, got {num_layers}")
+        self.num_layers = num_layers
+        dims_in = [input_dim] + [hidden_dim] * (num_layers - 1)
+        dims_out = [hidden_dim] * (num_layers - 1) + [output_dim]
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims_in, dims_out))
+        self.sigmoid_output = sigmoid_output
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            if i < self.num_layers - 1:
+                x = F.relu(x)
+        return torch.sigmoid(x) if self.sigmoid_output else x
+
+
+class LinearActMLP(nn.Module):
+    """EfficientSAM's MLP: ``num_layers`` x (Linear + activation) then a plain Linear ``fc``.
+
+    Keys ``layers.{i}.0`` and ``fc``. Note the different meaning of ``num_layers`` from
+    :class:`SamMLP`: here it counts the hidden (activated) layers, the output layer comes on top.
+    """
+
+    def __init__(
+        self, input_dim: int, hidden_dim: int, output_dim: int, num_layers: int, act: type[nn.Module]
+    ) -> None:
+        super().__init__()
+        if num_layers < 1:
+            raise ValueError(f"num_layers must be >= 1, got {num_layers}")
+        dims_in = [input_dim] + [hidden_dim] * (num_layers - 1)
+        self.layers = nn.ModuleList(nn.Sequential(nn.Linear(a, hidden_dim), act()) for a in dims_in)
+        self.fc = nn.Linear(hidden_dim, output_dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for layer in self.layers:
+            x = layer(x)
+        return self.fc(x)
+
+
+class FeedForward(nn.Module):
+    """SAM's transformer MLP block ``lin2(act(lin1(x)))`` (keys ``lin1``, ``lin2``)."""
+
+    def __init__(self, embedding_dim: int, mlp_dim: int, act: type[nn.Module] = nn.GELU) -> None:
+        super().__init__()
+        self.lin1 = nn.Linear(embedding_dim, mlp_dim)
+        self.lin2 = nn.Linear(mlp_dim, embedding_dim)
+        self.act = act()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.lin2(self.act(self.lin1(x)))

@@ -1,0 +1,176 @@
+"""The trainable part of GraspSAM's decoder: learnable tokens, G.S. fusion blocks and grasp heads.
+
+The frozen SAM mask decoder (two-way transformer, IoU/mask tokens, ``output_upscaling``) is *not*
+owned here: it is passed to :meth:`GraspDecoder.forward`, so its weights are registered once, under
+the SAM model (the official code registers them twice and so counts them twice).
+
+Data flow for ``K = B * P`` (image, prompt) pairs at input size S (``h = S/16``, ``H = S/4``)::
+
+    image-only, once per image (``image_features``):
+      F_mask  = embedding_encoder_mask(E)  + compress_vit_feat(V)      [B, 32, H, H]
+      F_grasp = embedding_encoder_grasp(E) + compress_vit_feat_g(V)    [B, 32, H, H]
+    per prompt (``forward``):
+      tokens  = [iou, sam_mask x4, hq, grasp x4] ++ sparse prompt tokens
+      hs, src = sam_transformer(E (+ dense), pe, tokens)
+      U_sam   = sam_output_upscaling(src)                              [K, 32, H, H]
+      U_mask  = embedding_maskfeature(U_sam)  + F_mask                  (G.S. block, mask branch)
+      U_grasp = embedding_graspfeature(U_sam) + F_grasp                 (G.S. block, grasp branch)
+      mask    = hf_mlp(hs[hq]) . U_mask                                [K, 1, H, H] logits
+      G       = grasp_mlp_i(hs[grasp_i]) . U_grasp                     [K, 4, H, H]
+      quality, width, cos 2t, sin 2t = GraspHeader(G)
+
+``E`` is the SAM image embedding ``[B, 256, h, h]`` and ``V`` the early encoder feature
+``[B, Cv, h, h]`` (TinyViT stage-1 output, or ViT block-0 output). Grasp channels are ordered
+(quality, width, cos, sin) as in the official code. Module names follow the official code.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from .common import LayerNorm2d, SamMLP
+
+NUM_GRASP_TOKENS = 4
+GRASP_CHANNELS = ("quality", "width", "angle_cos", "angle_sin")
+
+
+def _upscale4(in_dim: int, mid_dim: int, out_dim: int = 32) -> nn.Sequential:
+    """x4 upsampling: ConvT(2, 2) -> LN2d -> GELU -> ConvT(2, 2)."""
+    return nn.Sequential(
+        nn.ConvTranspose2d(in_dim, mid_dim, kernel_size=2, stride=2),
+        LayerNorm2d(mid_dim),
+        nn.GELU(),
+        nn.ConvTranspose2d(mid_dim, out_dim, kernel_size=2, stride=2),
+    )
+
+
+def _refine(dim: int = 32, mid_dim: int = 64) -> nn.Sequential:
+    """Same-resolution refinement of SAM's upscaled features: Conv3 -> LN2d -> GELU -> Conv3."""
+    return nn.Sequential(
+        nn.Conv2d(dim, mid_dim, 3, padding=1),
+        LayerNorm2d(mid_dim),
+        nn.GELU(),
+        nn.Conv2d(mid_dim, dim, 3, padding=1),
+    )
+
+
+class GraspHeader(nn.Module):
+    """Per-channel scalar gains on the four grasp maps (the official ``ConvGraspHeader``, 0 layers).
+
+    quality and width are non-negative (ReLU); cos 2t and sin 2t are linear. Works on batched
+    ``[K, 4, H, W]`` input (the official header only works one sample at a time).
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.quality = nn.Conv2d(1, 1, 1, bias=False)
+        self.width = nn.Conv2d(1, 1, 1, bias=False)
+        self.angle_cos = nn.Conv2d(1, 1, 1, bias=False)
+        self.angle_sin = nn.Conv2d(1, 1, 1, bias=False)
+        for conv in (self.quality, self.width, self.angle_cos, self.angle_sin):
+            # Start at gain 1: the official kaiming init can start a gain negative, and a negative
+            # gain under the ReLU leaves quality/width at zero with no gradient.
+            nn.init.ones_(conv.weight)
+
+    def forward(self, grasp: torch.Tensor) -> dict[str, torch.Tensor]:
+        if grasp.ndim != 4 or grasp.shape[1] != NUM_GRASP_TOKENS:
+            raise ValueError(f"GraspHeader expects [K, 4, H, W], got {tuple(grasp.shape)}")
+        return {
+            "quality": F.relu(self.quality(grasp[:, 0:1])),
+            "width": F.relu(self.width(grasp[:, 1:2])),
+            "angle_cos": self.angle_cos(grasp[:, 2:3]),
+            "angle_sin": self.angle_sin(grasp[:, 3:4]),
+        }
+
+
+class GraspDecoder(nn.Module):
+    """New decoder parts: HQ mask token, 4 grasp tokens, their MLPs, G.S. fusion, grasp header.
+
+    Args:
+        early_dim: channels ``Cv`` of the early encoder feature.
+        fusion_dim: middle width of ``compress_vit_feat*`` (128 for TinyViT and ViT-t, 256 for ViT-s:
+            the dimensions behind the paper's trainable-parameter figures).
+        transformer_dim: SAM's token width (256).
+    """
+
+    def __init__(self, early_dim: int, fusion_dim: int = 128, transformer_dim: int = 256) -> None:
+        super().__init__()
+        d = transformer_dim
+        self.hf_token = nn.Embedding(1, d)
+        self.hf_mlp = SamMLP(d, d, 32, 3)
+        self.grasp_token = nn.Embedding(NUM_GRASP_TOKENS, d)
+        self.grasp_mlp = nn.ModuleList(SamMLP(d, d, 32, 3) for _ in range(NUM_GRASP_TOKENS))
+        self.compress_vit_feat = _upscale4(early_dim, fusion_dim)
+        self.compress_vit_feat_g = _upscale4(early_dim, fusion_dim)
+        self.embedding_encoder_mask = _upscale4(d, d // 4)
+        self.embedding_encoder_grasp = _upscale4(d, d // 4)
+        self.embedding_maskfeature = _refine()
+        self.embedding_graspfeature = _refine()
+        self.grasp_header = GraspHeader()
+        self.early_dim, self.fusion_dim, self.transformer_dim = early_dim, fusion_dim, d
+
+    def image_features(
+        self, embedding: torch.Tensor, early: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Prompt-independent fusion of the image embedding ``[B,256,h,h]`` and early feature
+        ``[B,Cv,h,h]``: ``(F_mask, F_grasp)``, each ``[B, 32, 4h, 4h]``."""
+        if early.shape[1] != self.early_dim:
+            raise ValueError(f"early feature has {early.shape[1]} channels, decoder expects {self.early_dim}")
+        mask = self.embedding_encoder_mask(embedding) + self.compress_vit_feat(early)
+        grasp = self.embedding_encoder_grasp(embedding) + self.compress_vit_feat_g(early)
+        return mask, grasp
+
+    def forward(
+        self,
+        sam_decoder: nn.Module,
+        src: torch.Tensor,
+        image_pe: torch.Tensor,
+        sparse: torch.Tensor,
+        mask_features: torch.Tensor,
+        grasp_features: torch.Tensor,
+    ) -> dict[str, torch.Tensor]:
+        """Run the frozen two-way transformer with the extra tokens and predict mask + grasp maps.
+
+        Args:
+            sam_decoder: SAM's mask decoder (frozen; provides transformer, tokens, upscaling).
+            src: image embedding per (image, prompt) pair, dense prompt already added, ``[K,256,h,h]``.
+            image_pe: ``[1 or K, 256, h, h]`` dense positional encoding.
+            sparse: prompt tokens ``[K, T, 256]``.
+            mask_features, grasp_features: ``image_features`` output, ``[B, 32, H, H]`` with
+                ``K = B * P`` ordered image-major (all prompts of image 0 first).
+
+        Returns:
+            ``mask`` logits and ``quality``/``width``/``angle_cos``/``angle_sin``, each ``[K, 1, H, H]``.
+        """
+        k = src.shape[0]
+        b = mask_features.shape[0]
+        if k % b:
+            raise ValueError(f"{k} (image, prompt) pairs do not split evenly over {b} images")
+        sam_tokens = torch.cat([sam_decoder.iou_token.weight, sam_decoder.mask_tokens.weight], dim=0)
+        learned = torch.cat([self.hf_token.weight, self.grasp_token.weight], dim=0)
+        tokens = torch.cat([sam_tokens, learned.to(sam_tokens.dtype)], dim=0)
+        tokens = torch.cat([tokens.unsqueeze(0).expand(k, -1, -1), sparse.to(tokens.dtype)], dim=1)
+        pos = image_pe if image_pe.shape[0] == k else image_pe.expand(k, -1, -1, -1)
+
+        hs, src_out = sam_decoder.transformer(src, pos, tokens)
+        c, h, w = src.shape[1:]
+        upscaled = sam_decoder.output_upscaling(src_out.transpose(1, 2).reshape(k, c, h, w))
+        hq_index = sam_tokens.shape[0]
+
+        # Broadcast the once-per-image features over that image's prompts instead of copying them.
+        out_hw = upscaled.shape[-2:]
+        mask_feat = self.embedding_maskfeature(upscaled).unflatten(0, (b, k // b)) + mask_features[:, None]
+        grasp_feat = self.embedding_graspfeature(upscaled).unflatten(0, (b, k // b)) + grasp_features[:, None]
+        mask_feat, grasp_feat = mask_feat.flatten(0, 1).flatten(2), grasp_feat.flatten(0, 1).flatten(2)
+
+        h_mask = self.hf_mlp(hs[:, hq_index]).unsqueeze(1)  # [K, 1, 32]
+        h_grasp = torch.stack(
+            [mlp(hs[:, hq_index + 1 + i]) for i, mlp in enumerate(self.grasp_mlp)], dim=1
+        )  # [K, 4, 32]
+        mask = (h_mask @ mask_feat).view(k, 1, *out_hw)
+        grasp = (h_grasp @ grasp_feat).view(k, NUM_GRASP_TOKENS, *out_hw)
+        out = self.grasp_header(grasp)
+        out["mask"] = mask
+        return out

@@ -1,0 +1,431 @@
+"""GraspSAM: a frozen SAM with an image-encoder adapter and a grasp decoder (Noh et al., ICRA 2025).
+
+Build one by name::
+
+    model = build_graspsam("graspsam_efficient_sam_vitt_rein", sam_checkpoint="efficient_sam_vitt.pt")
+    feats = model.encode_image(images)                    # [B, 3, S, S], preprocessed, once per image
+    out = model.decode(feats, point_coords, point_labels)  # [B, P, N, 2], [B, P, N]: P prompts per image
+    out.quality                                            # [B, P, S/4, S/4]
+
+Prompt conventions (``decode``/``forward``), coordinates in model-input pixels (after
+``sam.preprocess``'s transform), SAM's vocabulary:
+
+* ``point_coords [B, P, N, 2]`` as (x, y); ``point_labels [B, P, N]``: 1 = foreground,
+  0 = background, -1 = padding (lets prompts of one batch have different point counts).
+* ``boxes [B, P, 4]`` XYXY. Points and a box together form one mixed prompt. Either every prompt
+  of a call has a box or none has.
+
+Everything of SAM is frozen (``requires_grad=False``, and kept in eval mode by :meth:`GraspSAM.train`
+so TinyViT's BatchNorm statistics never move). Only ``adapter.*`` and ``decoder.*`` train, from the
+moment the model is built.
+
+State-dict layout: ``sam.<official SAM keys>``, ``adapter.<...>``, ``decoder.<...>``.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from .adapters import ADAPTER_KINDS, EncoderAdapter, block_width, build_adapter, encoder_block_groups
+from .grasp_decoder import GraspDecoder
+
+__all__ = [
+    "GraspOutput",
+    "GraspSAM",
+    "GraspSAMConfig",
+    "ImageFeatures",
+    "build_graspsam",
+    "get_graspsam_config",
+    "list_graspsam_models",
+    "register_graspsam_config",
+]
+
+OUTPUT_FIELDS = ("mask", "quality", "angle_cos", "angle_sin", "width")
+
+
+@dataclass
+class GraspSAMConfig:
+    """Everything needed to rebuild a GraspSAM model (stored as ``config.json`` beside its weights).
+
+    ``width_scale``: predicted ``width`` = opening in input pixels / ``width_scale``; ``None`` at
+    build time means ``img_size / 2`` (512 at 1024, as in the official code). ``img_size`` is filled
+    in from the backbone. ``fusion_dim`` is the middle width of the early-feature upsamplers.
+    ``sam_overrides`` go to ``build_sam`` (used by the tiny test configurations).
+    """
+
+    backbone: str = "efficient_sam_vitt"
+    adapter: str = "rein"
+    rein_variant: str = "auto"
+    rein_rank: int = 16
+    rein_tokens: int = 100
+    lora_rank: int = 4
+    lora_alpha: float = 4.0
+    fusion_dim: int = 128
+    width_scale: float | None = None
+    img_size: int | None = None
+    sam_overrides: dict[str, Any] = field(default_factory=dict)
+    name: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.adapter not in ADAPTER_KINDS:
+            raise ValueError(f"adapter must be one of {ADAPTER_KINDS}, got {self.adapter!r}")
+        if self.width_scale is not None and not self.width_scale > 0:
+            raise ValueError(f"width_scale must be > 0, got {self.width_scale}")
+        for key in ("rein_rank", "rein_tokens", "lora_rank", "fusion_dim"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{key} must be a positive integer, got {value!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> GraspSAMConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown GraspSAMConfig keys {unknown}; known keys: {sorted(known)}")
+        return cls(**data)
+
+    def replace(self, **overrides: Any) -> GraspSAMConfig:
+        return GraspSAMConfig.from_dict({**self.to_dict(), **overrides})
+
+
+@dataclass
+class ImageFeatures:
+    """What the decoder needs from an image, computed once and shared by all its prompts.
+
+    ``embedding [B, 256, S/16, S/16]``; ``interm``: the encoder's intermediate features, each
+    ``[B, S/16, S/16, Cv]`` (``interm[0]`` is the early feature fused by the G.S. block);
+    ``mask_features``/``grasp_features [B, 32, S/4, S/4]``: the prompt-independent half of the G.S.
+    block.
+    """
+
+    embedding: torch.Tensor
+    interm: list[torch.Tensor]
+    mask_features: torch.Tensor
+    grasp_features: torch.Tensor
+
+    @property
+    def batch_size(self) -> int:
+        return self.embedding.shape[0]
+
+    def select(self, index: int | slice | torch.Tensor) -> ImageFeatures:
+        """Features of a subset of the images (keeps the batch dimension)."""
+        if isinstance(index, int):
+            index = slice(index, index + 1)
+        return ImageFeatures(
+            self.embedding[index],
+            [t[index] for t in self.interm],
+            self.mask_features[index],
+            self.grasp_features[index],
+        )
+
+
+@dataclass
+class GraspOutput:
+    """Model outputs, each ``[B, P, S/4, S/4]``: mask logits, quality (>= 0), cos 2θ, sin 2θ, and
+    width (opening / ``width_scale``, >= 0)."""
+
+    mask: torch.Tensor
+    quality: torch.Tensor
+    angle_cos: torch.Tensor
+    angle_sin: torch.Tensor
+    width: torch.Tensor
+
+    def as_dict(self) -> dict[str, torch.Tensor]:
+        return {k: getattr(self, k) for k in OUTPUT_FIELDS}
+
+    def angle(self) -> torch.Tensor:
+        """Grasp angle in radians, in [-pi/2, pi/2] (from the doubled-angle encoding)."""
+        return 0.5 * torch.atan2(self.angle_sin, self.angle_cos)
+
+
+def early_feature_dim(sam: nn.Module) -> int:
+    """Channels ``Cv`` of ``interm[0]``, read from the module structure (no forward pass needed)."""
+    encoder = sam.image_encoder
+    declared = getattr(encoder, "interm_dim", None)
+    if isinstance(declared, int):
+        return declared
+    groups = encoder_block_groups(encoder, sam.family)
+    if sam.family == "efficient_sam":
+        return block_width(groups[0][0][1])  # block-0 output
+    # MobileSAM: interm[0] is stage 1 after its PatchMerging, i.e. the input width of stage 2.
+    if len(groups) < 2:
+        raise ValueError("MobileSAM encoder needs at least two attention stages for the early feature")
+    return block_width(groups[1][0][1])
+
+
+class GraspSAM(nn.Module):
+    """Frozen SAM + adapter + :class:`GraspDecoder`. See the module docstring for conventions."""
+
+    def __init__(self, sam: nn.Module, config: GraspSAMConfig) -> None:
+        super().__init__()
+        for attr in ("image_encoder", "prompt_encoder", "mask_decoder", "img_size", "family"):
+            if not hasattr(sam, attr):
+                raise TypeError(f"GraspSAM needs a Sam with '{attr}', got {type(sam).__name__}")
+        img_size = int(sam.img_size)
+        if config.img_size is not None and config.img_size != img_size:
+            raise ValueError(f"config img_size {config.img_size} != backbone img_size {img_size}")
+        width_scale = config.width_scale if config.width_scale is not None else img_size / 2
+        self.config = config.replace(img_size=img_size, width_scale=float(width_scale))
+
+        self.sam = sam
+        sam.requires_grad_(False)
+        sam.eval()
+        self.adapter: EncoderAdapter | None = build_adapter(
+            config.adapter,
+            sam.image_encoder,
+            sam.family,
+            rein_variant=config.rein_variant,
+            rein_rank=config.rein_rank,
+            rein_tokens=config.rein_tokens,
+            lora_rank=config.lora_rank,
+            lora_alpha=config.lora_alpha,
+        )
+        transformer_dim = sam.mask_decoder.iou_token.weight.shape[1]
+        self.decoder = GraspDecoder(early_feature_dim(sam), config.fusion_dim, transformer_dim)
+
+        # EfficientSAM: the official code records interm[0] before block 0's adapter runs, so the
+        # early feature is the frozen block-0 output. A hook placed ahead of the adapter's keeps that.
+        self.sam_source: str | None = None
+        self._early: torch.Tensor | None = None
+        self._early_handle = None
+        if sam.family == "efficient_sam" and self.adapter is not None:
+            self._early_handle = sam.image_encoder.blocks[0].register_forward_hook(
+                self._capture_early, prepend=True
+            )
+
+    def _capture_early(self, module: nn.Module, inputs: Any, output: torch.Tensor) -> None:
+        self._early = output
+
+    # -- properties ---------------------------------------------------------------------------
+    @property
+    def img_size(self) -> int:
+        return int(self.config.img_size)  # type: ignore[arg-type]
+
+    @property
+    def output_size(self) -> int:
+        return self.img_size // 4
+
+    @property
+    def family(self) -> str:
+        return self.sam.family
+
+    @property
+    def width_scale(self) -> float:
+        return float(self.config.width_scale)  # type: ignore[arg-type]
+
+    def preprocess(self, image: np.ndarray) -> tuple[torch.Tensor, Any]:
+        """``sam.preprocess``: HWC uint8 RGB -> (``[1, 3, S, S]`` tensor, coordinate ``Transform``)."""
+        return self.sam.preprocess(image)
+
+    def train(self, mode: bool = True) -> GraspSAM:
+        super().train(mode)
+        # Frozen means frozen: BatchNorm statistics and any dropout of SAM stay in inference mode.
+        self.sam.eval()
+        return self
+
+    def trainable_parameters(self) -> list[tuple[str, nn.Parameter]]:
+        return [(n, p) for n, p in self.named_parameters() if p.requires_grad]
+
+    # -- forward ------------------------------------------------------------------------------
+    def encode_image(self, images: torch.Tensor) -> ImageFeatures:
+        """Encode preprocessed images ``[B, 3, S, S]`` once; reuse the result for any prompts."""
+        s = self.img_size
+        if images.ndim != 4 or images.shape[1] != 3 or tuple(images.shape[2:]) != (s, s):
+            raise ValueError(f"images must be [B, 3, {s}, {s}] (preprocessed), got {tuple(images.shape)}")
+        self._early = None
+        embedding, interm = self.sam.image_encoder(images)
+        interm = list(interm)
+        if self._early_handle is not None:
+            if self._early is None:
+                raise RuntimeError("the early-feature hook on image_encoder.blocks[0] did not run")
+            interm[0] = self._early.reshape(interm[0].shape)
+            self._early = None
+        early = interm[0].permute(0, 3, 1, 2)
+        mask_features, grasp_features = self.decoder.image_features(embedding, early)
+        return ImageFeatures(embedding, interm, mask_features, grasp_features)
+
+    def decode(
+        self,
+        features: ImageFeatures,
+        point_coords: torch.Tensor | None = None,
+        point_labels: torch.Tensor | None = None,
+        boxes: torch.Tensor | None = None,
+    ) -> GraspOutput:
+        """Predict mask and grasp maps for ``P`` prompts per image (see the module docstring)."""
+        b = features.batch_size
+        coords, labels, boxes, p = _check_prompts(b, point_coords, point_labels, boxes)
+        device = features.embedding.device
+        points = None
+        if coords is not None:
+            points = (coords.to(device, torch.float32), labels.to(device))  # type: ignore[union-attr]
+        if boxes is not None:
+            boxes = boxes.to(device, torch.float32)
+        sparse, dense = self.sam.prompt_encoder(points=points, boxes=boxes)
+
+        src = features.embedding.repeat_interleave(p, dim=0)
+        if dense is not None:
+            src = src + dense
+        image_pe = self.sam.prompt_encoder.get_dense_pe()
+        out = self.decoder(
+            self.sam.mask_decoder, src, image_pe, sparse, features.mask_features, features.grasp_features
+        )
+        return GraspOutput(**{k: out[k].view(b, p, *out[k].shape[-2:]) for k in OUTPUT_FIELDS})
+
+    def forward(
+        self,
+        images: torch.Tensor,
+        point_coords: torch.Tensor | None = None,
+        point_labels: torch.Tensor | None = None,
+        boxes: torch.Tensor | None = None,
+    ) -> GraspOutput:
+        return self.decode(self.encode_image(images), point_coords, point_labels, boxes)
+
+
+def _check_prompts(
+    b: int,
+    point_coords: torch.Tensor | None,
+    point_labels: torch.Tensor | None,
+    boxes: torch.Tensor | None,
+) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor | None, int]:
+    """Validate batched prompts and flatten them to ``B * P`` rows (image-major)."""
+    if point_coords is None and boxes is None:
+        raise ValueError("a prompt is required: give point_coords (+ point_labels) and/or boxes")
+    p = None
+    coords = labels = flat_boxes = None
+    if point_coords is not None:
+        point_coords = torch.as_tensor(point_coords)
+        if point_coords.ndim != 4 or point_coords.shape[-1] != 2 or point_coords.shape[0] != b:
+            raise ValueError(f"point_coords must be [B={b}, P, N, 2], got {tuple(point_coords.shape)}")
+        if not torch.isfinite(point_coords).all():
+            raise ValueError("point_coords contains NaN or infinite values")
+        p, n = point_coords.shape[1], point_coords.shape[2]
+        if point_labels is None:
+            point_labels = torch.ones(point_coords.shape[:3], dtype=torch.long)
+        point_labels = torch.as_tensor(point_labels)
+        if tuple(point_labels.shape) != tuple(point_coords.shape[:3]):
+            raise ValueError(
+                f"point_labels must be [B, P, N] = {tuple(point_coords.shape[:3])}, "
+                f"got {tuple(point_labels.shape)}"
+            )
+        point_labels = point_labels.long()
+        bad = ~torch.isin(point_labels, torch.tensor([-1, 0, 1], device=point_labels.device))
+        if bad.any():
+            raise ValueError(
+                "point_labels must be 1 (fg), 0 (bg) or -1 (padding), "
+                f"got {point_labels[bad].unique().tolist()}"
+            )
+        coords, labels = point_coords.reshape(b * p, n, 2), point_labels.reshape(b * p, n)
+    elif point_labels is not None:
+        raise ValueError("point_labels given without point_coords")
+    if boxes is not None:
+        boxes = torch.as_tensor(boxes)
+        if boxes.ndim != 3 or boxes.shape[-1] != 4 or boxes.shape[0] != b:
+            raise ValueError(f"boxes must be [B={b}, P, 4] XYXY, got {tuple(boxes.shape)}")
+        if p is not None and boxes.shape[1] != p:
+            raise ValueError(f"point_coords has P={p} prompts per image but boxes has {boxes.shape[1]}")
+        if not torch.isfinite(boxes).all():
+            raise ValueError("boxes contains NaN or infinite values (every prompt of a call needs a box)")
+        if ((boxes[..., 2] < boxes[..., 0]) | (boxes[..., 3] < boxes[..., 1])).any():
+            raise ValueError("boxes must be XYXY with x_max >= x_min and y_max >= y_min")
+        p = boxes.shape[1]
+        flat_boxes = boxes.reshape(b * p, 4)
+    elif labels is not None and not (labels >= 0).any(dim=1).all():
+        raise ValueError("a prompt has only padding points (label -1) and no box")
+    assert p is not None
+    if p < 1:
+        raise ValueError("at least one prompt per image is required (P >= 1)")
+    return coords, labels, flat_boxes, p
+
+
+# -- registry ---------------------------------------------------------------------------------
+_REGISTRY: dict[str, GraspSAMConfig] = {}
+
+# Middle width of the early-feature upsamplers: 128 for TinyViT and ViT-t, 256 for ViT-s. The
+# official code picks 128 for EfficientSAM ViT-t by a substring accident ('vit_t' in 'eff_vit_t');
+# kept, because the paper's trainable-parameter figures were measured with it.
+_BACKBONES = {
+    "mobile_sam": {"fusion_dim": 128},
+    "efficient_sam_vitt": {"fusion_dim": 128},
+    "efficient_sam_vits": {"fusion_dim": 256},
+}
+TINY_BACKBONE = "efficient_sam_tiny"
+
+
+def register_graspsam_config(name: str, config: GraspSAMConfig, *, overwrite: bool = False) -> None:
+    """Register a named configuration for :func:`build_graspsam`."""
+    if name in _REGISTRY and not overwrite:
+        raise ValueError(f"GraspSAM configuration {name!r} is already registered")
+    _REGISTRY[name] = config.replace(name=name)
+
+
+def list_graspsam_models(include_tiny: bool = True) -> list[str]:
+    names = sorted(_REGISTRY)
+    return names if include_tiny else [n for n in names if not n.startswith("graspsam_tiny_")]
+
+
+def get_graspsam_config(name: str) -> GraspSAMConfig:
+    try:
+        return copy.deepcopy(_REGISTRY[name])
+    except KeyError:
+        raise ValueError(f"unknown GraspSAM model {name!r}; registered: {list_graspsam_models()}") from None
+
+
+for _backbone, _extra in _BACKBONES.items():
+    for _adapter in ADAPTER_KINDS:
+        register_graspsam_config(
+            f"graspsam_{_backbone}_{_adapter}", GraspSAMConfig(backbone=_backbone, adapter=_adapter, **_extra)
+        )
+for _adapter in ADAPTER_KINDS:
+    # Small everything: seconds on a CPU, for tests and examples (random weights only).
+    register_graspsam_config(
+        f"graspsam_tiny_{_adapter}",
+        GraspSAMConfig(backbone=TINY_BACKBONE, adapter=_adapter, fusion_dim=16, rein_tokens=8, rein_rank=4),
+    )
+
+
+def build_graspsam_from_config(
+    config: GraspSAMConfig,
+    sam_checkpoint: str | Path | None = None,
+    *,
+    seed: int = 0,
+    sam: nn.Module | None = None,
+) -> GraspSAM:
+    """Build from a config. ``sam_checkpoint``: see :func:`build_graspsam`; ``sam``: use this SAM
+    instead of building one. Random initialisation is seeded (``seed``) and does not touch the
+    global RNG."""
+    if sam is None:
+        from .backbones import build_sam
+
+        sam = build_sam(config.backbone, checkpoint=sam_checkpoint, seed=seed, **config.sam_overrides)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = GraspSAM(sam, config)
+    # Where the frozen weights came from; saved with trainable-only files so loading can rebuild them.
+    model.sam_source = None if sam_checkpoint is None else str(sam_checkpoint)
+    return model
+
+
+def build_graspsam(
+    name: str, sam_checkpoint: str | Path | None = None, *, seed: int = 0, **overrides: Any
+) -> GraspSAM:
+    """Build a registered GraspSAM (``list_graspsam_models()``), overriding config fields by keyword.
+
+    ``sam_checkpoint`` initialises the frozen SAM: ``None`` = random (seeded; tests, FLOP counting),
+    ``"pretrained"`` = the official file from the weights cache (downloaded if missing), or a path
+    to a local MobileSAM / EfficientSAM checkpoint.
+    """
+    config = get_graspsam_config(name)
+    if overrides:
+        config = config.replace(**overrides)
+    return build_graspsam_from_config(config, sam_checkpoint, seed=seed)

@@ -1,0 +1,248 @@
+"""Prompt encoders: SAM/MobileSAM's (points, boxes, masks) and EfficientSAM's (points only).
+
+Both share the random-Fourier positional encoding of SAM (a fixed Gaussian ``[2, 128]`` matrix, part
+of the checkpoint). Coordinates are in model-input pixels (after the family's resize/pad, see
+``sam.Transform``); both encoders shift them by +0.5 (pixel centres) and divide by the input size.
+
+Labels (per point):
+
+======  =====================================  =====================================
+label   SAM / MobileSAM                        EfficientSAM
+======  =====================================  =====================================
+1       positive: PE + ``point_embeddings.1``   positive: PE + ``point_embeddings``
+0       negative: PE + ``point_embeddings.0``   PE only: EfficientSAM has no negative
+                                               embedding, so a 0 is a point "with no
+                                               polarity" (its location still attends)
+-1      padding: PE zeroed + ``not_a_point``   padding: PE + ``invalid_points`` (PE kept)
+2 / 3   not accepted for points; pass boxes=   box top-left / bottom-right corner
+======  =====================================  =====================================
+
+Boxes (``[B, 4]`` XYXY) become two corner tokens in both families (SAM: ``point_embeddings.2/3``;
+EfficientSAM: labels 2/3 after the points, which is how its official API takes boxes).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from graspsam.modeling.common import LayerNorm2d
+from graspsam.structures.prompts import PromptError
+
+__all__ = ["EfficientSamPromptEncoder", "PositionEmbeddingRandom", "SamPromptEncoder"]
+
+Points = tuple[torch.Tensor, torch.Tensor]
+
+
+class PositionEmbeddingRandom(nn.Module):
+    """Random Fourier features: ``[sin, cos](2π · (2p - 1) @ G)`` for p in [0, 1]²."""
+
+    def __init__(self, num_pos_feats: int = 128, scale: float = 1.0) -> None:
+        super().__init__()
+        self.register_buffer("positional_encoding_gaussian_matrix", scale * torch.randn((2, num_pos_feats)))
+
+    def _pe_encoding(self, coords: torch.Tensor) -> torch.Tensor:
+        coords = 2 * coords - 1
+        coords = coords @ self.positional_encoding_gaussian_matrix
+        coords = 2 * math.pi * coords
+        return torch.cat([torch.sin(coords), torch.cos(coords)], dim=-1)
+
+    def forward(self, size: tuple[int, int]) -> torch.Tensor:
+        """Dense encoding of an ``h x w`` grid of cell centres, ``[C, h, w]``."""
+        h, w = size
+        device = self.positional_encoding_gaussian_matrix.device
+        grid = torch.ones((h, w), device=device, dtype=torch.float32)
+        y = (grid.cumsum(dim=0) - 0.5) / h
+        x = (grid.cumsum(dim=1) - 0.5) / w
+        return self._pe_encoding(torch.stack([x, y], dim=-1)).permute(2, 0, 1)
+
+    def forward_with_coords(self, coords: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:
+        """Encode ``[B, N, 2]`` XY pixel coordinates of an image of ``image_size = (H, W)``."""
+        coords = coords.to(torch.float32)
+        coords = torch.stack([coords[..., 0] / image_size[1], coords[..., 1] / image_size[0]], dim=-1)
+        return self._pe_encoding(coords)
+
+
+def _check_points(points: Points, allowed: set[int]) -> tuple[torch.Tensor, torch.Tensor]:
+    if not (isinstance(points, (tuple, list)) and len(points) == 2):
+        raise PromptError("points must be a (coords [B, N, 2], labels [B, N]) pair")
+    coords, labels = points
+    if coords.ndim != 3 or coords.shape[-1] != 2:
+        raise PromptError(f"point coords must be [B, N, 2], got {list(coords.shape)}")
+    if labels.shape != coords.shape[:2]:
+        raise PromptError(f"point labels must be [B, N] = {list(coords.shape[:2])}, got {list(labels.shape)}")
+    # Meta tensors (shape-only FLOP counting) have no values to check.
+    bad = set() if labels.is_meta else set(torch.unique(labels).tolist()) - allowed
+    if bad:
+        raise PromptError(f"point labels {sorted(bad)} not supported here; allowed: {sorted(allowed)}")
+    return coords, labels
+
+
+def _check_boxes(boxes: torch.Tensor) -> torch.Tensor:
+    if boxes.ndim != 2 or boxes.shape[-1] != 4:
+        raise PromptError(f"boxes must be [B, 4] (x0, y0, x1, y1), got {list(boxes.shape)}")
+    return boxes
+
+
+def _batch_size(*tensors: torch.Tensor | None) -> int:
+    sizes = {t.shape[0] for t in tensors if t is not None}
+    if len(sizes) > 1:
+        raise PromptError(f"points, boxes and masks disagree on the batch size: {sorted(sizes)}")
+    return sizes.pop() if sizes else 1
+
+
+class SamPromptEncoder(nn.Module):
+    """SAM's prompt encoder (MobileSAM uses it unchanged).
+
+    Returns ``(sparse [B, T, C], dense [B, C, h, w])``. Without a box, a padding point is appended to
+    the points (SAM's rule, so 10 points give 11 tokens). Without a mask prompt, the dense output is
+    ``no_mask_embed`` broadcast over the embedding grid; the mask decoder adds it to the image
+    embedding.
+    """
+
+    def __init__(
+        self,
+        embed_dim: int = 256,
+        image_embedding_size: tuple[int, int] = (64, 64),
+        input_image_size: tuple[int, int] = (1024, 1024),
+        mask_in_chans: int = 16,
+    ) -> None:
+        super().__init__()
+        self.embed_dim = embed_dim
+        self.input_image_size = tuple(input_image_size)
+        self.image_embedding_size = tuple(image_embedding_size)
+        self.pe_layer = PositionEmbeddingRandom(embed_dim // 2)
+        # 0 negative point, 1 positive point, 2 box top-left, 3 box bottom-right.
+        self.point_embeddings = nn.ModuleList(nn.Embedding(1, embed_dim) for _ in range(4))
+        self.not_a_point_embed = nn.Embedding(1, embed_dim)
+        self.mask_input_size = (4 * image_embedding_size[0], 4 * image_embedding_size[1])
+        self.mask_downscaling = nn.Sequential(
+            nn.Conv2d(1, mask_in_chans // 4, kernel_size=2, stride=2),
+            LayerNorm2d(mask_in_chans // 4),
+            nn.GELU(),
+            nn.Conv2d(mask_in_chans // 4, mask_in_chans, kernel_size=2, stride=2),
+            LayerNorm2d(mask_in_chans),
+            nn.GELU(),
+            nn.Conv2d(mask_in_chans, embed_dim, kernel_size=1),
+        )
+        self.no_mask_embed = nn.Embedding(1, embed_dim)
+
+    def get_dense_pe(self) -> torch.Tensor:
+        """Positional encoding of the image-embedding grid, ``[1, C, h, w]``."""
+        return self.pe_layer(self.image_embedding_size).unsqueeze(0)
+
+    def _embed_points(self, coords: torch.Tensor, labels: torch.Tensor, pad: bool) -> torch.Tensor:
+        coords = coords.to(torch.float32) + 0.5
+        if pad:
+            coords = torch.cat([coords, coords.new_zeros((coords.shape[0], 1, 2))], dim=1)
+            labels = torch.cat([labels, -labels.new_ones((labels.shape[0], 1))], dim=1)
+        emb = self.pe_layer.forward_with_coords(coords, self.input_image_size)
+        lab = labels[..., None]
+        emb = torch.where(lab == -1, torch.zeros_like(emb), emb)
+        emb = emb + (lab == -1) * self.not_a_point_embed.weight
+        emb = emb + (lab == 0) * self.point_embeddings[0].weight
+        emb = emb + (lab == 1) * self.point_embeddings[1].weight
+        return emb
+
+    def _embed_boxes(self, boxes: torch.Tensor) -> torch.Tensor:
+        corners = (boxes.to(torch.float32) + 0.5).reshape(-1, 2, 2)
+        emb = self.pe_layer.forward_with_coords(corners, self.input_image_size)
+        corner_emb = torch.cat([self.point_embeddings[2].weight, self.point_embeddings[3].weight], dim=0)
+        return emb + corner_emb
+
+    def _embed_masks(self, masks: torch.Tensor) -> torch.Tensor:
+        if masks.ndim != 4 or masks.shape[1] != 1 or tuple(masks.shape[2:]) != self.mask_input_size:
+            raise PromptError(
+                f"mask prompts must be [B, 1, {self.mask_input_size[0]}, "
+                f"{self.mask_input_size[1]}] logits, got {list(masks.shape)}"
+            )
+        return self.mask_downscaling(masks)
+
+    def forward(
+        self,
+        points: Points | None = None,
+        boxes: torch.Tensor | None = None,
+        masks: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        coords = labels = None
+        if points is not None:
+            coords, labels = _check_points(points, {-1, 0, 1})
+        if boxes is not None:
+            boxes = _check_boxes(boxes)
+        bs = _batch_size(coords, boxes, masks)
+        device = self.no_mask_embed.weight.device
+        sparse = torch.empty((bs, 0, self.embed_dim), device=device)
+        if coords is not None:
+            sparse = torch.cat([sparse, self._embed_points(coords, labels, pad=boxes is None)], dim=1)
+        if boxes is not None:
+            sparse = torch.cat([sparse, self._embed_boxes(boxes)], dim=1)
+        if masks is not None:
+            dense = self._embed_masks(masks)
+        else:
+            h, w = self.image_embedding_size
+            dense = self.no_mask_embed.weight.reshape(1, -1, 1, 1).expand(bs, -1, h, w)
+        return sparse, dense
+
+
+class EfficientSamPromptEncoder(nn.Module):
+    """EfficientSAM's prompt encoder: points (labels -1/0/1/2/3) only, no dense prompt.
+
+    Returns ``(sparse [B, T, C], None)``; ``boxes`` are appended as two points labelled 2 and 3.
+    No padding point is added here (EfficientSAM's own predictor pads to 6 points with -1, which
+    ``Sam.predict_masks`` reproduces).
+    """
+
+    def __init__(
+        self,
+        embed_dim: int = 256,
+        image_embedding_size: tuple[int, int] = (64, 64),
+        input_image_size: tuple[int, int] = (1024, 1024),
+    ) -> None:
+        super().__init__()
+        self.embed_dim = embed_dim
+        self.input_image_size = tuple(input_image_size)
+        self.image_embedding_size = tuple(image_embedding_size)
+        self.pe_layer = PositionEmbeddingRandom(embed_dim // 2)
+        self.invalid_points = nn.Embedding(1, embed_dim)
+        self.point_embeddings = nn.Embedding(1, embed_dim)
+        self.bbox_top_left_embeddings = nn.Embedding(1, embed_dim)
+        self.bbox_bottom_right_embeddings = nn.Embedding(1, embed_dim)
+
+    def get_dense_pe(self) -> torch.Tensor:
+        return self.pe_layer(self.image_embedding_size).unsqueeze(0)
+
+    def _embed_points(self, coords: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        emb = self.pe_layer.forward_with_coords(coords.to(torch.float32) + 0.5, self.input_image_size)
+        lab = labels[..., None]
+        emb = emb + (lab == -1) * self.invalid_points.weight
+        emb = emb + (lab == 1) * self.point_embeddings.weight
+        emb = emb + (lab == 2) * self.bbox_top_left_embeddings.weight
+        emb = emb + (lab == 3) * self.bbox_bottom_right_embeddings.weight
+        return emb
+
+    def forward(
+        self,
+        points: Points | None = None,
+        boxes: torch.Tensor | None = None,
+        masks: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, None]:
+        if masks is not None:
+            raise PromptError("EfficientSAM takes no mask prompt")
+        coords_list, labels_list = [], []
+        if points is not None:
+            c, lab = _check_points(points, {-1, 0, 1, 2, 3})
+            coords_list.append(c.to(torch.float32))
+            labels_list.append(lab)
+        if boxes is not None:
+            boxes = _check_boxes(boxes)
+            coords_list.append(boxes.to(torch.float32).reshape(-1, 2, 2))
+            corner_labels = torch.tensor([2, 3], device=boxes.device)
+            labels_list.append(corner_labels.expand(boxes.shape[0], 2))
+        if not coords_list:
+            raise PromptError("EfficientSAM needs at least one point or box prompt")
+        _batch_size(*coords_list)
+        coords = torch.cat(coords_list, dim=1)
+        labels = torch.cat([lab.to(coords.device, torch.long) for lab in labels_list], dim=1)
+        return self._embed_points(coords, labels), None

@@ -1,0 +1,240 @@
+"""``sim-eval``: the paper's robot protocol (§ "Prompt-driven grasping in the real-world") in Bullet.
+
+The paper placed 6 of 20 household objects in clutter, prompted GraspSAM with 10 random GUI clicks on
+the target, executed the top grasp with a Robotiq 2F-140 and counted a failure when the wrong object
+was picked or the target was not lifted 20 cm; 5 attempts per object, 100 scenarios. Here:
+
+* the 20-object set is drawn with the seed: 10 Base and 5 New ``random_urdfs`` plus 5 everyday models
+  (New categories), so the report splits Base vs New;
+* scenario ``i`` targets object ``set[i % 20]`` (so ``--scenes 100`` gives 5 attempts per object) among
+  5 others drawn from the rest, dropped in a 16 cm square;
+* the prompt is made from the target's true mask: ``points10`` (10 random clicks, the paper's),
+  ``point1``, ``box`` (the mask's bounding box) or ``text`` (the object's phrase);
+* the detector's top grasp is executed with the simulated gripper (lift 0.2 m, hold 1 s); success
+  means the target, and only the target, rose and is held.
+
+Detectors that need the ground truth (the oracle) get the target's mask and its trial-verified grasps
+(:func:`graspsam.sim.annotate.annotate_object`); others get only the image, depth and prompt. Every
+random draw is seeded from ``[seed, i]``, so a report is reproducible.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graspsam.sim.annotate import AnnotationConfig, annotate_object
+from graspsam.sim.objects import ObjectSpec, everyday_objects, random_urdf_objects
+from graspsam.sim.scenes import Scene, SceneConfig, build_scene
+from graspsam.structures.grasps import Grasps
+from graspsam.structures.prompts import Prompt
+
+PROMPTS = ("points10", "point1", "box", "text")
+
+
+@dataclass
+class SimEvalConfig:
+    scenes: int = 100
+    seed: int = 0
+    prompt: str = "points10"
+    objects_per_scene: int = 6
+    base_objects: int = 10
+    new_objects: int = 5
+    everyday: int = 5
+    image_size: int = 512
+    gt_candidates: int = 24  # oracle ground truth: candidates tried on the target ...
+    gt_positives: int = 1  # ... stopping after this many successes (the oracle executes one)
+
+    def __post_init__(self) -> None:
+        if self.prompt not in PROMPTS:
+            raise ValueError(f"prompt must be one of {PROMPTS}, got {self.prompt!r}")
+        if self.scenes < 1:
+            raise ValueError(f"scenes must be >= 1, got {self.scenes}")
+        if self.set_size < self.objects_per_scene or self.objects_per_scene < 1:
+            raise ValueError(f"need 1 <= objects_per_scene ({self.objects_per_scene}) <= object set size "
+                             f"({self.set_size})")
+
+    @property
+    def set_size(self) -> int:
+        return self.base_objects + self.new_objects + self.everyday
+
+
+def object_set_for_eval(config: SimEvalConfig) -> list[ObjectSpec]:
+    """The seeded evaluation set (default 20 objects: 10 Base, 5 New random_urdfs, 5 everyday)."""
+    rng = np.random.default_rng([config.seed, 11])
+    out: list[ObjectSpec] = []
+    for pool, k in ((random_urdf_objects("base"), config.base_objects),
+                    (random_urdf_objects("new"), config.new_objects), (everyday_objects(), config.everyday)):
+        if k > len(pool):
+            raise ValueError(f"asked for {k} objects from a pool of {len(pool)}")
+        out += [pool[i] for i in sorted(rng.choice(len(pool), size=k, replace=False))]
+    return out
+
+
+def make_prompt(scene: Scene, index: int, kind: str, rng: np.random.Generator) -> Prompt:
+    mask = scene.mask(index)
+    ys, xs = np.nonzero(mask)
+    if kind in ("points10", "point1"):
+        n = 10 if kind == "points10" else 1
+        pick = rng.choice(len(xs), size=n, replace=len(xs) < n)
+        pts = np.stack([xs[pick], ys[pick]], 1) + 0.5
+        return Prompt(point_coords=pts, point_labels=np.ones(n, dtype=np.int64))
+    if kind == "box":
+        return Prompt(box=np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], dtype=np.float32))
+    return Prompt(text=scene.objects[index].text)
+
+
+def _needs_ground_truth(detector: Any) -> bool:
+    return getattr(detector, "name", "") == "oracle" or bool(getattr(detector, "uses_ground_truth", False))
+
+
+def sim_eval(
+    detector: Any,
+    config: SimEvalConfig,
+    pictures: str | Path | None = None,
+    progress: Callable[[int, int, dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Run the protocol with ``detector`` (a :class:`graspsam.inference.detector.GraspDetector`)."""
+    from graspsam.inference.detector import GroundTruth
+    from graspsam.sim.gripper import Gripper, world_grasp_from_pixels
+    from graspsam.sim.world import World
+
+    objects = object_set_for_eval(config)
+    order = np.random.default_rng([config.seed, 12]).permutation(len(objects))
+    scene_cfg = SceneConfig(kind="clutter", image_size=config.image_size)
+    needs_gt = _needs_ground_truth(detector)
+    attempts: list[dict[str, Any]] = []
+    t_detect = t_sim = 0.0
+    if pictures is not None:
+        Path(pictures).mkdir(parents=True, exist_ok=True)
+    with World() as world:
+        for i in range(config.scenes):
+            target_spec = objects[int(order[i % len(objects)])]
+            rng = np.random.default_rng([config.seed, i])
+            others = [o for o in objects if o.name != target_spec.name]
+            picked = [others[j] for j in rng.choice(len(others), size=config.objects_per_scene - 1,
+                                                    replace=False)]
+            t0 = time.perf_counter()
+            scene, target = _scene_with_target(world, [target_spec, *picked], target_spec, scene_cfg,
+                                               config.seed, i)
+            prompt = make_prompt(scene, target, config.prompt, rng)
+            gripper = Gripper(world)
+            gt = None
+            if needs_gt:
+                ann = annotate_object(scene, target, gripper, np.random.default_rng([config.seed, i, 1]),
+                                      AnnotationConfig(candidates_per_object=config.gt_candidates,
+                                                       stop_after_positives=config.gt_positives))
+                gt = [GroundTruth(mask=scene.mask(target), grasps=ann.positives)]
+            t_sim += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            pred = detector.predict(scene.rgb, [prompt], depth=scene.depth, ground_truth=gt, top_k=1)[0]
+            t_detect += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            record: dict[str, Any] = {"scene": i, "target": target_spec.name, "split": target_spec.split,
+                                      "text": scene.objects[target].text,
+                                      "objects": [o.name for o in scene.objects], "prompt": prompt.to_dict()}
+            grasp = pred.grasps[:1] if len(pred.grasps) else Grasps.empty()
+            if not len(grasp):
+                record.update(success=False, reason="no_grasp", grasp=None)
+            else:
+                try:
+                    wg = world_grasp_from_pixels(grasp, scene.depth, scene.camera, scene.heightmap)[0]
+                except ValueError as exc:  # grasp centre outside the image / no depth there
+                    record.update(success=False, reason="invalid_grasp", grasp=grasp.to_dict()["grasps"][0],
+                                  error=str(exc))
+                else:
+                    world.restore_settled()
+                    outcome = gripper.execute(wg, target=scene.objects[target].body)
+                    record.update(success=outcome.success, reason=outcome.reason,
+                                  grasp=grasp.to_dict()["grasps"][0], world_grasp=_rounded(wg.to_dict()))
+            t_sim += time.perf_counter() - t0
+            if pictures is not None:
+                name = f"{i:04d}_{target_spec.name}_{'ok' if record['success'] else 'fail'}.png"
+                _save_picture(Path(pictures) / name, scene, target, prompt, grasp, record)
+                record["picture"] = name
+            attempts.append(record)
+            if progress is not None:
+                progress(i + 1, config.scenes, record)
+    report = summarize(attempts)
+    report.update(predictor=getattr(detector, "name", type(detector).__name__), config=asdict(config),
+                  object_set=[{"name": o.name, "split": o.split, "source": o.source} for o in objects],
+                  attempt_log=attempts,
+                  timing={"detector_seconds": round(t_detect, 3), "simulation_seconds": round(t_sim, 3)})
+    return report
+
+
+def _rounded(d: dict[str, float]) -> dict[str, float]:
+    return {k: round(v, 6) for k, v in d.items()}
+
+
+def _scene_with_target(world: Any, objects: list[ObjectSpec], target: ObjectSpec, cfg: SceneConfig,
+                       seed: int, index: int) -> tuple[Scene, int]:
+    """A clutter scene where the target ended up visible (re-dropped with a new sub-seed if not)."""
+    for retry in range(8):
+        scene = build_scene(world, objects, cfg, np.random.SeedSequence([seed, index, 100 + retry]))
+        for k, o in enumerate(scene.objects):
+            if o.name == target.name:
+                return scene, k
+    raise RuntimeError(f"scene {index}: target {target.name!r} never came to rest in view")
+
+
+def summarize(attempts: list[dict[str, Any]]) -> dict[str, Any]:
+    def rate(rows: list[dict[str, Any]]) -> dict[str, Any]:
+        n = len(rows)
+        s = sum(1 for r in rows if r["success"])
+        return {"attempts": n, "successes": s, "success_rate": s / n if n else None}
+
+    per_object = {}
+    for name in sorted({a["target"] for a in attempts}):
+        rows = [a for a in attempts if a["target"] == name]
+        per_object[name] = {"split": rows[0]["split"], **rate(rows)}
+    overall = rate(attempts)
+    return {
+        "success_rate": overall["success_rate"],
+        "attempts": overall["attempts"],
+        "successes": overall["successes"],
+        "base": rate([a for a in attempts if a["split"] == "base"]),
+        "new": rate([a for a in attempts if a["split"] == "new"]),
+        "per_object": per_object,
+        "reasons": dict(sorted(Counter(a["reason"] for a in attempts).items())),
+    }
+
+
+def _save_picture(path: Path, scene: Scene, target: int, prompt: Prompt, grasp: Grasps,
+                  record: dict[str, Any]) -> None:
+    from PIL import Image, ImageDraw
+
+    img = scene.rgb.copy()
+    edge = scene.mask(target)
+    border = edge & ~(np.roll(edge, 1, 0) & np.roll(edge, -1, 0) & np.roll(edge, 1, 1) & np.roll(edge, -1, 1))
+    img[border] = (255, 255, 0)
+    im = Image.fromarray(img)
+    draw = ImageDraw.Draw(im)
+    if prompt.point_coords is not None:
+        for x, y in prompt.point_coords:
+            draw.ellipse([x - 3, y - 3, x + 3, y + 3], outline=(0, 255, 255), width=2)
+    if prompt.box is not None:
+        draw.rectangle(prompt.box.tolist(), outline=(0, 255, 255), width=2)
+    colour = (0, 220, 0) if record["success"] else (255, 0, 0)
+    if len(grasp):
+        corners = grasp.corners[0]
+        draw.polygon([tuple(map(float, c)) for c in corners], outline=colour, width=3)
+        draw.line([tuple(map(float, corners[0])), tuple(map(float, corners[3]))], fill=(0, 0, 255), width=3)
+        draw.line([tuple(map(float, corners[1])), tuple(map(float, corners[2]))], fill=(0, 0, 255), width=3)
+    draw.text((4, 4), f"{record['target']} ({record['split']}): {record['reason']}", fill=colour)
+    im.save(path)
+
+
+def print_progress(k: int, n: int, record: dict[str, Any]) -> None:
+    print(f"[{k}/{n}] {record['target']} ({record['split']}): "
+          f"{'success' if record['success'] else 'failure'} ({record['reason']})", file=sys.stderr)
+
+
+__all__ = ["PROMPTS", "SimEvalConfig", "make_prompt", "object_set_for_eval", "sim_eval", "summarize"]

@@ -1,0 +1,232 @@
+"""Dataset generation: scenes -> trials -> files, parallel, sharded and resumable.
+
+Scene ``i`` of a run is a pure function of ``(config, i)``:
+
+* single: the object pool (a set and split, see :mod:`graspsam.sim.objects`) is shuffled once with
+  the seed; scene ``i`` shows object ``order[i % n]`` as view ``i // n`` (Jacquard's ``<v>``), so
+  the first ``n`` scenes cover every object once, the next ``n`` add a second view, and so on;
+* clutter: the objects are drawn from the pool with ``rng([seed, i])``.
+
+Scene parameters, placement and trials draw from generators seeded with ``[seed, i, ...]``, so the
+output does not depend on the number of workers or shards, and scene ``i`` never depends on ``N``:
+asking for more scenes later extends a dataset.
+
+Resuming: a scene is finished when its completion marker ``<out>/.graspsam_sim/done/<i>.json`` exists
+(written atomically after all its files). A rerun skips finished scenes and redoes the others; since a
+scene is deterministic, redoing one whose files were half-written overwrites them with the same
+content. Nothing is duplicated or lost. ``--shard i/N`` takes the scenes with ``index % N == i``, so a
+cluster job array of N tasks covers the run with no overlap; the split files are rebuilt from all
+markers at the end of every run (rerun any shard once all are done to refresh them).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graspsam.sim.annotate import AnnotationConfig, annotate_scene
+from graspsam.sim.objects import ObjectSpec, object_set
+from graspsam.sim.scenes import SceneConfig, build_scene, draw_objects
+from graspsam.sim.writers import GraspAnythingWriter, JacquardWriter, _atomic_write, write_split_files
+
+STATE_DIR = ".graspsam_sim"
+# Settings that change the content of a scene: a resumed run must use the same ones.
+_CONTENT_KEYS = ("kind", "seed", "image_size", "objects", "split", "candidates_per_object",
+                 "randomize_appearance", "min_objects", "max_objects")
+
+
+@dataclass
+class GenerateConfig:
+    kind: str = "single"
+    scenes: int = 10
+    seed: int = 0
+    image_size: int | None = None  # None: 1024 single (Jacquard), 416 clutter (Grasp-Anything)
+    objects: str = "random_urdfs"  # object set: random_urdfs | everyday | all
+    split: str = "base"  # base | new | all (training data: base)
+    candidates_per_object: int | None = None  # None: 32 single, 12 clutter
+    randomize_appearance: bool = True
+    min_objects: int = 1
+    max_objects: int = 6
+    workers: int = 1
+    shard: tuple[int, int] = (0, 1)
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("single", "clutter"):
+            raise ValueError(f"kind must be 'single' or 'clutter', got {self.kind!r}")
+        if self.scenes < 0:
+            raise ValueError(f"scenes must be >= 0, got {self.scenes}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+        i, n = self.shard
+        if not (n >= 1 and 0 <= i < n):
+            raise ValueError(f"shard must be i/N with 0 <= i < N, got {i}/{n}")
+        if self.candidates_per_object is None:
+            self.candidates_per_object = 32 if self.kind == "single" else 12
+        SceneConfig(kind=self.kind, image_size=self.image_size, min_objects=self.min_objects,
+                    max_objects=self.max_objects)  # validates the rest
+
+    def scene_config(self) -> SceneConfig:
+        return SceneConfig(kind=self.kind, image_size=self.image_size, min_objects=self.min_objects,
+                           max_objects=self.max_objects, randomize_appearance=self.randomize_appearance)
+
+    def content(self) -> dict[str, Any]:
+        d = asdict(self)
+        return {k: d[k] for k in _CONTENT_KEYS}
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """'i/N' -> (i, N), 0-based."""
+    try:
+        i, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise ValueError(f"--shard must look like i/N (e.g. 0/4), got {text!r}") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise ValueError(f"--shard i/N needs 0 <= i < N, got {text!r}")
+    return i, n
+
+
+def scene_sha(config: GenerateConfig, index: int) -> str:
+    """The Grasp-Anything scene id: a sha256 like the real dataset's, stable for (kind, seed, index)."""
+    return hashlib.sha256(f"graspsam-sim:{config.kind}:{config.seed}:{index}".encode()).hexdigest()
+
+
+def plan_objects(config: GenerateConfig, pool: list[ObjectSpec], index: int) -> tuple[list[ObjectSpec], int]:
+    """The objects of scene ``index`` and its view number (single scenes; 0 for clutter)."""
+    if config.kind == "single":
+        order = np.random.default_rng([config.seed, 7]).permutation(len(pool))
+        return [pool[int(order[index % len(pool)])]], index // len(pool)
+    rng = np.random.default_rng([config.seed, index, 3])
+    return draw_objects(pool, config.scene_config(), rng), 0
+
+
+# ------------------------------------------------------------------------------------------------
+# One scene
+# ------------------------------------------------------------------------------------------------
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(config: GenerateConfig, out: str) -> None:
+    from graspsam.sim.world import World
+
+    _WORKER["world"] = World()
+    _WORKER["config"] = config
+    _WORKER["out"] = Path(out)
+    _WORKER["pool"] = object_set(config.objects, config.split)
+
+
+def generate_scene(index: int) -> dict[str, Any]:
+    """Build, annotate and write scene ``index`` in this worker; returns its completion record."""
+    from graspsam.sim.gripper import Gripper
+
+    world, config, out, pool = (_WORKER[k] for k in ("world", "config", "out", "pool"))
+    t0 = time.perf_counter()
+    objects, view = plan_objects(config, pool, index)
+    scene = build_scene(world, objects, config.scene_config(), np.random.SeedSequence([config.seed, index]))
+    gripper = Gripper(world)
+    ann_cfg = AnnotationConfig(candidates_per_object=config.candidates_per_object)
+    annotations = annotate_scene(scene, gripper, np.random.default_rng([config.seed, index, 1]), ann_cfg)
+    rng_files = np.random.default_rng([config.seed, index, 2])
+    if config.kind == "single":
+        samples = JacquardWriter(out).write(scene, annotations, view, rng_files)
+    else:
+        samples = GraspAnythingWriter(out).write(scene, annotations, scene_sha(config, index), rng_files)
+    stats = {k: sum(a.summary()[k] for a in annotations)
+             for k in ("candidates", "trials", "skipped", "positives", "negatives")}
+    record = {"index": index, "objects": [o.name for o in scene.objects], "samples": samples,
+              "stats": stats, "seconds": round(time.perf_counter() - t0, 3)}
+    _atomic_write(marker_path(out, index), json.dumps(record).encode())
+    return record
+
+
+def marker_path(out: Path, index: int) -> Path:
+    return Path(out) / STATE_DIR / "done" / f"{index:07d}.json"
+
+
+def finished(out: Path) -> dict[int, dict[str, Any]]:
+    done = {}
+    folder = Path(out) / STATE_DIR / "done"
+    if folder.is_dir():
+        for path in sorted(folder.glob("*.json")):
+            done[int(path.stem)] = json.loads(path.read_text())
+    return done
+
+
+# ------------------------------------------------------------------------------------------------
+# The run
+# ------------------------------------------------------------------------------------------------
+def _check_manifest(out: Path, config: GenerateConfig) -> None:
+    path = out / STATE_DIR / "config.json"
+    if path.is_file():
+        old = json.loads(path.read_text())
+        diff = {k: (old.get(k), v) for k, v in config.content().items() if old.get(k) != v}
+        if diff:
+            raise ValueError(f"{out} holds a run with other settings ({diff}: stored, requested); "
+                             "use another output folder or the same settings")
+    else:
+        _atomic_write(path, json.dumps(config.content(), indent=1).encode())
+
+
+def generate(out: str | Path, config: GenerateConfig,
+             progress: Callable[[int, int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Generate the missing scenes of this shard into ``out``; returns a summary of the whole folder."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_manifest(out, config)
+    shard_i, shard_n = config.shard
+    mine = [i for i in range(config.scenes) if i % shard_n == shard_i]
+    done = finished(out)
+    todo = [i for i in mine if i not in done]
+    t0 = time.perf_counter()
+    for k, record in enumerate(_run(out, config, todo), 1):
+        done[record["index"]] = record
+        if progress is not None:
+            progress(k, len(todo), record)
+    elapsed = time.perf_counter() - t0
+    samples = [s for i in sorted(done) for s in done[i]["samples"]]
+    n_seen, n_unseen = write_split_files(out, samples)
+    totals = {k: sum(r["stats"][k] for r in done.values())
+              for k in ("candidates", "trials", "skipped", "positives", "negatives")}
+    return {
+        "out": str(out), "kind": config.kind, "scenes_requested": config.scenes,
+        "shard": f"{shard_i}/{shard_n}", "scenes_this_run": len(todo), "scenes_done": len(done),
+        "scenes_without_grasps": sum(1 for r in done.values() if not r["samples"]),
+        "samples": len(samples), "base": n_seen, "new": n_unseen, **totals,
+        "positive_rate_of_trials": totals["positives"] / totals["trials"] if totals["trials"] else None,
+        "positive_rate_of_candidates": (totals["positives"] / totals["candidates"]
+                                        if totals["candidates"] else None),
+        "seconds": round(elapsed, 2),
+        "scenes_per_minute": round(60 * len(todo) / elapsed, 2) if todo and elapsed > 0 else None,
+    }
+
+
+def _run(out: Path, config: GenerateConfig, todo: list[int]) -> Iterator[dict[str, Any]]:
+    if not todo:
+        return
+    if config.workers == 1:
+        _worker_init(config, str(out))
+        try:
+            for i in todo:
+                yield generate_scene(i)
+        finally:
+            _WORKER.pop("world").close()
+        return
+    # spawn: a forked child would inherit the parent's Bullet state and thread locks.
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(min(config.workers, len(todo)), initializer=_worker_init,
+                  initargs=(config, str(out))) as pool:
+        yield from pool.imap_unordered(generate_scene, todo, chunksize=1)
+
+
+def print_progress(k: int, n: int, record: dict[str, Any]) -> None:
+    s = record["stats"]
+    print(f"[{k}/{n}] scene {record['index']}: {len(record['objects'])} object(s), "
+          f"{s['positives']}/{s['trials']} trials positive, {record['seconds']:.1f} s", file=sys.stderr)

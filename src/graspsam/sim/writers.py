@@ -1,0 +1,205 @@
+"""Write simulated scenes in the benchmarks' own layouts, so the dataset loaders read them unchanged.
+
+Jacquard (single-object scenes), as the real files are (see ``peers.md`` §2.2 and the real samples)::
+
+    <root>/<obj>/<v>_<obj>_RGB.png             RGB, uint8
+    <root>/<obj>/<v>_<obj>_mask.png            grey uint8, 0 / 255
+    <root>/<obj>/<v>_<obj>_grasps.txt          "x;y;theta;w;h" a line, CRLF; theta in degrees with the
+                                               image y axis down (= -angle of the package convention),
+                                               w = opening, h = jaw, pixels
+    <root>/<obj>/<v>_<obj>_perfect_depth.tiff  float32 metres, LZW
+    <root>/<obj>/<v>_<obj>_stereo_depth.tiff   float32 metres, LZW, -1.0 = invalid
+    <root>/<obj>/<v>_<obj>_camera.json         (extra) intrinsics, pose, scene parameters
+
+Grasp-Anything (cluttered scenes), ``peers.md`` §2.3::
+
+    <root>/image/<sha>.jpg                         RGB
+    <root>/grasp_label_positive/<sha>_<k>.pt       float32 tensor [N, 6]: quality, x, y, w, h, theta_deg
+    <root>/grasp_label_negative/<sha>_<k>.pt       same, quality < 0 (failed trials)
+    <root>/mask/<sha>_<k>.npy                      uint8 {0, 1}
+    <root>/scene_description/<sha>.pkl             pickled plain tuple (scene text, [object names])
+    <root>/depth/<sha>.tiff, camera/<sha>.json     (extras) perfect depth, camera
+
+``theta_deg`` is in [0, 180), y-down like Jacquard's. ``<k>`` indexes the object-name list. Objects
+without a single successful trial get no label file (a dataset sample must have a ground truth).
+
+Both write ``<root>/splits/{seen,unseen}.txt`` (Base/New keys: ``<v>_<obj>`` resp. ``<sha>_<k>``),
+the files the loaders pick up. Every file is written to a temporary name and renamed, so a crash never
+leaves a truncated file under its real name.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import pickle
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graspsam.sim.annotate import ObjectAnnotation
+from graspsam.sim.scenes import Scene
+from graspsam.structures.grasps import Grasps
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+def _png(array: np.ndarray) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(array).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def _jpg(array: np.ndarray, quality: int = 95) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(array).save(buf, format="JPEG", quality=quality)
+    return buf.getvalue()
+
+
+def _tiff(array: np.ndarray) -> bytes:
+    import tifffile
+
+    buf = io.BytesIO()
+    tifffile.imwrite(buf, np.ascontiguousarray(array, dtype=np.float32), compression="lzw")
+    return buf.getvalue()
+
+
+def stereo_depth(depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A stereo-like depth: noise growing with distance, holes (-1) at depth edges and random dropouts.
+
+    A model of the artefacts, not a stereo matcher: Jacquard's stereo files mark invalid pixels -1.
+    """
+    d = depth.astype(np.float64)
+    out = d + rng.normal(0.0, 1.0, d.shape) * 0.001 * d**2
+    gy, gx = np.gradient(np.nan_to_num(d, nan=0.0))
+    edges = np.hypot(gx, gy) > 0.004
+    from scipy.ndimage import binary_dilation
+
+    holes = binary_dilation(edges, iterations=2) | (rng.random(d.shape) < 0.002) | ~np.isfinite(d)
+    out[holes] = -1.0
+    return out.astype(np.float32)
+
+
+def jacquard_lines(grasps: Grasps) -> str:
+    """The grasps as Jacquard text: ``x;y;theta;w;h``, theta y-down degrees, CRLF after every line."""
+    rows = []
+    for (x, y), a, w, h in zip(grasps.center, grasps.angle, grasps.width, grasps.jaw):
+        theta = -np.degrees(a)
+        rows.append(f"{x:.5f};{y:.5f};{theta:.4f};{w:.4f};{h:.4f}\r\n")
+    return "".join(rows)
+
+
+def grasp_anything_tensor(grasps: Grasps, quality: float) -> Any:
+    """[N, 6] float32 ``quality, x, y, w, h, theta_deg`` with theta y-down in [0, 180)."""
+    import torch
+
+    theta = (-np.degrees(grasps.angle)) % 180.0
+    rows = np.stack([np.full(len(grasps), quality), grasps.center[:, 0], grasps.center[:, 1],
+                     grasps.width, grasps.jaw, theta], axis=1) if len(grasps) else np.zeros((0, 6))
+    return torch.from_numpy(rows.astype(np.float32))
+
+
+class JacquardWriter:
+    layout = "jacquard"
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+
+    @staticmethod
+    def key(view: int, name: str) -> str:
+        return f"{view}_{name}"
+
+    def write(self, scene: Scene, annotations: list[ObjectAnnotation], view: int,
+              rng: np.random.Generator) -> list[dict[str, Any]]:
+        """Write one single-object scene; returns the dataset samples written (key, split, files)."""
+        if len(scene.objects) != 1:
+            raise ValueError(f"the Jacquard layout holds single-object scenes, got {len(scene.objects)}")
+        obj, ann = scene.objects[0], annotations[0]
+        if not len(ann.positives):
+            return []
+        key = self.key(view, obj.name)
+        folder = self.root / obj.name
+        files = {
+            "RGB.png": _png(scene.rgb),
+            "mask.png": _png(scene.mask(0).astype(np.uint8) * 255),
+            "grasps.txt": jacquard_lines(ann.positives).encode(),
+            "perfect_depth.tiff": _tiff(scene.depth),
+            "stereo_depth.tiff": _tiff(stereo_depth(scene.depth, rng)),
+            "camera.json": json.dumps({**scene.to_dict(), "annotation": ann.summary()}, indent=1).encode(),
+        }
+        paths = []
+        for suffix, data in files.items():
+            path = folder / f"{key}_{suffix}"
+            _atomic_write(path, data)
+            paths.append(str(path.relative_to(self.root)))
+        return [{"key": key, "split": obj.split, "name": obj.name, "text": obj.text, "files": paths}]
+
+
+class GraspAnythingWriter:
+    layout = "grasp_anything"
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+
+    def write(self, scene: Scene, annotations: list[ObjectAnnotation], sha: str,
+              rng: np.random.Generator) -> list[dict[str, Any]]:
+        """Write one scene under the id ``sha``; returns the samples (one per annotated object)."""
+        import torch
+
+        texts = [o.text for o in scene.objects]
+        written: list[tuple[Path, bytes]] = [
+            (self.root / "image" / f"{sha}.jpg", _jpg(scene.rgb)),
+            (self.root / "scene_description" / f"{sha}.pkl",
+             pickle.dumps((scene.description(), texts), protocol=4)),
+            (self.root / "depth" / f"{sha}.tiff", _tiff(scene.depth)),
+            (self.root / "camera" / f"{sha}.json",
+             json.dumps({**scene.to_dict(), "annotation": [a.summary() for a in annotations]},
+                        indent=1).encode()),
+        ]
+        samples = []
+        for k, (obj, ann) in enumerate(zip(scene.objects, annotations)):
+            if not len(ann.positives):
+                continue
+            key = f"{sha}_{k}"
+            buf = io.BytesIO()
+            np.save(buf, scene.mask(k).astype(np.uint8), allow_pickle=False)
+            written.append((self.root / "mask" / f"{key}.npy", buf.getvalue()))
+            for folder, grasps, q in (("grasp_label_positive", ann.positives, 1.0),
+                                      ("grasp_label_negative", ann.negatives, -1.0)):
+                if folder.endswith("negative") and not len(grasps):
+                    continue
+                buf = io.BytesIO()
+                torch.save(grasp_anything_tensor(grasps, q), buf)
+                written.append((self.root / folder / f"{key}.pt", buf.getvalue()))
+            samples.append({"key": key, "split": obj.split, "name": obj.name, "text": obj.text})
+        if not samples:
+            return []
+        paths = []
+        for path, data in written:
+            _atomic_write(path, data)
+            paths.append(str(path.relative_to(self.root)))
+        for s in samples:
+            s["files"] = paths
+        return samples
+
+
+def write_split_files(root: str | Path, samples: Iterable[dict[str, Any]]) -> tuple[int, int]:
+    """``<root>/splits/seen.txt`` (Base) and ``unseen.txt`` (New), sorted; returns the counts."""
+    seen = sorted({s["key"] for s in samples if s["split"] == "base"})
+    unseen = sorted({s["key"] for s in samples if s["split"] == "new"})
+    split_dir = Path(root) / "splits"
+    _atomic_write(split_dir / "seen.txt", "".join(k + "\n" for k in seen).encode())
+    _atomic_write(split_dir / "unseen.txt", "".join(k + "\n" for k in unseen).encode())
+    return len(seen), len(unseen)

@@ -1,0 +1,318 @@
+"""Training configuration: nested dataclasses, YAML files and ``key=value`` overrides.
+
+The defaults are the paper's recipe (GraspSAM, ICRA 2025, "Training Details"): EfficientSAM ViT-t + Rein,
+10 positive points from the ground-truth mask, batch 8, 50 epochs, AdamW at lr 1e-5 with cosine
+annealing, no augmentation, loss = 2 * L_mask + 1 * L_grasp (foreground 1, background 0.01).
+
+Overrides use dotted keys (``optim.lr=3e-5``, ``data.datasets=[jacquard:/data/jq]``); a few short
+aliases cover the knobs people change most (``backbone``, ``adapter``, ``prompt``, ``epochs``, ...).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+PROMPT_TYPES = ("1point", "3points", "5points", "10points", "box", "mixed")
+PRECISIONS = ("32", "32-true", "bf16-mixed", "bf16-true", "16-mixed")
+ARCHS = ("graspsam", "ggcnn", "grconvnet")
+
+
+@dataclass
+class ModelConfig:
+    arch: str = "graspsam"  # graspsam | ggcnn | grconvnet (the baselines train on masked images)
+    backbone: str = "efficient_sam_vitt"  # mobile_sam | efficient_sam_vitt | efficient_sam_vits | tiny
+    adapter: str = "rein"  # rein | lora | none
+    sam_checkpoint: str | None = None  # None: the weights registry's cached download
+    img_size: int | None = None  # None: the backbone's native size (1024)
+    # Baselines only: their published input resolution (GG-CNN 300, GR-ConvNet 224) and channels.
+    baseline_input_size: int | None = None
+    baseline_modality: str = "rgb"  # rgb | depth | rgbd
+    baseline_channels: int = 32  # GR-ConvNet channel_size
+    baseline_dropout: float = 0.0  # GR-ConvNet dropout on the heads (published recipe: 0 or 0.1)
+
+    @property
+    def graspsam_name(self) -> str:
+        return f"graspsam_{self.backbone}_{self.adapter}"
+
+
+@dataclass
+class DataConfig:
+    # One or more "FORMAT:ROOT" specs; several are concatenated (training on Jacquard + Grasp-Anything).
+    datasets: list[str] = field(default_factory=list)
+    train_split: str = "train"  # the Base (seen) set minus the validation carve-out
+    val_split: str = "val"  # never the test split: best-checkpoint selection must not see test data
+    num_workers: int = 0
+    max_train_samples: int | None = None  # cap, for smoke runs
+    max_val_samples: int | None = None
+
+
+@dataclass
+class PromptConfig:
+    train: str = "10points"  # what the paper trained with
+    val: str = "10points"
+
+
+@dataclass
+class LossConfig:
+    mask_weight: float = 2.0  # lambda_1 (paper, Eq. 1)
+    grasp_weight: float = 1.0  # lambda_2
+    fg_weight: float = 1.0  # lambda_3 (paper, Eq. 2)
+    bg_weight: float = 0.01  # lambda_4
+    mask_loss: str = "mse"  # the paper: mse (on sigmoid probabilities); the official code: dice_bce
+    quality_weight: float = 1.0
+    cos_weight: float = 1.0
+    sin_weight: float = 1.0
+    width_weight: float = 1.0
+
+
+@dataclass
+class OptimConfig:
+    lr: float = 1e-5
+    weight_decay: float = 0.01  # torch's AdamW default, which the official code relied on
+    betas: tuple[float, float] = (0.9, 0.999)
+    scheduler: str = "cosine"  # cosine | constant
+    min_lr: float = 1e-7  # the official eta_min
+    # One cosine over the whole run (stepped per optimiser step). The official T_max=20 over 200 epochs
+    # made the rate periodic; that is a bug we do not reproduce.
+
+
+@dataclass
+class TrainerConfig:
+    epochs: int = 50
+    batch_size: int = 8
+    precision: str = "32"
+    seed: int = 0
+    accelerator: str = "auto"
+    devices: int | str = 1
+    num_nodes: int = 1
+    strategy: str = "auto"  # "ddp" for multi-GPU / multi-node
+    output_dir: str = "runs/graspsam"
+    max_steps: int = -1
+    checkpoint_every_n_steps: int = 500  # periodic checkpoint so a killed run resumes mid-epoch
+    val_every_n_epochs: int = 1
+    monitor: str = "val/loss"  # best-checkpoint selection on the validation split
+    log_every_n_steps: int = 10
+    loggers: list[str] = field(default_factory=lambda: ["csv", "tensorboard"])
+    progress_bar: bool = True
+    cache_features: bool = True  # no adapter: cache the frozen encoder's outputs after the first epoch
+    cache_dir: str | None = None  # None: in memory; a folder: safetensors files (large datasets)
+    resume: str | None = "auto"  # "auto": the run folder's last checkpoint if any; a path; None
+    deterministic: bool = False
+
+
+@dataclass
+class TrainConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    prompt: PromptConfig = field(default_factory=PromptConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+
+    def validate(self) -> TrainConfig:
+        """Raise ``ValueError`` naming the first key with an unusable value."""
+        m, t = self.model, self.trainer
+        if m.arch not in ARCHS:
+            raise ValueError(f"model.arch must be one of {ARCHS}, got {m.arch!r}")
+        if m.adapter not in ("rein", "lora", "none"):
+            raise ValueError(f"model.adapter must be rein, lora or none, got {m.adapter!r}")
+        if m.baseline_modality not in ("rgb", "depth", "rgbd"):
+            raise ValueError(
+                f"model.baseline_modality must be rgb, depth or rgbd, got {m.baseline_modality!r}"
+            )
+        for key in ("train", "val"):
+            value = getattr(self.prompt, key)
+            if value not in PROMPT_TYPES:
+                raise ValueError(f"prompt.{key} must be one of {PROMPT_TYPES}, got {value!r}")
+        if self.loss.mask_loss not in ("mse", "dice_bce"):
+            raise ValueError(f"loss.mask_loss must be mse or dice_bce, got {self.loss.mask_loss!r}")
+        if self.optim.scheduler not in ("cosine", "constant"):
+            raise ValueError(f"optim.scheduler must be cosine or constant, got {self.optim.scheduler!r}")
+        if str(t.precision) not in PRECISIONS:
+            raise ValueError(f"trainer.precision must be one of {PRECISIONS}, got {t.precision!r}")
+        if t.batch_size < 1 or t.epochs < 1:
+            raise ValueError("trainer.batch_size and trainer.epochs must be >= 1")
+        if self.optim.lr <= 0:
+            raise ValueError(f"optim.lr must be > 0, got {self.optim.lr}")
+        for spec in self.data.datasets:
+            if ":" not in spec:
+                raise ValueError(
+                    f"data.datasets entry {spec!r} must be FORMAT:ROOT, e.g. jacquard:/data/jacquard"
+                )
+        bad = set(t.loggers) - {"csv", "tensorboard"}
+        if bad:
+            raise ValueError(f"trainer.loggers: unknown {sorted(bad)}; use csv and/or tensorboard")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        return _from_dict(cls, data, "")
+
+
+# Short names for the most used keys, as the issue lists them.
+ALIASES = {
+    "dataset": "data.datasets",
+    "datasets": "data.datasets",
+    "arch": "model.arch",
+    "backbone": "model.backbone",
+    "adapter": "model.adapter",
+    "img_size": "model.img_size",
+    "image_size": "model.img_size",
+    "prompt": "prompt.train",
+    "batch_size": "trainer.batch_size",
+    "epochs": "trainer.epochs",
+    "precision": "trainer.precision",
+    "seed": "trainer.seed",
+    "lr": "optim.lr",
+    "output_dir": "trainer.output_dir",
+    "devices": "trainer.devices",
+    "strategy": "trainer.strategy",
+    "num_nodes": "trainer.num_nodes",
+}
+
+
+def _from_dict(cls: type, data: dict[str, Any], where: str) -> Any:
+    if not isinstance(data, dict):
+        raise ValueError(f"config section {where or '<root>'!r} must be a mapping, got {type(data).__name__}")
+    hints = get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(
+            f"unknown config key(s) {sorted(where + k for k in unknown)}; known: {sorted(names)}"
+        )
+    kwargs = {}
+    for name, value in data.items():
+        hint = hints[name]
+        if dataclasses.is_dataclass(hint):
+            kwargs[name] = _from_dict(hint, value, f"{where}{name}.")
+        else:
+            kwargs[name] = _coerce(value, hint, where + name)
+    return cls(**kwargs)
+
+
+def _coerce(value: Any, hint: Any, key: str) -> Any:
+    """Check/convert a YAML or command-line value against a field's type hint."""
+    origin, args = get_origin(hint), get_args(hint)
+    if value is None:
+        if type(None) in args or hint is Any:
+            return None
+        raise ValueError(f"config key {key!r} cannot be null")
+    if origin in (list, tuple):
+        if isinstance(value, str):
+            value = _parse_scalar_list(value)
+        if not isinstance(value, (list, tuple)):
+            value = [value]
+        item = args[0] if args else Any
+        out = [_coerce(v, item, key) for v in value]
+        return tuple(out) if origin is tuple else out
+    if (args and type(None) in args) or (origin is not None and len(args) > 1):
+        # Optional[X] / X | Y: try each alternative in order.
+        errors = []
+        for alt in args:
+            if alt is type(None):
+                continue
+            try:
+                return _coerce(value, alt, key)
+            except ValueError as exc:
+                errors.append(str(exc))
+        raise ValueError(errors[0] if errors else f"bad value for {key!r}")
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        if str(value).lower() in ("true", "1", "yes", "on"):
+            return True
+        if str(value).lower() in ("false", "0", "no", "off"):
+            return False
+        raise ValueError(f"config key {key!r} must be true/false, got {value!r}")
+    if hint in (int, float):
+        if isinstance(value, bool):
+            raise ValueError(f"config key {key!r} must be a number, got {value!r}")
+        try:
+            number = (
+                float(value) if hint is float else int(str(value), 10) if isinstance(value, str) else value
+            )
+        except ValueError:
+            raise ValueError(f"config key {key} must be {hint.__name__}, got {value!r}") from None
+        if hint is int and (not isinstance(number, int) or isinstance(number, bool)):
+            if isinstance(number, float) and number.is_integer():
+                return int(number)
+            raise ValueError(f"config key {key!r} must be an integer, got {value!r}")
+        return hint(number)
+    if hint is str:
+        if isinstance(value, (dict, list)):
+            raise ValueError(f"config key {key!r} must be a string, got {value!r}")
+        return str(value)
+    return value
+
+
+def _parse_scalar_list(text: str) -> list[str]:
+    text = text.strip()
+    if text.startswith("[") and text.endswith("]"):
+        text = text[1:-1]
+    return [part.strip() for part in text.split(",") if part.strip()]
+
+
+def apply_overrides(config: TrainConfig, overrides: list[str]) -> TrainConfig:
+    """Apply ``key=value`` strings; keys are dotted paths or :data:`ALIASES`. Returns a new config."""
+    data = config.to_dict()
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"override {item!r} must be key=value, e.g. optim.lr=1e-5")
+        key, value = item.split("=", 1)
+        key = ALIASES.get(key.strip(), key.strip())
+        parts = key.split(".")
+        section = data
+        for part in parts[:-1]:
+            if not isinstance(section, dict) or part not in section:
+                raise ValueError(f"override {item!r}: unknown config section {part!r}")
+            section = section[part]
+        if not isinstance(section, dict) or parts[-1] not in section:
+            raise ValueError(f"override {item!r}: unknown config key {key!r}")
+        section[parts[-1]] = _yaml_scalar(value)
+    return TrainConfig.from_dict(data)
+
+
+def _yaml_scalar(text: str) -> Any:
+    # YAML's scalar rules ("1e-5", "true", "null", "[a, b]") so overrides read like the config file.
+    import yaml
+
+    try:
+        return yaml.safe_load(text) if text.strip() else ""
+    except yaml.YAMLError:
+        return text
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> TrainConfig:
+    """A validated :class:`TrainConfig` from an optional YAML file plus ``key=value`` overrides."""
+    import yaml
+
+    config = TrainConfig()
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"config file {path} does not exist")
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ValueError(f"config file {path} is not valid YAML: {exc}") from None
+        try:
+            config = TrainConfig.from_dict(data)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+    config = apply_overrides(config, list(overrides or []))
+    return config.validate()
+
+
+def save_config(config: TrainConfig, path: str | Path) -> None:
+    import yaml
+
+    data = config.to_dict()
+    data["optim"]["betas"] = list(data["optim"]["betas"])
+    Path(path).write_text(yaml.safe_dump(data, sort_keys=False))

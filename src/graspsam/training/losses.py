@@ -1,0 +1,120 @@
+"""GraspSAM's training loss, as the paper states it (Eqs. 1-2), with every term safe on empty masks.
+
+``L = lambda_1 * L_mask + lambda_2 * L_grasp`` with lambda_1 = 2, lambda_2 = 1, and for each grasp map
+k in (quality, cos 2θ, sin 2θ, width): ``L_k = lambda_3 * MSE_fg + lambda_4 * MSE_bg`` where fg/bg is
+the ground-truth object mask, lambda_3 = 1, lambda_4 = 0.01.
+
+Deviations from the official code, on purpose: the weights follow the paper (the code put 2 on the grasp
+term and 1 on the mask term); ``L_mask`` is MSE between sigmoid(logits) and the mask as the paper says,
+with the code's Dice + BCE selectable; a mean over an empty selection counts 0 instead of NaN.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from graspsam.training.config import LossConfig
+
+GRASP_KEYS = ("quality", "angle_cos", "angle_sin", "width")
+
+
+def masked_mse(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Per-item mean squared error over the pixels where ``weight`` is 1; 0 where none are selected.
+
+    Shapes ``[N, H, W]``; returns ``[N]``. The clamp on the count is the empty-mask guard.
+    """
+    se = (pred - target).square() * weight
+    count = weight.flatten(1).sum(1)
+    return se.flatten(1).sum(1) / count.clamp_min(1.0)
+
+
+def dice_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Soft Dice with +1 smoothing (the official form), per item ``[N]``; an empty target gives 0 loss
+    only when the prediction is empty too, never NaN."""
+    p = logits.sigmoid().flatten(1)
+    t = target.flatten(1)
+    return 1.0 - (2.0 * (p * t).sum(1) + 1.0) / (p.sum(1) + t.sum(1) + 1.0)
+
+
+def _resize_like(x: torch.Tensor, size: tuple[int, int], mode: str) -> torch.Tensor:
+    # Targets may come at another resolution than the model output (e.g. masks at S): bring them to
+    # the output's. Nearest for masks keeps them binary; bilinear for maps as the official code did.
+    if tuple(x.shape[-2:]) == tuple(size):
+        return x
+    lead = x.shape[:-2]
+    x = x.reshape(-1, 1, *x.shape[-2:]).float()
+    if mode == "nearest":
+        y = F.interpolate(x, size=size, mode="nearest")
+    else:
+        y = F.interpolate(x, size=size, mode="bilinear", align_corners=True)
+    return y.reshape(*lead, *size)
+
+
+@dataclass
+class LossOutput:
+    total: torch.Tensor
+    terms: dict[str, torch.Tensor]  # detached scalars, for logging
+
+
+class GraspLoss(torch.nn.Module):
+    """``forward(pred, target)`` with ``pred`` a ``GraspOutput`` (fields ``[B, P, h, w]``; ``mask`` may be
+    None for the baselines) and ``target`` a dict with ``mask``, ``quality``, ``angle_cos``,
+    ``angle_sin``, ``width`` shaped ``[B, P, H, W]`` (or ``[B, H, W]`` for one prompt per image)."""
+
+    def __init__(self, config: LossConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or LossConfig()
+        if self.config.mask_loss not in ("mse", "dice_bce"):
+            raise ValueError(f"loss.mask_loss must be mse or dice_bce, got {self.config.mask_loss!r}")
+
+    def forward(self, pred: object, target: dict[str, torch.Tensor]) -> LossOutput:
+        cfg = self.config
+        quality = pred.quality
+        size = tuple(quality.shape[-2:])
+        lead = quality.shape[:-2]
+
+        def flat(x: torch.Tensor, mode: str) -> torch.Tensor:
+            x = _resize_like(x, size, mode).to(quality.dtype)
+            if x.shape[:-2] != lead:
+                x = x.reshape(*lead, *size) if x.numel() == quality.numel() else x.expand(*lead, *size)
+            return x.reshape(-1, *size)
+
+        fg = (flat(target["mask"], "nearest") > 0.5).to(quality.dtype)
+        bg = 1.0 - fg
+        terms: dict[str, torch.Tensor] = {}
+        weights = {
+            "quality": cfg.quality_weight,
+            "angle_cos": cfg.cos_weight,
+            "angle_sin": cfg.sin_weight,
+            "width": cfg.width_weight,
+        }
+        grasp = quality.new_zeros(())
+        for key in GRASP_KEYS:
+            p = getattr(pred, key).reshape(-1, *size).float()
+            t = flat(target[key], "bilinear").float()
+            per_item = cfg.fg_weight * masked_mse(p, t, fg.float()) + cfg.bg_weight * masked_mse(
+                p, t, bg.float()
+            )
+            term = per_item.mean()
+            terms[f"grasp_{key}"] = term.detach()
+            grasp = grasp + weights[key] * term
+        total = cfg.grasp_weight * grasp
+        terms["grasp"] = grasp.detach()
+
+        mask_logits = getattr(pred, "mask", None)
+        if mask_logits is not None and cfg.mask_weight > 0:
+            logits = mask_logits.reshape(-1, *mask_logits.shape[-2:]).float()
+            m = fg.float() if logits.shape[-2:] == size else flat(target["mask"], "nearest").float()
+            if logits.shape[-2:] != m.shape[-2:]:
+                m = (_resize_like(m, tuple(logits.shape[-2:]), "nearest") > 0.5).float()
+            if cfg.mask_loss == "mse":
+                mask = F.mse_loss(logits.sigmoid(), m)
+            else:
+                mask = dice_loss(logits, m).mean() + F.binary_cross_entropy_with_logits(logits, m)
+            terms["mask"] = mask.detach()
+            total = total + cfg.mask_weight * mask
+        terms["total"] = total.detach()
+        return LossOutput(total=total, terms=terms)

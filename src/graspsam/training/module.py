@@ -1,0 +1,354 @@
+"""The Lightning module: one training step of GraspSAM (or a baseline) with the paper's recipe.
+
+Batches follow the contract in :mod:`graspsam.training.datamodule`. Only parameters with
+``requires_grad`` reach AdamW, and only they (plus buffers) are written to checkpoints: the frozen SAM
+weights come back from the SAM checkpoint, so a checkpoint is megabytes, not the whole backbone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import lightning as L
+import torch
+from torch import nn
+
+from graspsam.training.config import ModelConfig, TrainConfig
+from graspsam.training.losses import GraspLoss
+
+try:  # one CheckpointError for the package: the model package's, when it is there
+    from graspsam.modeling.serialization import CheckpointError
+except ImportError:  # pragma: no cover - only while the model package is incomplete
+
+    class CheckpointError(ValueError):  # type: ignore[no-redef]
+        """A checkpoint that does not fit the model being trained or evaluated."""
+
+
+@dataclasses.dataclass
+class MapOutput:
+    """Grasp maps without a mask (the baselines): the fields of ``GraspOutput``, ``[B, P, h, w]``."""
+
+    quality: torch.Tensor
+    angle_cos: torch.Tensor
+    angle_sin: torch.Tensor
+    width: torch.Tensor
+    mask: torch.Tensor | None = None
+
+
+class BaselineGraspModel(nn.Module):
+    """A GG-CNN / GR-ConvNet wrapped to the GraspSAM call: ``forward(images) -> MapOutput``.
+
+    ``images`` are the masked inputs ``[B, C, s, s]`` built by
+    :func:`graspsam.training.baselines.detectors.baseline_input` (the two-stage protocol: the object's
+    mask blanks the rest of the scene). Outputs are resized to ``map_size`` when the network's native
+    output differs (GG-CNN is exact only at 300 px).
+    """
+
+    def __init__(
+        self, arch: str, in_channels: int, input_size: int, channels: int = 32, dropout: float = 0.0
+    ) -> None:
+        super().__init__()
+        from graspsam.training.baselines import GGCNN, GRConvNet
+
+        if arch == "ggcnn":
+            self.net: nn.Module = GGCNN(in_channels)
+        elif arch == "grconvnet":
+            self.net = GRConvNet(in_channels, channels, dropout)
+        else:
+            raise ValueError(f"unknown baseline {arch!r}; use ggcnn or grconvnet")
+        self.arch = arch
+        self.in_channels = in_channels
+        self.input_size = input_size
+
+    def forward(
+        self, images: torch.Tensor, point_coords: Any = None, point_labels: Any = None, boxes: Any = None
+    ) -> MapOutput:
+        if images.ndim != 4 or images.shape[1] != self.in_channels:
+            raise ValueError(
+                f"{self.arch} expects [B, {self.in_channels}, H, W] inputs, got {tuple(images.shape)}"
+            )
+        size = images.shape[-2:]
+        maps = []
+        for m in self.net(images):
+            if m.shape[-2:] != size:
+                m = nn.functional.interpolate(m, size=size, mode="bilinear", align_corners=False)
+            maps.append(m)  # [B, 1, s, s]: one prompt per masked image
+        return MapOutput(*maps)
+
+
+def build_model(config: ModelConfig) -> nn.Module:
+    """The network a :class:`ModelConfig` names: GraspSAM from the model registry, or a baseline."""
+    if config.arch == "graspsam":
+        return build_graspsam_at(config.graspsam_name, config.img_size, config.sam_checkpoint)
+    from graspsam.training.baselines.detectors import BASELINE_INPUT_SIZE, modality_channels
+
+    size = config.baseline_input_size or BASELINE_INPUT_SIZE[config.arch]
+    return BaselineGraspModel(
+        config.arch,
+        modality_channels(config.baseline_modality),
+        size,
+        config.baseline_channels,
+        config.baseline_dropout,
+    )
+
+
+def build_graspsam_at(name: str, img_size: int | None = None, sam_checkpoint: str | None = None) -> nn.Module:
+    """``build_graspsam`` at another input size than the backbone's native one (the SAM input size is a
+    backbone override; positional embeddings are resized by the backbone builder)."""
+    from graspsam.modeling.graspsam import build_graspsam, get_graspsam_config
+
+    if img_size is None:
+        return build_graspsam(name, sam_checkpoint=sam_checkpoint)
+    sam_overrides = {**get_graspsam_config(name).sam_overrides, "img_size": int(img_size)}
+    return build_graspsam(name, sam_checkpoint=sam_checkpoint, sam_overrides=sam_overrides)
+
+
+class FeatureCache:
+    """Frozen-encoder outputs per sample, so that without an adapter only the first epoch pays for the
+    image encoder. In memory by default; with ``directory``, one safetensors file per sample.
+
+    Valid only because training uses no augmentation: the same index always gives the same image.
+    """
+
+    def __init__(self, directory: str | None = None) -> None:
+        self.directory = directory
+        self._memory: dict[str, Any] = {}
+        self.hits = 0
+        self.misses = 0
+
+    def _path(self, key: str) -> Any:
+        from pathlib import Path
+
+        return Path(self.directory) / f"{key}.safetensors"
+
+    def get(self, key: str) -> Any | None:
+        if self.directory is None:
+            return self._memory.get(key)
+        path = self._path(key)
+        if not path.exists():
+            return None
+        from safetensors.torch import load_file
+
+        return load_file(str(path))
+
+    def put(self, key: str, value: Any) -> None:
+        if self.directory is None:
+            self._memory[key] = value
+            return
+        from pathlib import Path
+
+        from safetensors.torch import save_file
+
+        Path(self.directory).mkdir(parents=True, exist_ok=True)
+        save_file(value, str(self._path(key)))
+
+
+def _flatten_features(features: Any) -> tuple[dict[str, torch.Tensor], Any]:
+    """Features (a dataclass / tuple / list / dict of tensors) -> flat tensor dict + a rebuild spec."""
+    flat: dict[str, torch.Tensor] = {}
+
+    def walk(obj: Any, prefix: str) -> Any:
+        if isinstance(obj, torch.Tensor):
+            flat[prefix] = obj
+            return ("t", prefix)
+        if obj is None:
+            return ("n",)
+        if dataclasses.is_dataclass(obj):
+            return (
+                "d",
+                type(obj),
+                {f.name: walk(getattr(obj, f.name), f"{prefix}.{f.name}") for f in dataclasses.fields(obj)},
+            )
+        if isinstance(obj, (list, tuple)):
+            return ("l", type(obj), [walk(v, f"{prefix}.{i}") for i, v in enumerate(obj)])
+        if isinstance(obj, dict):
+            return ("m", {k: walk(v, f"{prefix}.{k}") for k, v in obj.items()})
+        return ("v", obj)
+
+    return flat, walk(features, "f")
+
+
+def _rebuild_features(flat: dict[str, torch.Tensor], spec: Any) -> Any:
+    kind = spec[0]
+    if kind == "t":
+        return flat[spec[1]]
+    if kind == "n":
+        return None
+    if kind == "d":
+        return spec[1](**{k: _rebuild_features(flat, v) for k, v in spec[2].items()})
+    if kind == "l":
+        return spec[1](_rebuild_features(flat, v) for v in spec[2])
+    if kind == "m":
+        return {k: _rebuild_features(flat, v) for k, v in spec[1].items()}
+    return spec[1]
+
+
+class GraspModule(L.LightningModule):
+    """Trains any model with ``forward(images, point_coords, point_labels, boxes) -> GraspOutput``;
+    with ``encode_image`` / ``decode`` and a frozen encoder it caches the encoder's outputs."""
+
+    def __init__(self, config: TrainConfig, model: nn.Module | None = None) -> None:
+        super().__init__()
+        self.config = config
+        self.model = model if model is not None else build_model(config.model)
+        self.criterion = GraspLoss(config.loss)
+        # Checkpoints hold trainable weights only; on_load_checkpoint checks the keys itself.
+        self.strict_loading = False
+        self.cache: FeatureCache | None = None
+        if config.trainer.cache_features and self._encoder_frozen():
+            self.cache = FeatureCache(config.trainer.cache_dir)
+        self._feature_spec: Any = None
+
+    # --- model plumbing ---------------------------------------------------------------------------
+    def _frozen_split(self) -> tuple[Any, Any] | None:
+        """``(encode_frozen, complete)`` when part of ``encode_image`` is frozen and cacheable.
+
+        A model may offer ``encode_frozen(images)`` / ``complete_features(frozen)`` itself. For
+        GraspSAM without an adapter the frozen part is the SAM image encoder; the decoder's
+        prompt-independent G.S. features are trainable and are recomputed from the cached ones.
+        """
+        m = self.model
+        if callable(getattr(m, "encode_frozen", None)) and callable(getattr(m, "complete_features", None)):
+            return m.encode_frozen, m.complete_features
+        sam, decoder = getattr(m, "sam", None), getattr(m, "decoder", None)
+        if sam is None or not hasattr(decoder, "image_features") or getattr(m, "adapter", None) is not None:
+            return None
+        if any(p.requires_grad for p in sam.image_encoder.parameters()):
+            return None
+        from graspsam.modeling.graspsam import ImageFeatures
+
+        def encode_frozen(images: torch.Tensor) -> dict[str, torch.Tensor]:
+            embedding, interm = sam.image_encoder(images)
+            return {"embedding": embedding, "early": interm[0]}  # decode needs only interm[0]
+
+        def complete(frozen: dict[str, torch.Tensor]) -> Any:
+            emb, early = frozen["embedding"], frozen["early"]
+            mask_features, grasp_features = decoder.image_features(emb, early.permute(0, 3, 1, 2))
+            return ImageFeatures(emb, [early], mask_features, grasp_features)
+
+        return encode_frozen, complete
+
+    def _encoder_frozen(self) -> bool:
+        return self._frozen_split() is not None
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        return [p for p in self.model.parameters() if p.requires_grad]
+
+    def train(self, mode: bool = True) -> GraspModule:
+        super().train(mode)
+        if mode:
+            # Frozen BatchNorm (TinyViT) must keep its pretrained statistics: eval mode for it.
+            for m in self.model.modules():
+                if isinstance(m, nn.modules.batchnorm._BatchNorm) and not any(
+                    p.requires_grad for p in m.parameters()
+                ):
+                    m.eval()
+        return self
+
+    def _encode(self, images: torch.Tensor, keys: list[str] | None) -> Any:
+        split = self._frozen_split() if self.cache is not None and keys is not None else None
+        if split is None:
+            return self.model.encode_image(images)
+        encode_frozen, complete = split
+        cached = [self.cache.get(k) for k in keys]
+        if all(c is not None for c in cached) and self._feature_spec is not None:
+            self.cache.hits += len(keys)
+            flat = {n: torch.cat([c[n] for c in cached]).to(images.device) for n in cached[0]}
+            return complete(_rebuild_features(flat, self._feature_spec))
+        self.cache.misses += len(keys)
+        with torch.no_grad():
+            frozen = encode_frozen(images)
+        flat, spec = _flatten_features(frozen)
+        self._feature_spec = spec
+        for i, k in enumerate(keys):
+            self.cache.put(k, {n: t[i : i + 1].detach().cpu().contiguous() for n, t in flat.items()})
+        return complete(frozen)
+
+    def forward(self, batch: dict[str, Any]) -> Any:
+        images = batch["image"]
+        coords, labels, boxes = batch.get("point_coords"), batch.get("point_labels"), batch.get("box")
+        if not (hasattr(self.model, "encode_image") and hasattr(self.model, "decode")):
+            return self.model(images, coords, labels, boxes)
+        keys = None
+        if self.cache is not None and "index" in batch:
+            stage = "train" if self.training else "val"
+            keys = [f"{stage}_{int(i)}" for i in batch["index"]]
+        features = self._encode(images, keys)
+        return self.model.decode(features, coords, labels, boxes)
+
+    # --- Lightning hooks ---------------------------------------------------------------------------
+    def _step(self, batch: dict[str, Any], stage: str) -> torch.Tensor:
+        out = self(batch)
+        loss = self.criterion(out, batch)
+        bs = int(batch["image"].shape[0])
+        sync = stage == "val"
+        for name, value in loss.terms.items():
+            self.log(
+                f"{stage}/{name}" if name != "total" else f"{stage}/loss",
+                value,
+                batch_size=bs,
+                prog_bar=name == "total",
+                on_step=stage == "train",
+                on_epoch=True,
+                sync_dist=sync,
+            )
+        if not torch.isfinite(loss.total):
+            raise FloatingPointError(f"{stage} loss is {loss.total.item()} at step {self.global_step}")
+        return loss.total
+
+    def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
+        return self._step(batch, "train")
+
+    def validation_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
+        return self._step(batch, "val")
+
+    def configure_optimizers(self) -> Any:
+        o = self.config.optim
+        params = self.trainable_parameters()
+        if not params:
+            raise ValueError("the model has no trainable parameters")
+        optimizer = torch.optim.AdamW(params, lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay)
+        if o.scheduler == "constant":
+            return optimizer
+        total = self._total_steps()
+        scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=total, eta_min=o.min_lr)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
+
+    def _total_steps(self) -> int:
+        if self._trainer is None:
+            return 1
+        trainer = self.trainer
+        dm = trainer.datamodule
+        if hasattr(dm, "steps_per_epoch"):
+            # Not trainer.estimated_stepping_batches: it sets up the train loader before a resumed
+            # checkpoint is restored, and Lightning then never restores the loader's position.
+            total = dm.steps_per_epoch(trainer.world_size) * trainer.max_epochs
+            if trainer.max_steps > 0:
+                total = min(total, trainer.max_steps)
+        else:
+            total = trainer.estimated_stepping_batches
+        return max(1, int(total)) if math.isfinite(total) else 1
+
+    def _frozen_keys(self) -> set[str]:
+        return {f"model.{n}" for n, p in self.model.named_parameters() if not p.requires_grad}
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        frozen = self._frozen_keys()
+        checkpoint["state_dict"] = {k: v for k, v in checkpoint["state_dict"].items() if k not in frozen}
+        checkpoint["graspsam_config"] = self.config.to_dict()
+        # Dropout draws: restoring the generator makes a resumed run bit-identical to an unbroken one.
+        checkpoint["torch_rng_state"] = torch.get_rng_state()
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        expected = set(self.state_dict()) - self._frozen_keys()
+        got = set(checkpoint.get("state_dict", {}))
+        missing, unexpected = sorted(expected - got), sorted(got - expected)
+        if missing or unexpected:
+            raise CheckpointError(
+                f"checkpoint does not match the model: missing {missing[:5]}"
+                f"{'...' if len(missing) > 5 else ''}, unexpected {unexpected[:5]}"
+            )
+        if "torch_rng_state" in checkpoint:
+            torch.set_rng_state(checkpoint["torch_rng_state"].to(torch.uint8).cpu())

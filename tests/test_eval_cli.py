@@ -1,0 +1,98 @@
+"""``graspsam eval`` / ``graspsam train`` end to end on a generated Jacquard-layout folder."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from graspsam.apps.cli import main
+
+
+def _write_jacquard(root: Path, n_seen: int = 10, n_unseen: int = 4, size: int = 96) -> None:
+    rng = np.random.default_rng(0)
+    seen, unseen = [], []
+    for i in range(n_seen + n_unseen):
+        obj = f"{i:04x}obj"
+        d = root / obj
+        d.mkdir(parents=True)
+        img = rng.integers(0, 60, (size, size, 3), dtype=np.uint8)
+        x, y = (int(v) for v in rng.integers(32, size - 32, 2))
+        mask = np.zeros((size, size), np.uint8)
+        mask[y - 14 : y + 14, x - 14 : x + 14] = 255
+        img[mask > 0] = 200
+        Image.fromarray(img).save(d / f"0_{obj}_RGB.png")
+        Image.fromarray(mask).save(d / f"0_{obj}_mask.png")
+        (d / f"0_{obj}_grasps.txt").write_text(f"{x};{y};20.0;30.0;10.0\r\n{x};{y};-70.0;28.0;10.0\r\n")
+        (seen if i < n_seen else unseen).append(f"0_{obj}")
+    (root / "splits").mkdir()
+    (root / "splits" / "seen.txt").write_text("\n".join(seen) + "\n")
+    (root / "splits" / "unseen.txt").write_text("\n".join(unseen) + "\n")
+
+
+@pytest.fixture(scope="module")
+def jacquard(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("jacquard")
+    _write_jacquard(root)
+    return root
+
+
+def test_eval_oracle_on_jacquard_layout(jacquard, tmp_path, capsys):
+    out = tmp_path / "r.json"
+    rc = main(
+        [
+            "eval",
+            "--model",
+            "oracle",
+            "--data",
+            f"jacquard:{jacquard}",
+            "--prompt",
+            "box,3points",
+            "--seed",
+            "1",
+            "--top-k",
+            "1,3",
+            "--json",
+            str(out),
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    report = json.loads(out.read_text())
+    assert report["base"] == report["new"] == report["h"] == 1.0
+    assert report["results"][0]["samples"]["new"] == 4 and report["results"][0]["samples"]["base"] >= 1
+    assert len(report["results"]) == 2
+    table = capsys.readouterr().out
+    assert "oracle (Box)" in table and "oracle (3 points)" in table
+
+
+def test_eval_rejects_bad_arguments(jacquard):
+    assert main(["eval", "--model", "oracle", "--data", str(jacquard)]) == 2
+    assert main(["eval", "--model", "oracle", "--data", f"jacquard:{jacquard}", "--prompt", "7points"]) == 2
+    assert main(["eval", "--model", "ggcnn", "--data", f"jacquard:{jacquard}"]) == 2  # no weights
+
+
+def test_train_cli_tiny_graspsam_then_export(jacquard, tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = main(
+        [
+            "train",
+            f"data.datasets=[jacquard:{jacquard}]",
+            "backbone=tiny",
+            "adapter=none",
+            "epochs=1",
+            "batch_size=2",
+            f"output_dir={out}",
+            "trainer.progress_bar=false",
+            "trainer.accelerator=cpu",
+            "trainer.loggers=[csv]",
+            "model.img_size=128",
+        ]
+    )
+    assert rc == 0, capsys.readouterr().err
+    assert (out / "checkpoints" / "last.ckpt" / "model.safetensors").is_file()
+    header = json.loads((out / "export" / "config.json").read_text())
+    assert header["config"]["adapter"] == "none"

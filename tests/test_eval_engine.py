@@ -1,0 +1,122 @@
+"""Evaluation engine: the oracle scores 1.0, a shifted oracle 0, wrong masks fail, runs repeat."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from graspsam.evaluation.engine import evaluate, format_table, make_prompt
+from graspsam.inference.detector import GraspPrediction, build_detector
+from graspsam.structures.grasps import Grasps
+
+
+def _samples(n: int, split: str, seed: int) -> list[dict]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        img = rng.integers(0, 255, (96, 96, 3), dtype=np.uint8)
+        x, y = rng.integers(30, 66, 2)
+        mask = np.zeros((96, 96), bool)
+        mask[y - 12 : y + 12, x - 12 : x + 12] = True
+        grasps = Grasps(np.array([[x, y], [x + 2, y]]), rng.uniform(-1.5, 1.5, 2), 30.0, 10.0, 1.0)
+        out.append(
+            {
+                "image": img,
+                "mask": mask,
+                "grasps": grasps,
+                "depth": None,
+                "split": split,
+                "text": "block",
+                "key": f"{split}_{len(out)}",
+            }
+        )
+    return out
+
+
+SPLITS = {"base": _samples(6, "base", 0), "new": _samples(4, "new", 1)}
+
+
+class Shifted:
+    """The oracle's grasps moved far off the object: must score 0."""
+
+    name = "shifted"
+
+    def __init__(self, dx: float, mask: str = "gt") -> None:
+        self.oracle = build_detector("oracle")
+        self.dx, self.mask = dx, mask
+
+    def predict(self, image, prompts, *, depth=None, ground_truth=None, top_k=1):
+        preds = self.oracle.predict(image, prompts, ground_truth=ground_truth, top_k=top_k)
+        out = []
+        for p in preds:
+            m = p.mask if self.mask == "gt" else np.roll(p.mask, 48, axis=1)
+            out.append(GraspPrediction(p.grasps.translated(self.dx, 0), m))
+        return out
+
+
+@pytest.mark.parametrize("prompt", ["10points", "box", "1point"])
+def test_oracle_scores_one(prompt):
+    res = evaluate(build_detector("oracle"), SPLITS, prompt=prompt, seed=0, top_k=(1, 5), dataset_name="toy")
+    d = res.to_dict()
+    assert d["base"] == d["new"] == d["h"] == 1.0
+    assert d["samples"] == {"base": 6, "new": 4}
+    assert d["top_k"]["5"]["h"] == 1.0
+
+
+def test_shifted_predictor_scores_zero_and_wrong_mask_fails():
+    assert evaluate(Shifted(40.0), SPLITS, seed=0).to_dict()["h"] == 0.0
+    # Right grasps, wrong object: the paper counts it a failure.
+    res = evaluate(Shifted(0.0, mask="other"), SPLITS, seed=0)
+    assert res.base == 0.0 and res.details["wrong_object"]["base"] == 6
+    # A small shift stays within the IoU threshold: the metric is not trivially 0.
+    assert evaluate(Shifted(2.0), SPLITS, seed=0).base == 1.0
+
+
+def test_prompts_are_seeded_and_inside_the_object():
+    s = SPLITS["base"][0]
+    a = make_prompt(s, "5points", seed=3, split="base", index=0)
+    b = make_prompt(s, "5points", seed=3, split="base", index=0)
+    c = make_prompt(s, "5points", seed=4, split="base", index=0)
+    np.testing.assert_array_equal(a.point_coords, b.point_coords)
+    assert not np.array_equal(a.point_coords, c.point_coords)
+    xy = a.point_coords.astype(int)
+    assert s["mask"][xy[:, 1], xy[:, 0]].all()
+    box = make_prompt(s, "box", seed=0, split="base", index=0).box
+    ys, xs = np.nonzero(s["mask"])
+    np.testing.assert_array_equal(box, [xs.min(), ys.min(), xs.max(), ys.max()])
+
+
+def test_text_prompts_go_through_the_grounder():
+    class Grounder:
+        def __init__(self):
+            self.calls = []
+
+        def __call__(self, image, text):
+            self.calls.append(text)
+
+            class Found:
+                boxes = np.array([[0, 0, 10, 10]], np.float32)
+
+                def __len__(self):
+                    return 1
+
+            return Found()
+
+    from graspsam.evaluation.engine import TextPrompts
+
+    g = Grounder()
+    res = evaluate(build_detector("oracle"), SPLITS, prompt="text", text_prompts=TextPrompts(g))
+    assert g.calls == ["block"] * 10 and res.base == 1.0
+
+
+def test_table_layout_and_json(tmp_path):
+    r1 = evaluate(build_detector("oracle"), SPLITS, dataset_name="Grasp-Anything")
+    r2 = evaluate(Shifted(40.0), SPLITS, dataset_name="Grasp-Anything")
+    table = format_table([r1, r2])
+    lines = table.splitlines()
+    assert "Grasp-Anything" in lines[1] and "Base" in lines[2] and "New" in lines[2] and " H" in lines[2]
+    assert lines[4].split()[0] == "oracle" and "1.00 1.00 1.00" in lines[4]
+    assert "0.00 0.00 0.00" in lines[5]
+    json.dumps(r1.to_dict())

@@ -1,0 +1,211 @@
+"""``graspsam predict`` / ``demo`` / ``benchmark`` / ``serve`` from the command line (in-process)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from graspsam.apps.cli import main
+
+
+@pytest.fixture()
+def scene(tmp_path: Path) -> tuple[Path, Path]:
+    img = np.random.default_rng(0).integers(0, 256, (60, 80, 3), dtype=np.uint8)
+    Image.fromarray(img).save(tmp_path / "scene.png")
+    Image.fromarray(np.full((60, 80), 650, np.uint16)).save(tmp_path / "depth.png")  # millimetres
+    return tmp_path / "scene.png", tmp_path / "depth.png"
+
+
+def test_predict_points_and_boxes_with_poses(scene: tuple[Path, Path], tmp_path: Path, capsys) -> None:
+    image, depth = scene
+    out = tmp_path / "out"
+    code = main(
+        [
+            "predict",
+            str(image),
+            "--model",
+            "graspsam_tiny_rein",
+            "--point",
+            "30,20",
+            "--neg-point",
+            "5,5",
+            "--box",
+            "10,10,50,40",
+            "--box",
+            "40,20,79,59",
+            "--top-k",
+            "2",
+            "--depth",
+            str(depth),
+            "--intrinsics",
+            "100,100,39.5,29.5",
+            "--out",
+            str(out),
+            "--json",
+            str(tmp_path / "r.json"),
+        ]
+    )
+    assert code == 0
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report == json.loads((out / "scene_grasps.json").read_text())
+    kinds = [r["prompt"]["kind"] for r in report["results"]]
+    assert kinds == ["points", "box", "box"]  # two boxes: points stay their own prompt
+    assert report["results"][0]["prompt"]["point_labels"] == [1, 0]
+    for r in report["results"]:
+        assert len(r["poses"]) == len(r["grasps"])
+        for p in r["poses"]:
+            assert p["valid"] and p["position"][2] == pytest.approx(0.65)  # uint16 -> 0.001 m default
+    overlay = np.asarray(Image.open(out / "scene_grasps.png"))
+    assert overlay.shape == (60, 80, 3)
+    assert "prompt 0 (points)" in capsys.readouterr().out
+
+
+def test_predict_mixed_prompt_and_stdout_json(scene: tuple[Path, Path], tmp_path: Path, capsys) -> None:
+    image, _ = scene
+    code = main(
+        [
+            "predict",
+            str(image),
+            "--model",
+            "graspsam_tiny_rein",
+            "--point",
+            "30,20",
+            "--box",
+            "10,10,50,40",
+            "--out",
+            str(tmp_path),
+            "--json",
+            "-",
+        ]
+    )
+    assert code == 0
+    text = capsys.readouterr().out
+    report = json.loads(text[text.index("{") : text.rindex("}") + 1])
+    assert [r["prompt"]["kind"] for r in report["results"]] == ["mixed"]
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ([], "no prompt"),
+        (["--point", "3"], "expected 2"),
+        (["--point", "a,b"], "expected 2"),
+        (["--box", "1,2,3"], "expected 4"),
+        (["--point", "500,5"], "outside the 80x60 image"),
+        (["--neg-point", "5,5"], "foreground point"),
+        (["--point", "5,5", "--top-k", "0"], "--top-k"),
+        (["--point", "5,5", "--depth", "d.png"], "go together"),
+        (["--point", "5,5", "--model", "graspsam_nope"], "unknown model 'graspsam_nope'"),
+        (["--point", "5,5", "--model", "no/such/ckpt"], "does not exist"),
+    ],
+)
+def test_predict_usage_errors(
+    scene: tuple[Path, Path], tmp_path: Path, capsys, extra: list[str], message: str
+) -> None:
+    image, _ = scene
+    args = ["predict", str(image), "--out", str(tmp_path)]
+    if "--model" not in extra:
+        args += ["--model", "graspsam_tiny_rein"]
+    assert main(args + extra) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_predict_bad_image_files(tmp_path: Path, capsys) -> None:
+    (tmp_path / "notes.png").write_text("not an image")
+    assert (
+        main(["predict", str(tmp_path / "notes.png"), "--point", "1,1", "--model", "graspsam_tiny_rein"]) == 2
+    )
+    assert "not a readable image" in capsys.readouterr().err
+    Image.fromarray(np.zeros((8, 8, 4), np.uint8)).save(tmp_path / "rgba.png")
+    assert (
+        main(["predict", str(tmp_path / "rgba.png"), "--point", "1,1", "--model", "graspsam_tiny_rein"]) == 2
+    )
+    assert "mode 'RGBA'" in capsys.readouterr().err
+    assert main(["predict", str(tmp_path / "missing.png"), "--point", "1,1"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_demo(tmp_path: Path, capsys) -> None:
+    from graspsam.inference.predictor import bundled_model_path
+
+    if bundled_model_path("graspsam_default") is None:
+        assert main(["demo", "--out", str(tmp_path / "d0")]) == 2
+        assert "bundled model 'graspsam_default' is missing" in capsys.readouterr().err
+    assert (
+        main(
+            [
+                "demo",
+                "--out",
+                str(tmp_path / "d"),
+                "--model",
+                "graspsam_tiny_rein",
+                "--json",
+                str(tmp_path / "d.json"),
+            ]
+        )
+        == 0
+    )
+    report = json.loads((tmp_path / "d.json").read_text())
+    assert len(report["results"]) == 8  # 4 objects x (point, box)
+    assert {r["object"] for r in report["results"]} == {"blue box", "red mug", "green bar", "yellow lemon"}
+    for name in ("demo_points.png", "demo_boxes.png", "demo.json"):
+        assert (tmp_path / "d" / name).is_file()
+
+
+def test_benchmark_tiny(tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    assert (
+        main(
+            [
+                "benchmark",
+                "--backbone",
+                "tiny",
+                "--image-size",
+                "96",
+                "--prompts",
+                "3",
+                "--points",
+                "2",
+                "--repeats",
+                "1",
+                "--warmup",
+                "0",
+                "--precision",
+                "float32",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    report = json.loads(out.read_text())
+    t = report["results"]["tiny_rein"]["float32"]
+    assert t["encode_ms"] > 0 and set(t["end_to_end_ms"]) == {"1", "3"}
+    assert t["decode_ms_per_prompt"]["1"] > 0 and t["postprocess_ms_per_prompt"]["3"] > 0
+    assert report["threads"] == 2 and report["image_size"] == 96
+
+
+def test_compare_outputs_bfloat16() -> None:
+    import torch
+
+    from graspsam.inference.benchmark import compare_outputs
+    from graspsam.inference.predictor import GraspPredictor
+    from graspsam.modeling.graspsam import build_graspsam
+
+    torch.manual_seed(0)
+    model = build_graspsam("graspsam_tiny_rein")
+    same = compare_outputs(GraspPredictor(model), GraspPredictor(model), image_size=64, points_per_prompt=2)
+    assert same["mask_iou"] == 1.0 and same["max_abs_diff_quality"] == 0.0
+    bf = compare_outputs(
+        GraspPredictor(model), GraspPredictor(model, precision="bfloat16"), image_size=64, points_per_prompt=2
+    )
+    assert 0.5 < bf["mask_iou"] <= 1.0 and bf["max_abs_diff_quality"] < 0.25
+
+
+def test_serve_rejects_unknown_model(capsys) -> None:
+    assert main(["serve", "--model", "graspsam_nope"]) == 2
+    assert "unknown model" in capsys.readouterr().err

@@ -1,0 +1,118 @@
+"""Text prompts through a tiny random Grounding DINO (real transformers code path, nothing downloaded)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("transformers")
+
+from graspsam.inference.language import (
+    CATEGORY_AGNOSTIC_PROMPT,
+    GroundingDINO,
+    LanguageModelUnavailable,
+    NoObjectDetected,
+    category_agnostic_boxes,
+    normalize_caption,
+)
+from graspsam.inference.predictor import GraspPredictor
+from inference_standin import StandInGraspSAM, tiny_grounding_dino
+
+
+@pytest.fixture(scope="module")
+def gdino_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    model, processor = tiny_grounding_dino()
+    path = tmp_path_factory.mktemp("gdino")
+    model.save_pretrained(path)
+    processor.save_pretrained(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def grounder(gdino_dir: Path) -> GroundingDINO:
+    # Random weights score every query near 1, so threshold 0.3 keeps boxes; loaded from the folder,
+    # i.e. through from_pretrained(local_files_only=True), the path a user's downloaded weights take.
+    return GroundingDINO(gdino_dir, box_threshold=0.3, text_threshold=0.0, max_boxes=5, nms_iou=None)
+
+
+def _image() -> np.ndarray:
+    return np.random.default_rng(0).integers(0, 256, (96, 128, 3), dtype=np.uint8)
+
+
+def test_caption_normalisation() -> None:
+    assert normalize_caption("  A Rigid   Object ") == "a rigid object."
+    assert normalize_caption(CATEGORY_AGNOSTIC_PROMPT) == "a rigid object."
+
+
+def test_text_to_boxes_in_image_pixels(grounder: GroundingDINO) -> None:
+    found = grounder(_image(), "the red mug")
+    assert 1 <= len(found) <= 5 and found.text == "the red mug."
+    assert found.boxes.shape == (len(found), 4)
+    assert (found.boxes[:, [0, 2]] >= 0).all() and (found.boxes[:, [0, 2]] <= 128).all()
+    assert (found.boxes[:, [1, 3]] >= 0).all() and (found.boxes[:, [1, 3]] <= 96).all()
+    assert (np.diff(found.scores) <= 0).all()  # best first
+
+
+def test_text_prompt_becomes_box_prompt(grounder: GroundingDINO) -> None:
+    pred = GraspPredictor(StandInGraspSAM(), text_detector=grounder)
+    pred.set_image(_image())
+    res = pred.predict(text="red mug", top_k=2)
+    found = grounder(_image(), "red mug")
+    assert res.prompt.kind == "box"
+    np.testing.assert_allclose(res.prompt.box, found.boxes[0])
+    assert res.detection["text"] == "red mug." and res.detection["score"] == pytest.approx(found.scores[0])
+    # The stand-in grasps the box centre, so the text prompt reached the model as that box.
+    centre = (found.boxes[0, :2] + found.boxes[0, 2:]) / 2
+    assert np.abs(res.grasps.center[0] - centre).max() <= 4 / pred.image_state.scale[0]
+
+
+def test_category_agnostic_every_box_is_a_prompt(grounder: GroundingDINO) -> None:
+    pred = GraspPredictor(StandInGraspSAM(), text_detector=grounder)
+    pred.set_image(_image())
+    results = pred.predict_all_objects()
+    found = category_agnostic_boxes(_image(), grounder)
+    assert len(results) == len(found) >= 1
+    for r, box in zip(results, found.boxes):
+        np.testing.assert_allclose(r.prompt.box, box)
+        assert r.detection["text"] == "a rigid object."
+
+
+def test_no_box_is_a_failure(gdino_dir: Path) -> None:
+    # Scores are sigmoids (< 1); threshold 1 keeps nothing: the run must fail loudly, not return [].
+    strict = GroundingDINO(gdino_dir, box_threshold=1.0)
+    pred = GraspPredictor(StandInGraspSAM(), text_detector=strict)
+    pred.set_image(_image())
+    with pytest.raises(NoObjectDetected, match="no object detected"):
+        pred.predict_all_objects()
+    with pytest.raises(NoObjectDetected):
+        pred.predict(text="mug")
+    with pytest.raises(NoObjectDetected):
+        category_agnostic_boxes(_image(), strict)
+
+
+def test_offline_hub_id_fails_clearly(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    monkeypatch.setenv("HF_HOME", str(tmp_path))
+    with pytest.raises(LanguageModelUnavailable, match=r"not in the local HuggingFace cache.*HF_HUB_OFFLINE"):
+        GroundingDINO("IDEA-Research/grounding-dino-tiny")
+
+
+def test_missing_or_bad_folder(tmp_path: Path) -> None:
+    with pytest.raises(LanguageModelUnavailable, match="does not exist"):
+        GroundingDINO(tmp_path / "nothing-here")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(LanguageModelUnavailable, match="not a Grounding DINO"):
+        GroundingDINO(tmp_path / "empty")
+
+
+def test_bad_arguments(grounder: GroundingDINO) -> None:
+    with pytest.raises(ValueError, match="threshold"):
+        GroundingDINO(model=grounder.model, processor=grounder.processor, box_threshold=2)
+    with pytest.raises(ValueError, match="processor"):
+        GroundingDINO(model=grounder.model)
+    with pytest.raises(ValueError, match="non-empty"):
+        grounder(_image(), "  ")
+    with pytest.raises(ValueError, match="HWC uint8"):
+        grounder(np.zeros((4, 4), np.uint8), "mug")

@@ -1,0 +1,218 @@
+"""GraspPredictor: every prompt type, coordinate mapping, batching, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from graspsam.inference.predictor import GraspPredictor, ModelNotFoundError, NoImageError, load_model
+from graspsam.structures.grasps import Grasps, wrap_angle
+from graspsam.structures.prompts import Prompt, PromptError
+from inference_standin import ANGLE, OPENING, StandInGraspSAM
+
+
+def _image(h: int = 100, w: int = 200, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, (h, w, 3), dtype=np.uint8)
+
+
+@pytest.fixture(scope="module")
+def tiny_model() -> torch.nn.Module:
+    from graspsam.modeling.graspsam import build_graspsam
+
+    torch.manual_seed(0)
+    return build_graspsam("graspsam_tiny_rein").eval()
+
+
+@pytest.mark.parametrize("family", ["mobile_sam", "efficient_sam"])
+def test_point_prompt_maps_back_to_original_pixels(family: str) -> None:
+    # The stand-in puts its grasp peak at the prompt (model pixels); the predictor must return it at
+    # the prompt in original pixels, within one map cell (4 model px -> 4 / scale original px).
+    pred = GraspPredictor(StandInGraspSAM(family=family))
+    pred.set_image(_image())
+    sx, sy = pred.image_state.scale
+    for x, y in [(120.0, 40.0), (60.0, 70.0)]:
+        res = pred.predict(point_coords=[[x, y]], point_labels=[1], top_k=3)
+        assert len(res.grasps) == 1  # one peak in the stand-in's maps
+        cx, cy = res.grasps.center[0]
+        assert abs(cx - x) <= 4 / sx and abs(cy - y) <= 4 / sy
+        assert res.mask.shape == (100, 200) and res.mask[int(y), int(x)]
+        # Geometry: opening OPENING model px along ANGLE, stretched back by the input scale.
+        expected = Grasps([[0, 0]], ANGLE, OPENING, OPENING / 2, 1.0).scaled(1 / sx, 1 / sy)
+        assert res.grasps.width[0] == pytest.approx(expected.width[0], rel=1e-5)
+        assert float(wrap_angle(res.grasps.angle[0] - expected.angle[0])) == pytest.approx(0, abs=1e-5)
+        assert set(res.timings) >= {"preprocess", "encode", "decode", "postprocess"}
+
+
+def test_box_and_mixed_prompts() -> None:
+    pred = GraspPredictor(StandInGraspSAM())
+    pred.set_image(_image())
+    res = pred.predict(box=[20, 20, 60, 80])
+    assert np.abs(res.grasps.center[0] - [40, 50]).max() <= 4 / pred.image_state.scale[0]
+    assert res.prompt.kind == "box"
+    mixed = pred.predict(point_coords=[[150, 50]], point_labels=[1], box=[20, 20, 60, 80])
+    assert mixed.prompt.kind == "mixed"
+
+
+def test_bgr_is_converted() -> None:
+    img = _image()
+    a, b = GraspPredictor(StandInGraspSAM()), GraspPredictor(StandInGraspSAM())
+    a.set_image(img)
+    b.set_image(np.ascontiguousarray(img[..., ::-1]), image_format="BGR")
+    assert np.array_equal(a.image_state.image, b.image_state.image)
+
+
+def test_batch_is_one_decoder_call_and_matches_single(tiny_model: torch.nn.Module) -> None:
+    pred = GraspPredictor(tiny_model)
+    pred.set_image(_image(120, 160))
+    prompts = [
+        Prompt(point_coords=[[50, 60], [10, 10]], point_labels=[1, 0]),
+        {"box": [10, 10, 90, 100]},
+        {"point_coords": [[140, 20], [100, 90]], "point_labels": [1, 1]},
+    ]
+    batch = pred.predict_batch(prompts, top_k=3)
+    assert [r.prompt.kind for r in batch] == ["points", "box", "points"]  # input order kept
+    for p, r in zip(prompts[::2], batch[::2]):
+        single = pred.predict(prompt=p if isinstance(p, Prompt) else Prompt(**p), top_k=3)
+        assert np.array_equal(single.mask, r.mask)
+        np.testing.assert_allclose(single.maps["quality"], r.maps["quality"], atol=1e-5)
+        np.testing.assert_allclose(single.grasps.center, r.grasps.center, atol=1e-6)
+
+
+def test_decoder_calls_are_grouped_by_box() -> None:
+    model = StandInGraspSAM()
+    pred = GraspPredictor(model)
+    pred.set_image(_image())
+    pred.predict_batch(
+        [
+            {"box": [0, 0, 10, 10]},
+            {"point_coords": [[5, 5]]},
+            {"box": [5, 5, 30, 30]},
+            {"point_coords": [[50, 50]]},
+            {"point_coords": [[50, 50], [60, 60]]},
+        ]
+    )
+    # One call per prompt shape (box / 1 point / 2 points), never one per prompt.
+    assert sorted(model.decode_calls) == [1, 2, 2]
+    model.decode_calls.clear()
+    pred.predict_batch([{"point_coords": [[10 + i, 20]]} for i in range(10)])
+    assert model.decode_calls == [10]
+
+
+def test_encode_runs_once_per_image(tiny_model: torch.nn.Module) -> None:
+    calls = []
+    original = tiny_model.encode_image
+
+    def counting(x: torch.Tensor):
+        calls.append(1)
+        return original(x)
+
+    tiny_model.encode_image = counting
+    try:
+        pred = GraspPredictor(tiny_model)
+        pred.set_image(_image(64, 64))
+        for i in range(3):
+            pred.predict(point_coords=[[10 + i, 10]])
+        assert len(calls) == 1
+    finally:
+        del tiny_model.encode_image
+
+
+def test_image_state_swap(tiny_model: torch.nn.Module) -> None:
+    pred = GraspPredictor(tiny_model)
+    pred.set_image(_image(64, 80, seed=1))
+    first = pred.image_state
+    r1 = pred.predict(point_coords=[[30, 30]])
+    pred.set_image(_image(64, 80, seed=2))
+    pred.set_image_state(first)
+    r2 = pred.predict(point_coords=[[30, 30]])
+    assert np.array_equal(r1.mask, r2.mask)
+
+
+def test_bfloat16_precision_runs(tiny_model: torch.nn.Module) -> None:
+    ref, bf = GraspPredictor(tiny_model), GraspPredictor(tiny_model, precision="bfloat16")
+    img = _image(64, 64)
+    ref.set_image(img)
+    bf.set_image(img)
+    a, b = ref.predict(point_coords=[[30, 30]]), bf.predict(point_coords=[[30, 30]])
+    assert b.maps["quality"].dtype == np.float32
+    assert np.abs(a.maps["quality"] - b.maps["quality"]).max() < 0.25  # close, not bit-equal
+
+
+@pytest.mark.parametrize(
+    ("image", "message"),
+    [
+        (np.zeros((10, 10), np.uint8), "single-channel"),
+        (np.zeros((10, 10, 4), np.uint8), "4 channels"),
+        (np.zeros((10, 10, 3), np.float32), "dtype is float32"),
+        ([[1, 2, 3]], "numpy array"),
+        (torch.zeros(10, 10, 3, dtype=torch.uint8), "torch tensor"),
+        (np.zeros((1, 10, 3), np.uint8), "too small"),
+    ],
+)
+def test_bad_images(image: object, message: str) -> None:
+    pred = GraspPredictor(StandInGraspSAM())
+    with pytest.raises((ValueError, TypeError), match=message):
+        pred.set_image(image)
+
+
+def test_bad_image_format_and_depth() -> None:
+    pred = GraspPredictor(StandInGraspSAM())
+    with pytest.raises(ValueError, match="image_format"):
+        pred.set_image(_image(), image_format="RGBA")
+    with pytest.raises(ValueError, match="depth shape"):
+        pred.set_image(_image(), depth=np.zeros((5, 5), np.float32))
+
+
+def test_prompt_errors() -> None:
+    pred = GraspPredictor(StandInGraspSAM())
+    with pytest.raises(NoImageError, match="set_image"):
+        pred.predict(point_coords=[[1, 1]])
+    pred.set_image(_image())
+    with pytest.raises(PromptError, match="no prompt"):
+        pred.predict()
+    with pytest.raises(PromptError, match="outside the 200x100 image"):
+        pred.predict(point_coords=[[250, 10]])
+    with pytest.raises(PromptError, match="outside"):
+        pred.predict(box=[-5, 0, 10, 10])
+    with pytest.raises(PromptError, match="shape"):
+        pred.predict(point_coords=[[1, 2, 3]])
+    with pytest.raises(PromptError, match="point_labels"):
+        pred.predict(point_coords=[[1, 2]], point_labels=[2])
+    with pytest.raises(PromptError, match=r"invalid prompt|could not convert"):
+        pred.predict(point_coords=[["a", "b"]])
+    with pytest.raises(PromptError, match="prompt 1"):
+        pred.predict_batch([{"point_coords": [[1, 1]]}, {"point_coords": [[500, 1]]}])
+    with pytest.raises(PromptError, match="unknown prompt keys"):
+        pred.predict_batch([{"points": [[1, 1]]}])
+    with pytest.raises(PromptError, match="no prompt"):
+        pred.predict_batch([])
+    with pytest.raises(ValueError, match="top_k"):
+        pred.predict(point_coords=[[1, 1]], top_k=0)
+
+
+def test_model_errors() -> None:
+    with pytest.raises(TypeError, match="GraspSAM-like"):
+        GraspPredictor(torch.nn.Linear(2, 2))
+    with pytest.raises(ValueError, match="precision"):
+        GraspPredictor(StandInGraspSAM(), precision="fp8")
+    with pytest.raises(ModelNotFoundError, match="unknown model 'nope'"):
+        load_model("nope")
+    with pytest.raises(ModelNotFoundError, match="does not exist"):
+        load_model("missing/dir/model.safetensors")
+
+
+def test_from_pretrained_checkpoint(tmp_path, tiny_model: torch.nn.Module) -> None:
+    from graspsam.modeling.serialization import save_graspsam
+
+    save_graspsam(tiny_model, tmp_path / "ckpt", self_contained=True)
+    pred = GraspPredictor.from_pretrained(tmp_path / "ckpt")
+    ref = GraspPredictor(tiny_model)
+    img = _image(64, 64)
+    pred.set_image(img)
+    ref.set_image(img)
+    np.testing.assert_allclose(
+        pred.predict(point_coords=[[20, 20]]).maps["quality"],
+        ref.predict(point_coords=[[20, 20]]).maps["quality"],
+        atol=1e-6,
+    )

@@ -1,0 +1,100 @@
+"""sim-eval: the robot protocol with the oracle and stand-in detectors; determinism; the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pybullet")
+
+from graspsam.inference.detector import GraspPrediction, build_detector
+from graspsam.sim.evaluate import SimEvalConfig, make_prompt, object_set_for_eval, sim_eval
+from graspsam.structures.grasps import Grasps
+
+pytestmark = pytest.mark.sim
+
+TINY = dict(scenes=2, objects_per_scene=2, image_size=128, gt_candidates=8, gt_positives=1)
+
+
+class CornerDetector:
+    """Always grasps the table in the image corner: every attempt must fail."""
+
+    name = "corner"
+
+    def predict(self, image, prompts, *, depth=None, ground_truth=None, top_k=1):
+        assert ground_truth is None  # a real detector never sees the ground truth
+        return [GraspPrediction(Grasps(np.array([[6.0, 6.0]]), 0.0, 30.0, 8.0, 1.0)) for _ in prompts]
+
+
+def _strip(report):
+    """The report without wall-clock timings and picture names (the only parts allowed to differ)."""
+    out = {k: v for k, v in report.items() if k != "timing"}
+    out["attempt_log"] = [{k: v for k, v in r.items() if k != "picture"} for r in report["attempt_log"]]
+    return out
+
+
+def test_oracle_is_deterministic_and_succeeds(tmp_path):
+    config = SimEvalConfig(seed=3, **TINY)
+    oracle = build_detector("oracle")
+    a = sim_eval(oracle, config, pictures=tmp_path / "pics")
+    b = sim_eval(build_detector("oracle"), config)
+    assert json.dumps(_strip(a), sort_keys=True) == json.dumps(_strip(b), sort_keys=True)
+    assert a["attempts"] == 2 and a["successes"] >= 1  # verified grasps re-executed
+    assert a["success_rate"] == a["successes"] / a["attempts"]
+    assert a["base"]["attempts"] + a["new"]["attempts"] == 2
+    assert sum(v["attempts"] for v in a["per_object"].values()) == 2
+    pictures = sorted(p.name for p in (tmp_path / "pics").glob("*.png"))
+    assert len(pictures) == 2 and [r["picture"] for r in a["attempt_log"]] == pictures
+    c = sim_eval(build_detector("oracle"), SimEvalConfig(seed=4, **TINY))
+    assert [r["target"] for r in c["attempt_log"]] != [r["target"] for r in a["attempt_log"]] or \
+        c["attempt_log"][0]["prompt"] != a["attempt_log"][0]["prompt"]
+
+
+def test_a_bad_detector_fails_every_attempt():
+    report = sim_eval(CornerDetector(), SimEvalConfig(seed=3, **TINY))
+    assert report["success_rate"] == 0.0 and report["attempts"] == 2
+    assert set(report["reasons"]) <= {"not_lifted", "wrong_object"}
+
+
+def test_object_set_and_prompts():
+    config = SimEvalConfig()
+    objects = object_set_for_eval(config)
+    assert len(objects) == 20 and len({o.name for o in objects}) == 20
+    assert sum(o.split == "base" for o in objects) == 10
+    assert [o.name for o in objects] == [o.name for o in object_set_for_eval(SimEvalConfig())]
+    with pytest.raises(ValueError, match="prompt"):
+        SimEvalConfig(prompt="gaze")
+
+    class FakeScene:
+        def __init__(self):
+            self.objects = [type("O", (), {"text": "red object"})()]
+
+        def mask(self, i):
+            m = np.zeros((20, 20), bool)
+            m[5:10, 8:12] = True
+            return m
+
+    rng = np.random.default_rng(0)
+    p10 = make_prompt(FakeScene(), 0, "points10", rng)
+    assert p10.point_coords.shape == (10, 2) and (p10.point_labels == 1).all()
+    assert ((p10.point_coords[:, 0] > 8) & (p10.point_coords[:, 0] < 12)).all()
+    assert make_prompt(FakeScene(), 0, "box", rng).box.tolist() == [8, 5, 12, 10]
+    assert make_prompt(FakeScene(), 0, "text", rng).text == "red object"
+
+
+def test_cli_sim_eval_and_generate(tmp_path, capsys):
+    from graspsam.apps.cli import main
+
+    assert main(["sim-eval", "--predictor", "oracle", "--scenes", "1", "--seed", "0", "--image-size", "128",
+                 "--quiet", "--json", "-"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["attempts"] == 1 and out["success_rate"] in (0.0, 1.0) and out["predictor"] == "oracle"
+    assert main(["sim-eval", "--predictor", "no-such-detector", "--scenes", "1"]) == 2
+    assert "unknown detector" in capsys.readouterr().err
+    assert main(["sim", "generate", str(tmp_path / "d"), "--kind", "single", "--scenes", "1",
+                 "--image-size", "96", "--candidates", "3", "--quiet", "--json", "-"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["scenes_done"] == 1 and (tmp_path / "d" / "splits" / "seen.txt").is_file()
+    assert main(["sim", "generate", str(tmp_path / "e"), "--shard", "1/1"]) == 2

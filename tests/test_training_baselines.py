@@ -1,0 +1,97 @@
+"""GG-CNN and GR-ConvNet: published sizes, trainable with the engine, usable as two-stage detectors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from graspsam.structures.grasps import Grasps
+from graspsam.structures.prompts import Prompt
+from graspsam.training.baselines import GGCNN, GRConvNet
+from graspsam.training.config import load_config
+from graspsam.training.datamodule import GraspDataModule
+from graspsam.training.engine import train
+
+
+def _n(m: torch.nn.Module) -> int:
+    return sum(p.numel() for p in m.parameters())
+
+
+def test_published_parameter_counts_and_shapes():
+    assert _n(GGCNN(1)) == 62_420  # GG-CNN, depth input
+    assert _n(GRConvNet(4, 32)) == 1_900_900  # GR-ConvNet RGB-D, arch.txt
+    assert _n(GRConvNet(1, 32)) == 1_893_124
+    assert _n(GRConvNet(4, 16)) == 479_156
+    assert all(t.shape == (1, 1, 300, 300) for t in GGCNN(1)(torch.zeros(1, 1, 300, 300)))
+    assert all(t.shape == (1, 1, 224, 224) for t in GRConvNet(4)(torch.zeros(1, 4, 224, 224)))
+
+
+def _samples(n: int, seed: int) -> list[dict]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        img = rng.integers(0, 60, (80, 80, 3), dtype=np.uint8)
+        x, y = (int(v) for v in rng.integers(24, 56, 2))
+        m = np.zeros((80, 80), bool)
+        m[y - 12 : y + 12, x - 12 : x + 12] = True
+        img[m] = 220
+        out.append(
+            {
+                "image": img,
+                "mask": m,
+                "grasps": Grasps([[x, y]], 0.4, 30.0, 10.0, 1.0),
+                "depth": None,
+                "key": str(i),
+                "split": "base",
+                "text": None,
+            }
+        )
+    return out
+
+
+@pytest.mark.parametrize("arch", ["ggcnn", "grconvnet"])
+def test_baseline_trains_and_runs_two_stage(arch, tmp_path):
+    cfg = load_config(
+        None,
+        [
+            f"arch={arch}",
+            "model.baseline_input_size=48",
+            "model.baseline_channels=8",
+            f"output_dir={tmp_path / 'run'}",
+            "epochs=3",
+            "batch_size=4",
+            "lr=3e-3",
+            "trainer.loggers=[csv]",
+            "trainer.progress_bar=false",
+            "trainer.accelerator=cpu",
+            "trainer.checkpoint_every_n_steps=0",
+            "optim.scheduler=constant",
+        ],
+    )
+    torch.manual_seed(0)
+    res = train(cfg, datamodule=GraspDataModule(cfg, _samples(8, 0), _samples(4, 1)))
+    assert res.global_step == 6
+    import csv
+
+    rows = [
+        r
+        for r in csv.DictReader(open(tmp_path / "run" / "logs" / "metrics.csv"))
+        if r.get("train/loss_epoch")
+    ]
+    losses = [float(r["train/loss_epoch"]) for r in rows]
+    assert losses[-1] < losses[0], losses
+
+    from graspsam.inference.detector import build_detector
+    from graspsam.modeling.backbones import build_sam
+    from graspsam.training.baselines.detectors import TwoStageDetector
+
+    sam = build_sam("efficient_sam_tiny")
+    det = build_detector(arch, checkpoint=str(tmp_path / "run" / "export"), sam=sam)
+    assert isinstance(det, TwoStageDetector) and det.input_size == 48
+    s = _samples(1, 5)[0]
+    pred = det.predict(s["image"], [Prompt(box=np.array([10, 10, 60, 60]))], top_k=3)
+    assert len(pred) == 1 and pred[0].mask.shape == (80, 80) and len(pred[0].grasps) <= 3
+    # The same folder is found by path alone (the checkpoint loader used by `graspsam eval --model DIR`).
+    det2 = build_detector(str(tmp_path / "run" / "export"), sam=sam)
+    assert det2.arch == arch

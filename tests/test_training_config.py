@@ -1,0 +1,123 @@
+"""Config: paper defaults, YAML + overrides, clear errors; losses: weights, empty-mask guards."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+import torch
+
+from graspsam.training.config import TrainConfig, apply_overrides, load_config
+from graspsam.training.losses import GraspLoss, masked_mse
+
+CONFIGS = sorted((Path(__file__).parents[1] / "configs").glob("*.yaml"))
+
+
+def test_defaults_are_the_paper_recipe():
+    c = TrainConfig()
+    assert (c.loss.mask_weight, c.loss.grasp_weight, c.loss.fg_weight, c.loss.bg_weight) == (
+        2.0,
+        1.0,
+        1.0,
+        0.01,
+    )
+    assert c.loss.mask_loss == "mse" and c.optim.lr == 1e-5 and c.optim.scheduler == "cosine"
+    assert (c.trainer.batch_size, c.trainer.epochs, c.prompt.train) == (8, 50, "10points")
+    assert c.model.graspsam_name == "graspsam_efficient_sam_vitt_rein"
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.name for p in CONFIGS])
+def test_shipped_configs_load(path):
+    assert load_config(path).validate()
+
+
+def test_overrides_aliases_and_types():
+    c = apply_overrides(
+        TrainConfig(),
+        [
+            "lr=3e-5",
+            "epochs=2",
+            "dataset=[jacquard:/a, grasp-anything:/b]",
+            "precision=bf16-mixed",
+            "trainer.devices=2",
+            "adapter=none",
+            "trainer.cache_features=false",
+            "model.img_size=512",
+        ],
+    )
+    assert c.optim.lr == 3e-5 and c.trainer.epochs == 2 and c.trainer.precision == "bf16-mixed"
+    assert c.data.datasets == ["jacquard:/a", "grasp-anything:/b"] and c.trainer.devices == 2
+    assert c.model.adapter == "none" and c.trainer.cache_features is False and c.model.img_size == 512
+
+
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        ("optim.lrr=1", "unknown config key"),
+        ("epochs=two", "trainer.epochs must be int"),
+        ("prompt=7points", "prompt.train"),
+        ("precision=8", "precision"),
+        ("dataset=[jacquard]", "FORMAT:ROOT"),
+        ("nokey", "key=value"),
+    ],
+)
+def test_bad_overrides_name_the_key(override, match):
+    with pytest.raises(ValueError, match=match):
+        load_config(None, [override])
+
+
+def test_bad_yaml_key_names_the_file(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("trainer: {epoch: 3}\n")
+    with pytest.raises(ValueError, match=r"c.yaml.*trainer.epoch"):
+        load_config(f)
+
+
+@dataclass
+class Out:
+    quality: torch.Tensor
+    angle_cos: torch.Tensor
+    angle_sin: torch.Tensor
+    width: torch.Tensor
+    mask: torch.Tensor | None = None
+
+
+def _target(mask):
+    z = torch.zeros_like(mask)
+    return {"mask": mask, "quality": z, "angle_cos": z, "angle_sin": z, "width": z}
+
+
+def test_grasp_loss_weights_foreground_and_background():
+    mask = torch.zeros(1, 1, 4, 4)
+    mask[..., :2, :] = 1
+    err = torch.zeros(1, 1, 4, 4)
+    err[..., :2, :] = 1.0  # error 1 on the object
+    pred = Out(err, err, err, err)
+    fg = GraspLoss()(pred, _target(mask)).terms["grasp"]
+    assert fg.item() == pytest.approx(4 * 1.0)  # four maps, weight 1
+    pred_bg = Out(1 - err, 1 - err, 1 - err, 1 - err)  # error 1 off the object
+    bg = GraspLoss()(pred_bg, _target(mask)).terms["grasp"]
+    assert bg.item() == pytest.approx(4 * 0.01)
+
+
+def test_losses_never_nan_on_empty_or_full_masks():
+    for mask in (torch.zeros(2, 1, 4, 4), torch.ones(2, 1, 4, 4)):
+        p = torch.rand(2, 1, 4, 4, requires_grad=True)
+        for mode in ("mse", "dice_bce"):
+            from graspsam.training.config import LossConfig
+
+            loss = GraspLoss(LossConfig(mask_loss=mode))(Out(p, p, p, p, mask=p * 3), _target(mask))
+            assert torch.isfinite(loss.total)
+            loss.total.backward()
+            assert torch.isfinite(p.grad).all()
+    assert masked_mse(torch.ones(1, 2, 2), torch.zeros(1, 2, 2), torch.zeros(1, 2, 2)).item() == 0.0
+
+
+def test_mask_loss_total_uses_lambda_one():
+    mask = torch.ones(1, 1, 4, 4)
+    z = torch.zeros(1, 1, 4, 4)
+    logits = torch.full((1, 1, 4, 4), -50.0)  # sigmoid ~ 0 against a full mask: MSE 1
+    out = GraspLoss()(Out(z, z, z, z, mask=logits), {**_target(mask), "angle_cos": z})
+    assert out.terms["mask"].item() == pytest.approx(1.0, abs=1e-6)
+    assert out.total.item() == pytest.approx(2.0 * 1.0 + out.terms["grasp"].item(), abs=1e-6)

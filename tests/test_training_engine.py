@@ -1,0 +1,169 @@
+"""Training engine: the loss falls, a killed run resumes exactly, frozen features are cached."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import lightning as L
+import pytest
+import torch
+from safetensors.torch import load_file
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _training_standins import SquaresTensors, TinyGraspNet
+from graspsam.training.config import load_config
+from graspsam.training.datamodule import GraspDataModule, ResumableSampler
+from graspsam.training.engine import load_training_checkpoint, train
+from graspsam.training.module import GraspModule
+
+
+def _config(out: Path, *extra: str):
+    return load_config(
+        None,
+        [
+            f"trainer.output_dir={out}",
+            "epochs=2",
+            "batch_size=4",
+            "lr=3e-3",
+            "trainer.loggers=[csv]",
+            "trainer.checkpoint_every_n_steps=1",
+            "trainer.progress_bar=false",
+            "trainer.accelerator=cpu",
+            "optim.weight_decay=0",
+            *extra,
+        ],
+    )
+
+
+def _data(cfg):
+    return GraspDataModule(cfg, SquaresTensors(16), SquaresTensors(8, seed=1), use_transform=False)
+
+
+def _batch_loss(module: GraspModule, batch: dict) -> float:
+    module.eval()
+    with torch.no_grad():
+        return float(module.criterion(module(batch), batch).total)
+
+
+def test_tiny_model_loss_falls(tmp_path):
+    cfg = _config(tmp_path / "run", "epochs=6", "trainer.checkpoint_every_n_steps=0")
+    torch.manual_seed(0)
+    model = TinyGraspNet()
+    data = SquaresTensors(16)
+    from graspsam.training.datamodule import collate_batch
+
+    batch = collate_batch([data[i] for i in range(16)])
+    before = _batch_loss(GraspModule(cfg, model), batch)
+    result = train(cfg, model=model, datamodule=_data(cfg))
+    after = _batch_loss(GraspModule(cfg, model), batch)
+    assert result.global_step == 24
+    assert after < 0.7 * before, (before, after)
+    assert (tmp_path / "run" / "logs" / "metrics.csv").is_file()
+
+
+def test_checkpoint_holds_only_trainable_weights_and_no_pickle(tmp_path):
+    cfg = _config(tmp_path / "run", "epochs=1")
+    model = TinyGraspNet(frozen_encoder=True)
+    result = train(cfg, model=model, datamodule=_data(cfg))
+    ckpt = Path(result.last_checkpoint)
+    assert sorted(p.name for p in ckpt.iterdir()) == [
+        "config.yaml",
+        "model.safetensors",
+        "state.json",
+        "state.safetensors",
+    ]
+    weights = load_file(str(ckpt / "model.safetensors"))
+    assert not any(k.startswith("model.image_encoder") for k in weights)
+    assert any(k.startswith("model.decoder") for k in weights)
+    state = load_training_checkpoint(ckpt)
+    assert state["global_step"] == 4
+    assert state["optimizer_states"][0]["state"], "optimiser moments are stored"
+    assert best_is_not_test(result)
+
+
+def best_is_not_test(result) -> bool:
+    # Best checkpoint selection ran on the validation loader's loss.
+    return result.best_checkpoint is not None and "val/loss" in result.metrics
+
+
+class _Kill(Callback := L.pytorch.callbacks.Callback):
+    def __init__(self, at_step: int) -> None:
+        self.at_step = at_step
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        if trainer.global_step == self.at_step:
+            raise RuntimeError("simulated kill")
+
+
+class _RecordSteps(L.pytorch.callbacks.Callback):
+    def __init__(self) -> None:
+        self.steps: list[tuple[int, list[int]]] = []
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        self.steps.append((trainer.global_step, batch["index"].tolist()))
+
+
+def test_resume_after_kill_is_identical_to_uninterrupted(tmp_path):
+    torch.manual_seed(1)
+    init = TinyGraspNet().state_dict()
+
+    def fresh() -> TinyGraspNet:
+        m = TinyGraspNet()
+        m.load_state_dict(init)
+        return m
+
+    cfg_a = _config(tmp_path / "a")
+    rec_a = _RecordSteps()
+    res_a = train(cfg_a, model=fresh(), datamodule=_data(cfg_a), callbacks=[rec_a])
+
+    cfg_b = _config(tmp_path / "b")
+    with pytest.raises(RuntimeError, match="simulated kill"):
+        train(cfg_b, model=fresh(), datamodule=_data(cfg_b), callbacks=[_Kill(at_step=6)])  # mid epoch 2
+    killed = load_training_checkpoint(tmp_path / "b" / "checkpoints" / "last.ckpt")
+    # Lightning runs checkpoint callbacks last: the kill at step 6 leaves the step-5 checkpoint.
+    assert killed["global_step"] == 5
+    rec_b = _RecordSteps()
+    res_b = train(cfg_b, model=fresh(), datamodule=_data(cfg_b), callbacks=[rec_b])
+
+    assert res_b.global_step == res_a.global_step == 8
+    # The resumed run starts at step 5 with exactly the batches the unbroken run trained on there.
+    assert rec_b.steps == rec_a.steps[5:]
+    wa = load_file(str(Path(res_a.last_checkpoint) / "model.safetensors"))
+    wb = load_file(str(Path(res_b.last_checkpoint) / "model.safetensors"))
+    assert wa.keys() == wb.keys()
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k], rtol=0, atol=0)
+    sa = load_training_checkpoint(res_a.last_checkpoint)["optimizer_states"][0]["state"]
+    sb = load_training_checkpoint(res_b.last_checkpoint)["optimizer_states"][0]["state"]
+    for k in sa:
+        torch.testing.assert_close(sa[k]["exp_avg_sq"], sb[k]["exp_avg_sq"], rtol=0, atol=0)
+
+
+def test_frozen_encoder_outputs_are_cached_after_first_epoch(tmp_path):
+    cfg = _config(tmp_path / "run", "epochs=3", "trainer.checkpoint_every_n_steps=0")
+    model = TinyGraspNet(frozen_encoder=True)
+    train(cfg, model=model, datamodule=_data(cfg))
+    # 16 train + 8 val images encoded once each; epochs 2 and 3 hit the cache.
+    assert model.encode_calls == 16 + 8
+
+    cfg2 = _config(
+        tmp_path / "run2", "epochs=3", "trainer.checkpoint_every_n_steps=0", "trainer.cache_features=false"
+    )
+    model2 = TinyGraspNet(frozen_encoder=True)
+    train(cfg2, model=model2, datamodule=_data(cfg2))
+    assert model2.encode_calls == 3 * (16 + 8)
+
+
+def test_sampler_is_seeded_sharded_and_skips_consumed_batches():
+    a = list(ResumableSampler(10, 2, seed=3))
+    assert a == list(ResumableSampler(10, 2, seed=3))
+    assert sorted(i for _, i, _ in a) == list(range(10))
+    r0 = [i for _, i, _ in ResumableSampler(10, 2, seed=3, rank=0, world_size=2)]
+    r1 = [i for _, i, _ in ResumableSampler(10, 2, seed=3, rank=1, world_size=2)]
+    assert sorted(r0 + r1) == list(range(10)) and not set(r0) & set(r1)
+    s = ResumableSampler(10, 2, seed=3)
+    s.load_state_dict({"epoch": 0, "consumed_batches": 2, "seed": 3})
+    assert [i for _, i, _ in s] == [i for _, i, _ in a][4:]
+    with pytest.raises(ValueError, match="seed"):
+        s.load_state_dict({"epoch": 0, "consumed_batches": 2, "seed": 4})
