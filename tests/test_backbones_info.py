@@ -30,9 +30,14 @@ def test_info_json_file(tmp_path, capsys):
     assert "10,130,092" in text and "26,413,028" in text and "9,808,452 in use" in text
 
 
-def test_info_json_stdout_is_pure_json(capsys):
+def test_info_json_stdout_is_pure_json(capsys, monkeypatch):
+    import graspsam.modeling.backbones as backbones
+
+    # One small backbone keeps this test fast; the full list is covered above.
+    monkeypatch.setattr(backbones, "list_backbones", lambda: ["mobile_sam_tiny"])
     assert main(["info", "--json", "-"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["version"] and {"efficient_sam_vitt", "mobile_sam_tiny"} <= {
-        b["name"] for b in report["backbones"]
-    }
+    assert report["version"]
+    assert [b["name"] for b in report["backbones"]] == ["mobile_sam_tiny"]
+    p = report["backbones"][0]["params"]
+    assert p["total"] == p["image_encoder"] + p["prompt_encoder"] + p["mask_decoder"] > 0

@@ -319,6 +319,24 @@ def test_cached_file_with_wrong_hash_is_rejected(monkeypatch, tmp_path, no_netwo
         build_sam("efficient_sam_vitt", checkpoint="pretrained")
 
 
+@pytest.mark.parametrize("name", [n for n, _, _ in OFFICIAL_FORMATS])
+def test_real_official_checkpoint_when_present(name):
+    """Runs only where the official file sits in the cache (it cannot be downloaded in CI)."""
+    import numpy as np
+
+    from graspsam.modeling import get_backbone
+
+    path = W.cache_dir() / get_backbone(name).filename
+    if not path.is_file():
+        pytest.skip(f"official {path.name} not present; put it at {path} to run this check")
+    sam = build_sam(name, checkpoint="pretrained").eval()
+    image = np.zeros((240, 320, 3), dtype=np.uint8)
+    image[60:180, 100:220] = (200, 40, 40)  # a red square on black
+    masks, iou, _ = sam.predict(image, point_coords=[[160, 120]], point_labels=[1])
+    assert masks.shape == (3, 240, 320) and np.isfinite(iou).all()
+    assert masks[:, 120, 160].any()  # the clicked pixel is inside at least one mask
+
+
 def test_tiny_config_has_no_pretrained_file():
     with pytest.raises(CheckpointError, match="no official checkpoint"):
         build_sam("mobile_sam_tiny", checkpoint="pretrained")

@@ -198,7 +198,7 @@ def test_cornell_layout_with_nan_rectangle(tmp_path):
     assert len(s["grasps"]) == 2 and s["meta"]["skip_reasons"] == {"NaN vertex": 1}
     np.testing.assert_allclose(s["grasps"].center[0], [20, 24])
     assert np.isclose(s["grasps"].width[0], 20) and np.isclose(s["grasps"].jaw[0], 8)
-    assert s["mask"].sum() == 20 * 8  # the union of the rectangles (Cornell has no masks)
+    assert s["mask"].sum() == 21 * 9  # the union of the rectangles, boundary included (no masks)
     (d / "pcd0100cpos.txt").write_text("1 2\n3 4\n5 6\n")
     with pytest.raises(DatasetError, match=r"pcd0100cpos\.txt: 3 vertices"):
         build_dataset("cornell", tmp_path)[0]
@@ -230,3 +230,22 @@ def test_ocid_layout_per_class_masks_and_split_files(tmp_path):
     assert s["mask"].sum() == 200 and np.isclose(s["grasps"].center[0], [50, 36.5]).all()
     assert np.isnan(s["depth"]).sum() == 10 and np.isclose(np.nanmax(s["depth"]), 0.8)
     assert len(build_dataset("ocid", tmp_path, split="val")) == 0
+
+
+def test_data_check_json_to_stdout_and_exit_codes(tmp_path, capsys):
+    import json
+
+    from graspsam.apps.cli import main
+
+    write_grasp_anything(tmp_path, objects=(0, 1))
+    (tmp_path / "mask" / f"{SHA}_1.npy").write_bytes(b"not an npy file")
+    assert main(["data", "check", str(tmp_path), "--format", "grasp-anything", "--json", "-"]) == 1
+    out = capsys.readouterr()
+    report = json.loads(out.out)  # the JSON alone on stdout; the human lines go to stderr
+    ok, bad = report["samples"]
+    assert ok["grasps"] == 2 and ok["skipped"] == 1 and ok["skip_reasons"] == {"non-finite value": 1}
+    assert ok["mask_area"] == 100 * 180 and ok["image_size"] == [416, 416] and ok["text"] == "object 0"
+    assert not bad["ok"] and bad["error_file"].endswith(f"{SHA}_1.npy")
+    assert report["summary"]["errors"] == 1 and report["summary"]["split_counts"]["unlisted"] == 2
+    assert f"ERROR {SHA}_1" in out.err
+    assert main(["data", "check", str(tmp_path / "missing"), "--format", "cornell"]) == 2

@@ -105,3 +105,30 @@ def test_data_check_reports_real_folders(jacquard_root, cornell_root, tmp_path, 
     assert first["image_size"] == [1024, 1024]
     assert first["valid_depth"]["perfect"] == 1.0 and 0.98 < first["valid_depth"]["stereo"] < 1.0
     assert "split lists: 2 base, 0 new, 2 unlisted" in capsys.readouterr().out
+
+
+def test_targets_from_real_grasps_decode_to_a_successful_grasp(jacquard_root):
+    from graspsam.data import GraspSampleTransform, PromptSampler
+    from graspsam.evaluation.metric import evaluate_sample
+    from graspsam.structures.grasp_maps import decode_grasp_maps
+
+    ds = build_dataset("jacquard", jacquard_root)
+    t = GraspSampleTransform(512, prompt=PromptSampler("box"))
+    for i in (0, 3):
+        out = t(ds[i], i)
+        # Distances of the 1024-px recipe at 512 px / stride 4 = 128-px maps: divide by 8.
+        (pred,) = decode_grasp_maps(
+            out["quality"],
+            out["angle_cos"],
+            out["angle_sin"],
+            out["width"],
+            width_scale=t.width_scale,
+            stride=4,
+            sigma_quality=0.25,
+            sigma_angle=0.25,
+            sigma_width=0.125,
+            min_distance=3,
+            top_k=3,
+        )
+        res = evaluate_sample(pred.sorted(), out["grasps"], top_k=(1, 3))
+        assert res.success[1], (i, res)

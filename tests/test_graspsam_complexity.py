@@ -84,3 +84,28 @@ def test_table_prints_ours_beside_the_paper(rein_rows: dict) -> None:
         line = next(x for x in text.splitlines() if x.startswith(f"graspsam_{backbone}_rein"))
         assert f"{paper['macs'] / 1e9:.2f}" in line
         assert f"{rein_rows[backbone].macs / 1e9:.2f}" in line
+
+
+def test_info_command_reports_models(tmp_path) -> None:
+    import json
+
+    from graspsam.apps.cli import main
+
+    out = tmp_path / "info.json"
+    assert main(["info", "--json", str(out), "--model", "graspsam_mobile_sam_rein"]) == 0
+    report = json.loads(out.read_text())
+    rows = {m["name"]: m for m in report["models"]}
+    for backbone in ("mobile_sam", "efficient_sam_vitt", "efficient_sam_vits"):
+        for adapter in ("rein", "lora", "none"):
+            row = rows[f"graspsam_{backbone}_{adapter}"]
+            assert (row["backbone"], row["adapter"]) == (backbone, adapter)
+            assert row["params_total"] > row["params_trainable"] > 0
+            assert row["flops"] == 2 * row["macs"] > 0
+    # The adapter costs MACs and trainable parameters on every backbone.
+    for backbone in ("mobile_sam", "efficient_sam_vitt", "efficient_sam_vits"):
+        none, rein = rows[f"graspsam_{backbone}_none"], rows[f"graspsam_{backbone}_rein"]
+        assert rein["macs"] > none["macs"] and rein["params_trainable"] > none["params_trainable"]
+    detail = report["model"]
+    assert detail["name"] == "graspsam_mobile_sam_rein" and abs(detail["macs_vs_paper_percent"]) < 1
+    assert detail["paper"]["macs"] == 52.03e9
+    assert main(["info", "--model", "graspsam_nope"]) == 2

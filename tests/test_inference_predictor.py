@@ -216,3 +216,37 @@ def test_from_pretrained_checkpoint(tmp_path, tiny_model: torch.nn.Module) -> No
         ref.predict(point_coords=[[20, 20]]).maps["quality"],
         atol=1e-6,
     )
+
+
+def test_encode_once_batched_path_equals_plain_forward(tiny_model: torch.nn.Module) -> None:
+    # The predictor's speed-ups (encode once, prompt-independent features reused, batched prompts)
+    # must not change the numbers: compare with one un-batched model.forward per prompt.
+    img = _image(96, 128, seed=3)
+    pred = GraspPredictor(tiny_model)
+    pred.set_image(img)
+    pts = [[[30.0, 40.0], [90.0, 20.0]], [[100.0, 70.0], [10.0, 10.0]]]
+    results = pred.predict_batch([{"point_coords": p, "point_labels": [1, 0]} for p in pts])
+    x, transform = tiny_model.preprocess(img)
+    sx, sy = transform.scale_xy
+    for p, res in zip(pts, results):
+        coords = (torch.tensor(p) + 0.5) * torch.tensor([sx, sy]) - 0.5
+        with torch.inference_mode():
+            out = tiny_model(x, coords[None, None], torch.tensor([[[1, 0]]]))
+        h, w = res.maps["quality"].shape
+        np.testing.assert_allclose(res.maps["quality"], out.quality[0, 0, :h, :w].numpy(), atol=1e-4)
+
+
+def test_postprocess_at_input_resolution_agrees() -> None:
+    from graspsam.inference.predictor import PostprocessConfig
+
+    img = _image()
+    fast = GraspPredictor(StandInGraspSAM(img_size=256))
+    slow = GraspPredictor(StandInGraspSAM(img_size=256), postprocess=PostprocessConfig(resolution="input"))
+    for p in (fast, slow):
+        p.set_image(img)
+    a = fast.predict(point_coords=[[120, 40]])
+    b = slow.predict(point_coords=[[120, 40]])
+    assert np.abs(a.grasps.center[0] - b.grasps.center[0]).max() <= 4 / fast.image_state.scale[0]
+    assert a.grasps.angle[0] == pytest.approx(b.grasps.angle[0], abs=1e-3)
+    with pytest.raises(ValueError, match="resolution"):
+        PostprocessConfig(resolution="full")

@@ -54,9 +54,16 @@ def test_pairwise_matrix_and_elementwise_agree():
     assert np.isclose(rect_iou_exact(g.corners[:1], g.corners[:1, ::-1])[0, 0], 1.0)
 
 
-def test_raster_fill_is_half_open_like_skimage_polygon():
-    rr, cc = rasterize_polygon(np.array([[0, 0], [4, 0], [4, 2], [0, 2]], float))
+def test_raster_fill_rules_of_skimage_polygon():
+    square = np.array([[0, 0], [4, 0], [4, 2], [0, 2]], float)
+    # scikit-image >= 0.19 fills pixels on edges and vertices too; older releases were half-open.
+    rr, cc = rasterize_polygon(square)
+    assert sorted(zip(rr.tolist(), cc.tolist())) == [(r, c) for r in range(3) for c in range(5)]
+    rr, cc = rasterize_polygon(square, include_boundary=False)
     assert sorted(zip(rr.tolist(), cc.tolist())) == [(r, c) for r in (0, 1) for c in range(4)]
+    # A diamond: (2, 0) (4, 2) (2, 4) (0, 2) holds its 4 vertices, 4 edge midpoints and the centre.
+    rr, cc = rasterize_polygon(np.array([[2, 0], [4, 2], [2, 4], [0, 2]], float))
+    assert len(rr) == 13 and (2, 2) in set(zip(rr.tolist(), cc.tolist()))
 
 
 def test_raster_drops_negative_coordinates_as_the_reference_does():

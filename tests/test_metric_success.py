@@ -25,7 +25,7 @@ def test_angle_difference_is_modulo_pi():
     assert np.isclose(np.degrees(angle_difference(np.radians(170), np.radians(0))), 10)
 
 
-@pytest.mark.parametrize("iou", ["raster", "exact"])
+@pytest.mark.parametrize("iou", ["raster", "raster_halfopen", "exact"])
 def test_the_30_degree_gate_is_inclusive(iou):
     gt = G(200, 200, 0, 100, 40)
     assert grasp_success(G(200, 200, 30, 100, 40), gt, iou=iou)[0]

@@ -181,6 +181,14 @@ def test_shards_partition_the_run(single_root, tmp_path):
     assert marker_path(out, 1).is_file()
 
 
+def test_parallel_workers_give_the_same_files(single_root, tmp_path):
+    root, _ = single_root
+    out = tmp_path / "parallel"
+    summary = generate(out, GenerateConfig(kind="single", scenes=2, seed=5, split="all", workers=2, **SMALL))
+    assert summary["scenes_this_run"] == 2
+    assert _tree(out) == _tree(root)
+
+
 def test_bad_settings_are_refused(single_root):
     root, _ = single_root
     with pytest.raises(ValueError, match="other settings"):

@@ -59,28 +59,33 @@ def test_baseline_trains_and_runs_two_stage(arch, tmp_path):
             "model.baseline_input_size=48",
             "model.baseline_channels=8",
             f"output_dir={tmp_path / 'run'}",
-            "epochs=3",
+            "epochs=5",
             "batch_size=4",
-            "lr=3e-3",
+            "lr=1e-3",
             "trainer.loggers=[csv]",
             "trainer.progress_bar=false",
             "trainer.accelerator=cpu",
             "trainer.checkpoint_every_n_steps=0",
-            "optim.scheduler=constant",
         ],
     )
-    torch.manual_seed(0)
-    res = train(cfg, datamodule=GraspDataModule(cfg, _samples(8, 0), _samples(4, 1)))
-    assert res.global_step == 6
-    import csv
+    from graspsam.training.datamodule import collate_batch, default_transform
+    from graspsam.training.module import GraspModule, build_model
 
-    rows = [
-        r
-        for r in csv.DictReader(open(tmp_path / "run" / "logs" / "metrics.csv"))
-        if r.get("train/loss_epoch")
-    ]
-    losses = [float(r["train/loss_epoch"]) for r in rows]
-    assert losses[-1] < losses[0], losses
+    torch.manual_seed(0)
+    model = build_model(cfg.model)
+    tf = default_transform(cfg)
+    train_set = _samples(8, 0)
+    batch = collate_batch([tf(s) for s in train_set])
+
+    def loss() -> float:
+        m = GraspModule(cfg, model).eval()
+        with torch.no_grad():
+            return float(m.criterion(m(batch), batch).total)
+
+    before = loss()
+    res = train(cfg, model=model, datamodule=GraspDataModule(cfg, train_set, _samples(4, 1)))
+    assert res.global_step == 10
+    assert loss() < before
 
     from graspsam.inference.detector import build_detector
     from graspsam.modeling.backbones import build_sam

@@ -6,10 +6,11 @@ Two variants, because the literature uses both:
   of their union (what Det-Seg-Refine computes with Shapely). Vectorised over all pairs.
 * :func:`rect_iou_raster` — the GG-CNN lineage's rasterised IoU that every generative grasp paper
   (GG-CNN, GR-ConvNet, Grasp-Anything, GraspSAM) reports: both polygons are filled on an integer
-  pixel grid (a pixel counts when its integer (x, y) lies inside, with the half-open crossing rule of
-  ``skimage.draw.polygon``), pixels at negative rows or columns are dropped (``skimage.draw.polygon``
-  clips its bounding box at 0, so a rectangle sticking out of the top/left edge is truncated), and
-  IoU = |A and B| / |A or B| on that grid. Small rectangles differ from the exact IoU by 1-2 points.
+  pixel grid (a pixel counts when its integer (x, y) lies inside or on the polygon, as
+  ``skimage.draw.polygon`` decides), pixels at negative rows or columns are dropped
+  (``skimage.draw.polygon`` clips its bounding box at 0, so a rectangle sticking out of the
+  top/left edge is truncated), and IoU = |A and B| / |A or B| on that grid. Small rectangles differ
+  from the exact IoU by 1-2 points.
 
 Corners are ``(..., 4, 2)`` in (x, y) pixels, either orientation, as ``Grasps.corners`` gives.
 """
@@ -118,40 +119,57 @@ def _check_quads(q: np.ndarray, name: str) -> np.ndarray:
     return q
 
 
-def rasterize_polygon(poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Integer pixels (rows, cols) inside ``poly`` (K, 2) (x, y), as ``skimage.draw.polygon`` fills.
+def rasterize_polygon(poly: np.ndarray, include_boundary: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Integer pixels (rows, cols) filled for ``poly`` (K, 2) (x, y), as ``skimage.draw.polygon`` fills.
 
-    A pixel (r, c) is filled when the point (x=c, y=r) is inside by the half-open even-odd crossing
-    rule; the bounding box starts at row/col 0, so negative coordinates are dropped.
+    A pixel (r, c) is filled when the point (x=c, y=r) is inside the polygon. scikit-image >= 0.19
+    (O'Rourke's crossing test) also fills points on an edge or a vertex (``include_boundary=True``,
+    the default); older releases, which the GG-CNN code was written against, used the half-open
+    even-odd rule (``False``). The bounding box starts at row/col 0, so negative coordinates are
+    dropped, as in the reference.
     """
     poly = np.asarray(poly, dtype=np.float64)
     xs, ys = poly[:, 0], poly[:, 1]
-    r0, r1 = max(0, int(np.floor(ys.min()))), int(np.ceil(ys.max()))
-    c0, c1 = max(0, int(np.floor(xs.min()))), int(np.ceil(xs.max()))
+    r0, r1 = int(max(0.0, ys.min())), int(np.ceil(ys.max()))
+    c0, c1 = int(max(0.0, xs.min())), int(np.ceil(xs.max()))
     if r1 < r0 or c1 < c0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     rr, cc = np.mgrid[r0 : r1 + 1, c0 : c1 + 1]
     y = rr.astype(np.float64)[..., None]
     x = cc.astype(np.float64)[..., None]
-    xi, yi = xs, ys
-    xj, yj = np.roll(xs, 1), np.roll(ys, 1)
-    straddle = ((yi <= y) & (y < yj)) | ((yj <= y) & (y < yi))
     with np.errstate(divide="ignore", invalid="ignore"):
-        x_cross = (xj - xi) * (y - yi) / (yj - yi) + xi
-    inside = (np.sum(straddle & (x < x_cross), axis=-1) % 2).astype(bool)
+        if include_boundary:
+            x0, y0 = xs - x, ys - y  # vertex i relative to the point
+            x1, y1 = np.roll(xs, 1) - x, np.roll(ys, 1) - y  # vertex i - 1
+            vertex = ((np.abs(x0) < 1e-12) & (np.abs(y0) < 1e-12)).any(axis=-1)
+            cross = (x0 * y1 - x1 * y0) / (y1 - y0)
+            right = (((y0 > 0) != (y1 > 0)) & (cross > 0)).sum(axis=-1) % 2
+            left = (((y0 < 0) != (y1 < 0)) & (cross < 0)).sum(axis=-1) % 2
+            inside = vertex | (right != left) | (right == 1)
+        else:
+            xi, yi = xs, ys
+            xj, yj = np.roll(xs, 1), np.roll(ys, 1)
+            straddle = ((yi <= y) & (y < yj)) | ((yj <= y) & (y < yi))
+            x_cross = (xj - xi) * (y - yi) / (yj - yi) + xi
+            inside = (np.sum(straddle & (x < x_cross), axis=-1) % 2).astype(bool)
     return rr[inside], cc[inside]
 
 
-def rect_iou_raster(a: np.ndarray, b: np.ndarray, pairwise: bool = True) -> np.ndarray:
-    """The field's rasterised IoU of rectangles ``a`` (N, 4, 2) and ``b`` (M, 4, 2); see module doc."""
+def rect_iou_raster(
+    a: np.ndarray, b: np.ndarray, pairwise: bool = True, include_boundary: bool = True
+) -> np.ndarray:
+    """The field's rasterised IoU of rectangles ``a`` (N, 4, 2) and ``b`` (M, 4, 2); see module doc.
+
+    ``include_boundary`` selects scikit-image's fill rule (see :func:`rasterize_polygon`).
+    """
     a = _check_quads(a, "a")
     b = _check_quads(b, "b")
     if not pairwise and len(a) != len(b):
         raise ValueError(f"elementwise IoU needs equal counts, got {len(a)} and {len(b)}")
     # Flat pixel sets: the canvas width only has to exceed every column index.
     cols = max([int(np.ceil(q[..., 0].max())) + 2 for q in (a, b) if len(q)] + [1])
-    sa = [_flat(rasterize_polygon(q), cols) for q in a]
-    sb = [_flat(rasterize_polygon(q), cols) for q in b]
+    sa = [_flat(rasterize_polygon(q, include_boundary), cols) for q in a]
+    sb = [_flat(rasterize_polygon(q, include_boundary), cols) for q in b]
 
     def one(p: np.ndarray, q: np.ndarray) -> float:
         if len(p) == 0 and len(q) == 0:

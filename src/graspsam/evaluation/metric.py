@@ -6,8 +6,9 @@ The rules (defaults reproduce the GG-CNN lineage's ``calculate_iou_match``, whic
 * **Angle gate.** ``angle_difference`` is taken modulo pi (a parallel-jaw grasp is symmetric), in
   [0, pi/2]. A pair whose difference is **greater than 30 degrees** scores IoU 0; exactly 30 passes,
   as in the reference ``abs((tp - tg + pi/2) % pi - pi/2) > pi/6`` test.
-* **IoU.** ``iou="raster"`` (default) is the field's rasterised IoU; ``"exact"`` the polygon one
-  (see :mod:`graspsam.evaluation.iou`).
+* **IoU.** ``iou="raster"`` (default) is the field's rasterised IoU with scikit-image >= 0.19's fill
+  rule (boundary pixels included), ``"raster_halfopen"`` the same with older scikit-image's
+  half-open rule, ``"exact"`` the polygon IoU (see :mod:`graspsam.evaluation.iou`).
 * **Success of a grasp.** IoU **strictly greater than 0.25** with **any** ground-truth rectangle of
   the prompted object (max over GT).
 * **Top-k.** A sample succeeds at k when any of its k best predictions succeeds. No prediction (no
@@ -35,6 +36,7 @@ from graspsam.structures.grasps import Grasps
 IOU_THRESHOLD = 0.25
 ANGLE_THRESHOLD_DEG = 30.0
 MASK_IOU_THRESHOLD = 0.5
+IOU_MODES = ("raster", "raster_halfopen", "exact")
 
 
 def angle_difference(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
@@ -51,8 +53,8 @@ def grasp_iou_matrix(
     angle_threshold_deg: float = ANGLE_THRESHOLD_DEG,
 ) -> np.ndarray:
     """(N_pred, N_gt) IoU with the angle gate applied (pairs beyond the gate are 0)."""
-    if iou not in ("raster", "exact"):
-        raise ValueError(f"iou must be 'raster' or 'exact', got {iou!r}")
+    if iou not in IOU_MODES:
+        raise ValueError(f"iou must be one of {IOU_MODES}, got {iou!r}")
     out = np.zeros((len(pred), len(gt)))
     if len(pred) == 0 or len(gt) == 0:
         return out
@@ -63,10 +65,12 @@ def grasp_iou_matrix(
     gmin, gmax = gc.min(axis=1), gc.max(axis=1)
     overlap = (pmin[:, None] <= gmax[None] + 1).all(-1) & (gmin[None] <= pmax[:, None] + 1).all(-1)
     todo = gate & overlap
-    fn = rect_iou_raster if iou == "raster" else rect_iou_exact
     for i in np.flatnonzero(todo.any(axis=1)):
         js = np.flatnonzero(todo[i])
-        out[i, js] = fn(pc[i : i + 1], gc[js])[0]
+        if iou == "exact":
+            out[i, js] = rect_iou_exact(pc[i : i + 1], gc[js])[0]
+        else:
+            out[i, js] = rect_iou_raster(pc[i : i + 1], gc[js], include_boundary=iou == "raster")[0]
     return out
 
 
@@ -167,8 +171,8 @@ class GraspSuccessMetric:
     ) -> None:
         if not top_k or any(int(k) < 1 for k in top_k):
             raise ValueError(f"top_k must be positive integers, got {top_k!r}")
-        if iou not in ("raster", "exact"):
-            raise ValueError(f"iou must be 'raster' or 'exact', got {iou!r}")
+        if iou not in IOU_MODES:
+            raise ValueError(f"iou must be one of {IOU_MODES}, got {iou!r}")
         self.top_k = tuple(sorted({int(k) for k in top_k}))
         self.iou = iou
         self.iou_threshold = iou_threshold

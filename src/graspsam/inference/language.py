@@ -136,7 +136,9 @@ class GroundingDINO:
         )[0]
         boxes = found["boxes"].float().cpu().numpy().reshape(-1, 4)
         scores = found["scores"].float().cpu().numpy().reshape(-1)
-        labels = [str(s) for s in found.get("text_labels", found.get("labels", []))]
+        # "text_labels" (>= 4.51) are the phrases; reading "labels" there would warn, so only as a fallback.
+        raw = found["text_labels"] if "text_labels" in found else found.get("labels", [])
+        labels = [str(s) for s in raw]
         labels = labels if len(labels) == len(boxes) else [caption] * len(boxes)
         # Clip to the image: a box prompt outside the image is rejected downstream.
         boxes[:, [0, 2]] = boxes[:, [0, 2]].clip(0, w)

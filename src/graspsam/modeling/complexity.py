@@ -29,6 +29,8 @@ Why our parameter counts differ from the paper's table (15.26 / 15.39 / 32.39 M 
 from __future__ import annotations
 
 import copy
+import functools
+import json
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -152,7 +154,23 @@ class ModelComplexity:
 
 
 def model_complexity(name: str, num_points: int = 10, **overrides: Any) -> ModelComplexity:
-    """Build ``name`` with random SAM weights and count its parameters and FLOPs."""
+    """Build ``name`` (on the meta device) and count its parameters and FLOPs.
+
+    Results for registered configurations without overrides are cached per process (keyed on the
+    configuration's contents), so repeated ``graspsam info`` reports cost nothing.
+    """
+    if overrides:
+        return _model_complexity(name, num_points, **overrides)
+    key = json.dumps(get_graspsam_config(name).to_dict(), sort_keys=True)
+    return copy.deepcopy(_cached_complexity(name, key, num_points))
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_complexity(name: str, config_key: str, num_points: int) -> ModelComplexity:
+    return _model_complexity(name, num_points)
+
+
+def _model_complexity(name: str, num_points: int, **overrides: Any) -> ModelComplexity:
     with torch.device("meta"):  # counts depend on shapes only: skip allocating and initialising
         model = build_graspsam(name, **overrides)
     params = count_parameters(model)
@@ -246,8 +264,7 @@ def format_model_report(r: dict[str, Any]) -> str:
         + (f"   ({r['macs_vs_paper_percent']:+.2f} %)" if "macs_vs_paper_percent" in r else ""),
         f"  FLOPs             {r['flops'] / 1e9:10.3f} G   (FlopCounterMode: 2 per multiply-accumulate)",
         f"  encoder / decoder {r['flops_encode'] / 2e9:10.3f} / {r['flops_decode'] / 2e9:.3f} GMACs",
-        "  parameters by part: "
-        + ", ".join(f"{k} {v:,}" for k, v in r["params_parts"].items()),
+        "  parameters by part: " + ", ".join(f"{k} {v:,}" for k, v in r["params_parts"].items()),
         f"  counted the paper's way (mask decoder twice, adapter excluded): total "
         f"{style['params_total'] / 1e6:.2f} M, trainable {style['params_trainable'] / 1e6:.2f} M",
         "  The paper's 'FLOPs' are MACs. Its trainable column was counted before the official code "

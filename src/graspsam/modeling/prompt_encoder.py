@@ -44,7 +44,8 @@ class PositionEmbeddingRandom(nn.Module):
         self.register_buffer("positional_encoding_gaussian_matrix", scale * torch.randn((2, num_pos_feats)))
 
     def _pe_encoding(self, coords: torch.Tensor) -> torch.Tensor:
-        coords = 2 * coords - 1
+        # Follow the matrix dtype so a half-precision model works (a no-op in float32).
+        coords = 2 * coords.to(self.positional_encoding_gaussian_matrix.dtype) - 1
         coords = coords @ self.positional_encoding_gaussian_matrix
         coords = 2 * math.pi * coords
         return torch.cat([torch.sin(coords), torch.cos(coords)], dim=-1)

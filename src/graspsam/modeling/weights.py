@@ -49,6 +49,8 @@ OPTIONAL_KEYS: dict[str, tuple[str, ...]] = {
 }
 
 _MAX_LISTED = 8
+# The largest official file (EfficientSAM-S) is ~106 MB; refuse archives that would unpack to far more.
+_MAX_INNER_BYTES = 4 << 30
 
 
 class CheckpointError(ValueError):
@@ -163,6 +165,11 @@ def _read_outer_zip(path: Path) -> object | None:
             raise CheckpointError(
                 f"zip archive {path} should hold exactly one .pt/.pth/.safetensors file, "
                 f"found {inner or names[:_MAX_LISTED]}"
+            )
+        size = zf.getinfo(inner[0]).file_size
+        if size > _MAX_INNER_BYTES:
+            raise CheckpointError(
+                f"{path}: {inner[0]} unpacks to {size:,} bytes, more than any SAM checkpoint"
             )
         data = zf.read(inner[0])
     label = f"{path}!{inner[0]}"

@@ -25,7 +25,9 @@ class ModelConfig:
     arch: str = "graspsam"  # graspsam | ggcnn | grconvnet (the baselines train on masked images)
     backbone: str = "efficient_sam_vitt"  # mobile_sam | efficient_sam_vitt | efficient_sam_vits | tiny
     adapter: str = "rein"  # rein | lora | none
-    sam_checkpoint: str | None = None  # None: the weights registry's cached download
+    # "pretrained": the official SAM file from the weights cache (downloaded once); a path; or None
+    # for random SAM weights (timing only). Test backbones without official weights ignore "pretrained".
+    sam_checkpoint: str | None = "pretrained"
     img_size: int | None = None  # None: the backbone's native size (1024)
     # Baselines only: their published input resolution (GG-CNN 300, GR-ConvNet 224) and channels.
     baseline_input_size: int | None = None

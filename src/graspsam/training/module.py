@@ -94,14 +94,25 @@ def build_model(config: ModelConfig) -> nn.Module:
     )
 
 
+def resolve_sam_checkpoint(backbone: str, checkpoint: str | None) -> str | None:
+    """``"pretrained"`` -> itself when the backbone has official weights, else None (test backbones)."""
+    if checkpoint != "pretrained":
+        return checkpoint
+    from graspsam.modeling.backbones import get_backbone
+
+    return checkpoint if getattr(get_backbone(backbone), "url", None) else None
+
+
 def build_graspsam_at(name: str, img_size: int | None = None, sam_checkpoint: str | None = None) -> nn.Module:
     """``build_graspsam`` at another input size than the backbone's native one (the SAM input size is a
     backbone override; positional embeddings are resized by the backbone builder)."""
     from graspsam.modeling.graspsam import build_graspsam, get_graspsam_config
 
+    base = get_graspsam_config(name)
+    sam_checkpoint = resolve_sam_checkpoint(base.backbone, sam_checkpoint)
     if img_size is None:
         return build_graspsam(name, sam_checkpoint=sam_checkpoint)
-    sam_overrides = {**get_graspsam_config(name).sam_overrides, "img_size": int(img_size)}
+    sam_overrides = {**base.sam_overrides, "img_size": int(img_size)}
     return build_graspsam(name, sam_checkpoint=sam_checkpoint, sam_overrides=sam_overrides)
 
 

@@ -169,16 +169,18 @@ def _load_sam(sam_backbone: str, sam_checkpoint: str | None, sam: Any) -> Any:
     if sam is not None:
         return sam
     from graspsam.modeling.backbones import build_sam
+    from graspsam.training.module import resolve_sam_checkpoint
 
-    # The paper segments with a pre-trained EfficientSAM (ViT-t) for every baseline.
-    return build_sam(sam_backbone, checkpoint=sam_checkpoint)
+    # The paper segments with a pre-trained EfficientSAM (ViT-t) for every baseline: the official weights
+    # from the cache (downloaded once, clear error offline) unless a file is given.
+    return build_sam(sam_backbone, checkpoint=resolve_sam_checkpoint(sam_backbone, sam_checkpoint))
 
 
 def load_baseline(
     path: str | Path,
     *,
     sam_backbone: str = "efficient_sam_vitt",
-    sam_checkpoint: str | None = None,
+    sam_checkpoint: str | None = "pretrained",
     sam: Any = None,
     device: str = "cpu",
     **_: Any,
