@@ -88,10 +88,13 @@ def _one(
         opt.step()
 
     step()  # warm-up (allocations, first-call overheads)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(steps):
         step()
     dt = (time.perf_counter() - t0) / steps
+    # CPU seconds per step over all threads: on a busy shared machine wall time overstates the cost;
+    # cpu_s / threads is what the step would take with the threads to itself.
+    cpu = (time.process_time() - c0) / steps
     result = {
         "backbone": backbone,
         "adapter": adapter + ("+cache" if cache else ""),
@@ -100,6 +103,7 @@ def _one(
         "threads": threads,
         "precision": precision,
         "train_s_per_step": dt,
+        "train_cpu_s_per_step": cpu,
         "train_samples_per_s": batch / dt,
         "trainable_params": sum(p.numel() for p in params),
     }
@@ -158,8 +162,8 @@ def main() -> None:
         return
     rows = []
     print(
-        f"{'backbone':<20}{'adapter':<12}{'size':>5}{'batch':>6}{'s/step':>9}{'samples/s':>11}"
-        f"{'peak GB':>9}{'eval/s':>8}{'ref s/sample':>14}{'speed-up':>10}"
+        f"{'backbone':<20}{'adapter':<12}{'size':>5}{'batch':>6}{'s/step':>9}{'cpu s/step':>11}"
+        f"{'samples/s':>11}{'peak GB':>9}{'eval/s':>8}{'ref s/sample':>14}{'speed-up':>10}"
     )
     for backbone in a.backbones.split(","):
         for adapter in a.adapters.split(","):
@@ -197,7 +201,7 @@ def main() -> None:
             rows.append(r)
             print(
                 f"{backbone:<20}{r['adapter']:<12}{r['img_size']:>5}{r['batch']:>6}{r['train_s_per_step']:>9.2f}"
-                f"{r['train_samples_per_s']:>11.3f}{r['peak_rss_gb']:>9.2f}"
+                f"{r['train_cpu_s_per_step']:>11.2f}{r['train_samples_per_s']:>11.3f}{r['peak_rss_gb']:>9.2f}"
                 f"{r.get('eval_samples_per_s', 0):>8.2f}"
                 f"{(ref[0] if ref else float('nan')):>14.2f}"
                 f"{(r['speedup_vs_reference'] or float('nan')):>10.2f}"

@@ -96,3 +96,24 @@ def test_train_cli_tiny_graspsam_then_export(jacquard, tmp_path, capsys):
     assert (out / "checkpoints" / "last.ckpt" / "model.safetensors").is_file()
     header = json.loads((out / "export" / "config.json").read_text())
     assert header["config"]["adapter"] == "none"
+    # The exported run is a model `graspsam eval` can load by path (the GraspSAM detector's loader).
+    report = tmp_path / "eval.json"
+    rc = main(
+        [
+            "eval",
+            "--model",
+            str(out / "export"),
+            "--data",
+            f"jacquard:{jacquard}",
+            "--prompt",
+            "box",
+            "--max-samples",
+            "2",
+            "--json",
+            str(report),
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    r = json.loads(report.read_text())
+    assert 0.0 <= r["h"] <= 1.0 and r["results"][0]["samples"] == {"base": 1, "new": 2}

@@ -325,3 +325,19 @@ def test_bad_images_raise() -> None:
     model = tiny("efficient_sam_tiny", "none")
     with pytest.raises(ValueError, match=r"images must be \[B, 3"):
         model.encode_image(torch.zeros(1, 3, model.img_size + 16, model.img_size))
+
+
+@pytest.mark.parametrize("backbone", ["mobile_sam", "efficient_sam_vitt", "efficient_sam_vits"])
+@pytest.mark.parametrize("adapter", ADAPTERS)
+def test_full_size_sam_keys_are_the_official_checkpoint_keys(
+    reference_dir, backbone: str, adapter: str
+) -> None:
+    """With any adapter, ``sam.*`` holds exactly the official file's keys and shapes (meta build)."""
+    rows = (reference_dir / "checkpoint_keys" / f"{backbone}.tsv").read_text().splitlines()
+    official = {key: shape for key, shape, _ in (r.split("\t") for r in rows if r.strip())}
+    with torch.device("meta"):
+        model = build_graspsam(f"graspsam_{backbone}_{adapter}")
+    ours = {
+        k[len("sam.") :]: str(tuple(v.shape)) for k, v in model.state_dict().items() if k.startswith("sam.")
+    }
+    assert ours == official

@@ -51,7 +51,7 @@ def test_tiny_model_overfits_one_sample() -> None:
     opt = torch.optim.Adam([p for _, p in model.trainable_parameters()], lr=1e-3)
     with torch.no_grad():
         first = losses(model(image, **prompt), targets)
-    for _ in range(60):
+    for _ in range(40):
         mask_loss, grasp_loss = losses(model(image, **prompt), targets)
         opt.zero_grad()
         (mask_loss + grasp_loss).backward()

@@ -98,3 +98,10 @@ def test_map_at_image_size_and_poses() -> None:
     assert poses[0].position[2] == pytest.approx(0.6)
     with pytest.raises(ValueError, match="does not match the image"):
         res.to_poses(np.ones((5, 5)), [300, 300, 100, 50])
+    with pytest.raises(ValueError, match="no depth"):
+        res.to_poses(None, [300, 300, 100, 50])
+    # Depth given to set_image is kept with the result.
+    pred = GraspPredictor(StandInGraspSAM())
+    pred.set_image(res.image, depth=np.full((100, 200), 900, np.uint16))
+    (pose, *_) = pred.predict(point_coords=[[120, 40]]).to_poses(None, [300, 300, 100, 50], depth_scale=0.001)
+    assert pose.position[2] == pytest.approx(0.9)

@@ -93,9 +93,9 @@ def test_jacquard_files_are_exact(single_root):
             assert depth.dtype == np.float32 and depth.shape == (128, 128)
             assert page.compression == 5  # LZW, as the real files
         if kind == "perfect":
-            assert np.isfinite(depth).all() and 0.5 < depth.min() and depth.max() < 0.9
+            assert np.isfinite(depth).all() and 0.3 < depth.min() and depth.max() < 0.7
         else:
-            assert (depth == -1.0).any() and ((depth == -1.0) | (depth > 0.4)).all()
+            assert (depth == -1.0).any() and ((depth == -1.0) | (depth > 0.3)).all()
     split_keys = (root / "splits" / "seen.txt").read_text().split() + \
         (root / "splits" / "unseen.txt").read_text().split()
     assert sorted(split_keys) == sorted(p.name[: -len("_grasps.txt")] for p in grasp_files)

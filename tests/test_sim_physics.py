@@ -95,6 +95,12 @@ def test_wrong_object_is_reported(world):
     assert not other.success and other.reason == "wrong_object"
 
 
+def test_grasp_outside_the_image_is_refused(world):
+    _, r, hm = _box_scene(world, (0.025, 0.04, 0.025))
+    with pytest.raises(ValueError, match="outside the 160x160 image"):
+        world_grasp_from_pixels(Grasps(np.array([[170.0, 20.0]]), 0.0, 30.0, 8.0, 1.0), r.depth, r.camera, hm)
+
+
 def test_camera_projection_round_trip_and_depth():
     rng = np.random.default_rng(3)
     cam = sample_camera(rng, 96)

@@ -50,7 +50,7 @@ def _samples(n: int, seed: int) -> list[dict]:
     return out
 
 
-@pytest.mark.parametrize("arch", ["ggcnn", "grconvnet"])
+@pytest.mark.parametrize("arch", ["ggcnn", pytest.param("grconvnet", marks=pytest.mark.slow)])
 def test_baseline_trains_and_runs_two_stage(arch, tmp_path):
     cfg = load_config(
         None,

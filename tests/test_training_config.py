@@ -121,3 +121,20 @@ def test_mask_loss_total_uses_lambda_one():
     out = GraspLoss()(Out(z, z, z, z, mask=logits), {**_target(mask), "angle_cos": z})
     assert out.terms["mask"].item() == pytest.approx(1.0, abs=1e-6)
     assert out.total.item() == pytest.approx(2.0 * 1.0 + out.terms["grasp"].item(), abs=1e-6)
+
+
+def test_validation_success_of_target_maps_is_one_and_of_shifted_maps_zero():
+    from graspsam.structures.grasp_maps import draw_grasp_maps
+    from graspsam.structures.grasps import Grasps
+    from graspsam.training.module import GraspModule
+
+    s, h = 256, 64
+    grasps = [Grasps([[100 + 20 * i, 120]], 0.5, 60.0, 20.0, 1.0) for i in range(3)]
+    maps = [draw_grasp_maps(g, (h, h), width_scale=s / 2, stride=4).as_tensors() for g in grasps]
+    fields = {k: torch.stack([m[k] for m in maps])[:, None] for k in maps[0]}
+    pred = Out(**fields)
+    batch = {"image": torch.zeros(3, 3, s, s), "grasps": grasps}
+    module = GraspModule(TrainConfig(), model=torch.nn.Linear(1, 1))
+    assert module.validation_success(pred, batch) == 1.0
+    shifted = Out(**{k: torch.roll(v, 12, dims=-1) for k, v in fields.items()})
+    assert module.validation_success(shifted, batch) == 0.0

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import lightning as L
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -167,3 +168,63 @@ def test_sampler_is_seeded_sharded_and_skips_consumed_batches():
     assert [i for _, i, _ in s] == [i for _, i, _ in a][4:]
     with pytest.raises(ValueError, match="seed"):
         s.load_state_dict({"epoch": 0, "consumed_batches": 2, "seed": 4})
+
+
+def _image_samples(n: int, seed: int) -> list[dict]:
+    from graspsam.structures.grasps import Grasps
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        img = rng.integers(0, 60, (128, 128, 3), dtype=np.uint8)
+        x, y = (int(v) for v in rng.integers(40, 88, 2))
+        m = np.zeros((128, 128), bool)
+        m[y - 16 : y + 16, x - 16 : x + 16] = True
+        img[m] = 220
+        grasps = Grasps([[x, y]], 0.3, 40.0, 12.0, 1.0)
+        out.append({"image": img, "mask": m, "grasps": grasps, "depth": None, "key": str(i), "split": "base"})
+    return out
+
+
+@pytest.mark.parametrize("adapter", [pytest.param("rein", marks=pytest.mark.slow), "none"])
+def test_real_tiny_graspsam_trains_on_real_transform(adapter, tmp_path):
+    pytest.importorskip("graspsam.data.transforms")
+    from graspsam.training.datamodule import collate_batch, default_transform
+    from graspsam.training.module import build_model
+
+    cfg = _config(
+        tmp_path / "run",
+        "backbone=tiny",
+        f"adapter={adapter}",
+        "epochs=3",
+        "lr=1e-3",
+        "trainer.checkpoint_every_n_steps=0",
+        "prompt=mixed",
+    )
+    torch.manual_seed(0)
+    model = build_model(cfg.model)
+    data = _image_samples(8, 0)
+    tf = default_transform(cfg, model)
+    batch = collate_batch(
+        [tf(s, rng=np.random.default_rng(i), prompt="10points") for i, s in enumerate(data)]
+    )
+    assert batch["point_coords"].shape == (8, 1, 10, 2) and batch["quality"].shape == (8, 1, 32, 32)
+    before = _batch_loss(GraspModule(cfg, model), batch)
+    module_holder = []
+
+    class Grab(L.pytorch.callbacks.Callback):
+        def on_fit_end(self, trainer, pl_module):
+            module_holder.append(pl_module)
+
+    train(
+        cfg,
+        model=model,
+        datamodule=GraspDataModule(cfg, data, _image_samples(2, 1), model=model),
+        callbacks=[Grab()],
+    )
+    assert _batch_loss(GraspModule(cfg, model), batch) < before
+    cache = module_holder[0].cache
+    if adapter == "none":  # frozen SAM encoder: epochs 2 and 3 read the cache
+        assert cache is not None and cache.misses == 8 + 2 and cache.hits == 2 * (8 + 2)
+    else:  # Rein changes the encoder: nothing may be cached
+        assert cache is None

@@ -9,6 +9,8 @@ What is timed (wall clock, ``time.perf_counter``, median over ``repeats`` after 
 * ``postprocess_ms_per_prompt``: maps -> ranked grasps and the full-resolution mask, per prompt.
 * ``end_to_end_ms``: a new image and its prompts, ``set_image`` + ``predict_batch``, for 1 and P
   prompts (each a ``points_per_prompt``-point prompt, as in the official evaluation).
+* ``cpu_ms``: process CPU time of encode and end to end (a load-independent cross-check on a shared
+  machine; with one thread it approximates the wall time on an idle one).
 
 The official code's figures quoted in issue 7 (2 threads, float32, 1024 px, 10-point prompt) are in
 :data:`OFFICIAL_MS` for the ratios; they were measured by whoever filed the issue, not here.
@@ -40,15 +42,20 @@ OFFICIAL_MS: dict[str, dict[str, float]] = {
 }
 
 
+_CPU_MS: list[float] = []  # process CPU time of the last _median call (see benchmark_predictor)
+
+
 def _median(fn: Callable[[], Any], repeats: int, warmup: int) -> tuple[float, Any]:
     out = None
     for _ in range(warmup):
         out = fn()
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         times.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
+    _CPU_MS[:] = [statistics.median(cpu)]
     return statistics.median(times), out
 
 
@@ -80,6 +87,7 @@ def benchmark_predictor(
     batch = make_prompts(many, points_per_prompt, image_size, image_size, seed + 1)
 
     encode_ms, _ = _median(lambda: predictor.set_image(image), repeats, warmup)
+    encode_cpu = _CPU_MS[0]
     stats: dict[str, list[float]] = {"decode_1": [], "post_1": [], "decode_n": [], "post_n": []}
 
     def run(prompts: list[Prompt], tag: str) -> list[Any]:
@@ -89,15 +97,28 @@ def benchmark_predictor(
         return res
 
     _median(lambda: run(one, "1"), repeats, warmup)
+    predict_1_cpu = _CPU_MS[0]
     _median(lambda: run(batch, "n"), repeats, warmup)
+    predict_n_cpu = _CPU_MS[0]
     e2e_1, _ = _median(lambda: (predictor.set_image(image), predictor.predict_batch(one)), repeats, warmup)
+    e2e_1_cpu = _CPU_MS[0]
     e2e_n, _ = _median(lambda: (predictor.set_image(image), predictor.predict_batch(batch)), repeats, warmup)
+    e2e_n_cpu = _CPU_MS[0]
     med = {k: statistics.median(v[warmup:] or v) for k, v in stats.items()}
     return {
         "encode_ms": encode_ms,
         "decode_ms_per_prompt": {"1": med["decode_1"], str(many): med["decode_n"]},
         "postprocess_ms_per_prompt": {"1": med["post_1"], str(many): med["post_n"]},
         "end_to_end_ms": {"1": e2e_1, str(many): e2e_n},
+        # Process CPU time (all threads): on a shared machine wall time includes waiting for a core;
+        # with --threads 1 this is close to the single-thread wall time on an idle machine.
+        "cpu_ms": {
+            "encode": encode_cpu,
+            "decode_and_postprocess_1": predict_1_cpu,
+            f"decode_and_postprocess_{many}": predict_n_cpu,
+            "end_to_end_1": e2e_1_cpu,
+            f"end_to_end_{many}": e2e_n_cpu,
+        },
     }
 
 

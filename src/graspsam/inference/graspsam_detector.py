@@ -71,18 +71,31 @@ def build_graspsam_detector(
     model: str | Path = DEFAULT_MODEL,
     *,
     device: str | None = None,
+    sam_checkpoint: str | Path | None = None,
     precision: str = "float32",
     mask_gate: bool = False,
     postprocess: PostprocessConfig | None = None,
+    grounding_model: str | Path | None = None,
+    box_threshold: float = 0.35,
     **_: Any,
 ) -> GraspSAMDetector:
-    """A GraspSAM detector from a registered model name or a checkpoint path."""
+    """A GraspSAM detector from a registered model name or a checkpoint path.
+
+    ``grounding_model`` (a Grounding DINO folder or hub id) serves text prompts; without it the
+    default weights are loaded on the first text prompt (a clear error when they are not available).
+    """
+    text_detector = None
+    if grounding_model is not None:
+        from graspsam.inference.language import GroundingDINO
+
+        text_detector = GroundingDINO(grounding_model, box_threshold=box_threshold, device=device or "cpu")
     predictor = GraspPredictor(
-        load_model(model, device=device),
+        load_model(model, device=device, sam_checkpoint=sam_checkpoint),
         device=device,
         precision=precision,
         mask_gate=mask_gate,
         postprocess=postprocess,
+        text_detector=text_detector,
     )
     return GraspSAMDetector(predictor, name=f"graspsam[{Path(str(model)).name}]")
 

@@ -146,6 +146,9 @@ class GraspPredictor:
         mask_threshold: mask logit threshold (SAM: 0.0).
         mask_gate: keep only grasp peaks inside the predicted mask.
         precision: ``"float32"`` or ``"bfloat16"`` (autocast; on CPUs with AVX512-BF16/AMX and GPUs).
+        channels_last: store the model's conv weights and the input NHWC. Same numbers (within a
+            few ulps), faster oneDNN convolutions on CPU (measured here: encoder 1.2x in float32,
+            2x under bfloat16 autocast). Converts the given model in place.
     """
 
     def __init__(
@@ -158,6 +161,7 @@ class GraspPredictor:
         mask_threshold: float = 0.0,
         mask_gate: bool = False,
         precision: str = "float32",
+        channels_last: bool = True,
     ) -> None:
         for attr in ("preprocess", "encode_image", "decode"):
             if not callable(getattr(model, attr, None)):
@@ -174,6 +178,9 @@ class GraspPredictor:
         self.mask_threshold = float(mask_threshold)
         self.mask_gate = mask_gate
         self.precision = precision
+        self.channels_last = channels_last
+        if channels_last:
+            self.model.to(memory_format=torch.channels_last)
         self._state: ImageState | None = None
 
     # --- construction ---------------------------------------------------------------------------
@@ -241,6 +248,8 @@ class GraspPredictor:
         self._state = None  # a failed encode must not leave the previous image looking current
         tensor, transform = self.model.preprocess(rgb)
         tensor = tensor.to(self.device)
+        if self.channels_last:
+            tensor = tensor.contiguous(memory_format=torch.channels_last)
         t1 = time.perf_counter()
         with torch.inference_mode(), self._autocast():
             features = self.model.encode_image(tensor)
@@ -485,6 +494,7 @@ class GraspPredictor:
                     maps_scale=(px / sx, px / sy),
                     prompt=prompt,
                     image=state.image,
+                    depth=state.depth,
                 )
             )
         return results
@@ -539,17 +549,21 @@ def list_models() -> list[str]:
     return bundled + [n for n in list_graspsam_models() if n not in bundled]
 
 
-def load_model(spec: str | Path, device: str | torch.device | None = None) -> torch.nn.Module:
+def load_model(
+    spec: str | Path, device: str | torch.device | None = None, *, sam_checkpoint: str | Path | None = None
+) -> torch.nn.Module:
     """A GraspSAM from a checkpoint path (``save_graspsam`` output), a bundled model or a registry name.
 
     Resolution order: an existing path; a model shipped in ``graspsam/weights/`` (``graspsam_default``);
     a registered configuration (``list_graspsam_models()``: random weights, fine for timing and tests).
+    ``sam_checkpoint`` is the official SAM file a trainable-only checkpoint was trained on (or, for a
+    registered name, the SAM weights to start from).
     """
     path = Path(spec)
     if path.exists():
         from graspsam.modeling.serialization import load_graspsam
 
-        model = load_graspsam(path)
+        model = load_graspsam(path, sam_checkpoint)
     else:
         name = str(spec)
         if any(sep in name for sep in ("/", "\\")) or path.suffix in (".safetensors", ".pt", ".pth"):
@@ -558,7 +572,7 @@ def load_model(spec: str | Path, device: str | torch.device | None = None) -> to
         if bundled is not None:
             from graspsam.modeling.serialization import load_graspsam
 
-            model = load_graspsam(bundled)
+            model = load_graspsam(bundled, sam_checkpoint)
         else:
             from graspsam.modeling.graspsam import build_graspsam, list_graspsam_models
 
@@ -573,7 +587,7 @@ def load_model(spec: str | Path, device: str | torch.device | None = None) -> to
                 raise ModelNotFoundError(
                     f"unknown model {name!r}: not a file, and not one of {list_models()}"
                 )
-            model = build_graspsam(name)
+            model = build_graspsam(name, None if sam_checkpoint is None else str(sam_checkpoint))
     if device is not None:
         model.to(device)
     return model.eval()

@@ -135,6 +135,7 @@ class GraspResult:
     timings: dict[str, float] = field(default_factory=dict)
     detection: dict[str, Any] | None = None  # text prompts: grounded box, score, phrase
     image: np.ndarray | None = field(default=None, repr=False, compare=False)
+    depth: np.ndarray | None = field(default=None, repr=False, compare=False)  # from set_image(depth=)
 
     def __len__(self) -> int:
         return len(self.grasps)
@@ -254,7 +255,7 @@ class GraspResult:
     # --- robot --------------------------------------------------------------------------------
     def to_poses(
         self,
-        depth: np.ndarray,
+        depth: np.ndarray | None,
         intrinsics: Any,
         *,
         depth_scale: float = 1.0,
@@ -263,12 +264,17 @@ class GraspResult:
     ) -> list:
         """Each grasp as a 6-DoF :class:`~graspsam.inference.poses.GraspPose` (camera optical frame).
 
-        ``depth`` is (H, W) like the image, ``depth * depth_scale`` = metres. Depth is read inside the
-        mask (``use_mask``). Other keywords go to :func:`~graspsam.inference.poses.grasps_to_poses`
-        (``window``, ``approach``, ``gripper_rotation``, ``T_base_cam``, ``depth_offset_m``).
+        ``depth`` is (H, W) like the image (``None``: the one given to ``set_image``),
+        ``depth * depth_scale`` = metres. Depth is read inside the mask (``use_mask``). Other keywords
+        go to :func:`~graspsam.inference.poses.grasps_to_poses` (``window``, ``approach``,
+        ``gripper_rotation``, ``T_base_cam``, ``depth_offset_m``).
         """
         from graspsam.inference.poses import grasps_to_poses
 
+        if depth is None:
+            if self.depth is None:
+                raise ValueError("no depth: pass depth= here or to set_image(image, depth=...)")
+            depth = self.depth
         depth = np.asarray(depth)
         if depth.shape[:2] != tuple(self.image_size):
             raise ValueError(f"depth shape {depth.shape[:2]} does not match the image {self.image_size}")

@@ -194,10 +194,11 @@ class GraspSAM(nn.Module):
         transformer_dim = sam.mask_decoder.iou_token.weight.shape[1]
         self.decoder = GraspDecoder(early_feature_dim(sam), config.fusion_dim, transformer_dim)
 
+        self.sam_source: str | None = None  # set by the builders: where SAM's weights came from
         # EfficientSAM: the official code records interm[0] before block 0's adapter runs, so the
         # early feature is the frozen block-0 output. A hook placed ahead of the adapter's keeps that.
-        self.sam_source: str | None = None
         self._early: torch.Tensor | None = None
+        self._capturing = False
         self._early_handle = None
         if sam.family == "efficient_sam" and self.adapter is not None:
             self._early_handle = sam.image_encoder.blocks[0].register_forward_hook(
@@ -205,7 +206,8 @@ class GraspSAM(nn.Module):
             )
 
     def _capture_early(self, module: nn.Module, inputs: Any, output: torch.Tensor) -> None:
-        self._early = output
+        if self._capturing:  # only inside encode_image: direct encoder calls keep nothing alive
+            self._early = output
 
     # -- properties ---------------------------------------------------------------------------
     @property
@@ -243,8 +245,11 @@ class GraspSAM(nn.Module):
         s = self.img_size
         if images.ndim != 4 or images.shape[1] != 3 or tuple(images.shape[2:]) != (s, s):
             raise ValueError(f"images must be [B, 3, {s}, {s}] (preprocessed), got {tuple(images.shape)}")
-        self._early = None
-        embedding, interm = self.sam.image_encoder(images)
+        self._early, self._capturing = None, True
+        try:
+            embedding, interm = self.sam.image_encoder(images)
+        finally:
+            self._capturing = False
         interm = list(interm)
         if self._early_handle is not None:
             if self._early is None:

@@ -130,7 +130,17 @@ def generate_scene(index: int) -> dict[str, Any]:
     world, config, out, pool = (_WORKER[k] for k in ("world", "config", "out", "pool"))
     t0 = time.perf_counter()
     objects, view = plan_objects(config, pool, index)
-    scene = build_scene(world, objects, config.scene_config(), np.random.SeedSequence([config.seed, index]))
+    try:
+        scene = build_scene(world, objects, config.scene_config(),
+                            np.random.SeedSequence([config.seed, index]))
+    except RuntimeError as exc:
+        # Deterministic (same seed, same outcome), so retrying on resume would fail again: the scene
+        # is recorded as finished without samples, with the reason.
+        record = {"index": index, "objects": [o.name for o in objects], "samples": [], "error": str(exc),
+                  "stats": dict.fromkeys(("candidates", "trials", "skipped", "positives", "negatives"), 0),
+                  "seconds": round(time.perf_counter() - t0, 3)}
+        _atomic_write(marker_path(out, index), json.dumps(record).encode())
+        return record
     gripper = Gripper(world)
     ann_cfg = AnnotationConfig(candidates_per_object=config.candidates_per_object)
     annotations = annotate_scene(scene, gripper, np.random.default_rng([config.seed, index, 1]), ann_cfg)
@@ -199,6 +209,7 @@ def generate(out: str | Path, config: GenerateConfig,
         "out": str(out), "kind": config.kind, "scenes_requested": config.scenes,
         "shard": f"{shard_i}/{shard_n}", "scenes_this_run": len(todo), "scenes_done": len(done),
         "scenes_without_grasps": sum(1 for r in done.values() if not r["samples"]),
+        "scenes_failed": sum(1 for r in done.values() if "error" in r),
         "samples": len(samples), "base": n_seen, "new": n_unseen, **totals,
         "positive_rate_of_trials": totals["positives"] / totals["trials"] if totals["trials"] else None,
         "positive_rate_of_candidates": (totals["positives"] / totals["candidates"]

@@ -276,6 +276,8 @@ class Gripper:
 def surface_point(pixel: np.ndarray, depth: np.ndarray, camera: Camera) -> np.ndarray:
     """World point seen at a pixel (x, y), using the median valid depth of its 3x3 neighbourhood."""
     h, w = depth.shape
+    if not (0 <= pixel[0] < w and 0 <= pixel[1] < h):
+        raise ValueError(f"grasp centre (x={pixel[0]:.1f}, y={pixel[1]:.1f}) is outside the {w}x{h} image")
     col = int(np.clip(math.floor(pixel[0]), 0, w - 1))
     row = int(np.clip(math.floor(pixel[1]), 0, h - 1))
     patch = depth[max(row - 1, 0): row + 2, max(col - 1, 0): col + 2]

@@ -12,7 +12,7 @@ simulation, and every random draw comes from the seeded generator).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -33,6 +33,9 @@ from graspsam.sim.world import (
 
 KINDS = ("single", "clutter")
 DEFAULT_IMAGE_SIZE = {"single": 1024, "clutter": 416}  # Jacquard and Grasp-Anything resolutions
+# Camera distance ranges (metres, 45° field of view): a single object fills about a quarter of the
+# image width (field 0.37-0.41 m), a 6-object pile about half (field 0.46-0.58 m).
+CAMERA_DISTANCE = {"single": (0.45, 0.50), "clutter": (0.55, 0.70)}
 
 # Named colours for the untextured random_urdfs blobs: the colour word makes a usable text prompt
 # ("red object") where the blobs have no category name.
@@ -61,7 +64,7 @@ class SceneConfig:
     clutter_area: float = 0.16  # side of the square objects are dropped into (metres)
     single_jitter: float = 0.03  # single objects land within this of the centre
     randomize_appearance: bool = True  # camera, lights, table and blob colours; off = a fixed top view
-    camera: CameraRandomization = field(default_factory=CameraRandomization)
+    camera: CameraRandomization | None = None  # None: the kind's default (CAMERA_DISTANCE)
     min_visible_fraction: float = 0.15  # of an object's unoccluded size; less and it is dropped
     min_pixels: int = 30
 
@@ -77,6 +80,10 @@ class SceneConfig:
     @property
     def size(self) -> int:
         return self.image_size or DEFAULT_IMAGE_SIZE[self.kind]
+
+    @property
+    def camera_randomization(self) -> CameraRandomization:
+        return self.camera or CameraRandomization(distance=CAMERA_DISTANCE[self.kind])
 
 
 @dataclass
@@ -180,11 +187,11 @@ def build_scene(
         if config.randomize_appearance:
             table = sample_table(rng)
             lighting = sample_lighting(rng)
-            camera = sample_camera(rng, size, randomization=config.camera)
+            camera = sample_camera(rng, size, randomization=config.camera_randomization)
         else:
             table, lighting = TableAppearance(), Lighting()
-            camera = top_down_camera(size, distance=float(np.mean(config.camera.distance)),
-                                     fov_deg=config.camera.fov_deg)
+            cr = config.camera_randomization
+            camera = top_down_camera(size, distance=float(np.mean(cr.distance)), fov_deg=cr.fov_deg)
         world.reset(table)
         placed: list[tuple[ObjectSpec, int, str]] = []
         for spec in objects:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
-import tempfile
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -179,7 +179,7 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
 class CameraRandomization:
     """Ranges of the camera randomisation (a near-top-down view, as in Jacquard / a wrist camera)."""
 
-    distance: tuple[float, float] = (0.62, 0.78)  # metres from the look-at point
+    distance: tuple[float, float] = (0.55, 0.70)  # metres from the look-at point
     max_tilt_deg: float = 10.0  # angle between the optical axis and the vertical
     target_jitter: float = 0.02  # metres, look-at point around the table centre
     fov_deg: float = 45.0
@@ -259,7 +259,19 @@ class TableAppearance:
 def sample_table(rng: np.random.Generator) -> TableAppearance:
     rgb = rng.uniform(0.25, 0.95, 3)
     texture = str(rng.choice(["none", "noise", "stripes", "checker"]))
-    return TableAppearance((*map(float, rgb), 1.0), texture, int(rng.integers(0, 2**31)))  # type: ignore[arg-type]
+    return TableAppearance((*map(float, rgb), 1.0), texture,  # type: ignore[arg-type]
+                           int(rng.integers(0, TEXTURE_VARIANTS)))
+
+
+# Texture patterns per kind. Few enough that the cached PNGs stay a small, shared, fixed set.
+TEXTURE_VARIANTS = 64
+
+
+def texture_cache_dir() -> Path:
+    """Where table textures are cached (``$GRASPSAM_CACHE/sim_textures``, default ~/.cache/graspsam)."""
+    root = os.environ.get("GRASPSAM_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "graspsam")
+    return Path(root) / "sim_textures"
 
 
 def _texture_image(kind: str, seed: int, size: int = 64) -> np.ndarray:
@@ -402,7 +414,6 @@ class World:
         self.pb = pb
         self.physics = physics or PhysicsConfig()
         self.client = _Client(pb)
-        self._texture_dir = Path(tempfile.mkdtemp(prefix="graspsam_sim_tex_"))
         self.objects: list[PlacedObject] = []
         self.table: int = -1
         self.reset()
@@ -437,11 +448,19 @@ class World:
         c = self.client
         kwargs: dict[str, Any] = {"rgbaColor": list(table.rgba)}
         if table.texture != "none":
-            path = self._texture_dir / f"{table.texture}_{table.texture_seed}.png"
+            path = texture_cache_dir() / f"{table.texture}_{table.texture_seed}.png"
             if not path.exists():
+                import io
+
                 from PIL import Image
 
-                Image.fromarray(_texture_image(table.texture, table.texture_seed)).save(path)
+                buf = io.BytesIO()
+                Image.fromarray(_texture_image(table.texture, table.texture_seed)).save(buf, format="PNG")
+                path.parent.mkdir(parents=True, exist_ok=True)
+                # Written under a unique name and renamed: parallel workers may create it at once.
+                tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+                tmp.write_bytes(buf.getvalue())
+                tmp.replace(path)
             kwargs["textureUniqueId"] = c.loadTexture(str(path))
         else:
             kwargs["textureUniqueId"] = -1

@@ -7,8 +7,8 @@ Jacquard (single-object scenes), as the real files are (see ``peers.md`` §2.2 a
     <root>/<obj>/<v>_<obj>_grasps.txt          "x;y;theta;w;h" a line, CRLF; theta in degrees with the
                                                image y axis down (= -angle of the package convention),
                                                w = opening, h = jaw, pixels
-    <root>/<obj>/<v>_<obj>_perfect_depth.tiff  float32 metres, LZW
-    <root>/<obj>/<v>_<obj>_stereo_depth.tiff   float32 metres, LZW, -1.0 = invalid
+    <root>/<obj>/<v>_<obj>_perfect_depth.tiff  float32 metres, LZW (floating-point predictor)
+    <root>/<obj>/<v>_<obj>_stereo_depth.tiff   float32 metres, LZW, -1.0 = invalid, 0.1 mm steps
     <root>/<obj>/<v>_<obj>_camera.json         (extra) intrinsics, pose, scene parameters
 
 Grasp-Anything (cluttered scenes), ``peers.md`` §2.3::
@@ -72,7 +72,10 @@ def _tiff(array: np.ndarray) -> bytes:
     import tifffile
 
     buf = io.BytesIO()
-    tifffile.imwrite(buf, np.ascontiguousarray(array, dtype=np.float32), compression="lzw")
+    # LZW as the real files, plus TIFF's floating-point predictor: a tilted camera sees no constant
+    # runs, and plain LZW then stores 4.3 MB a 1024 px image instead of 1.4 MB. Every TIFF reader
+    # that handles LZW floats (tifffile, Pillow, libtiff) decodes it.
+    tifffile.imwrite(buf, np.ascontiguousarray(array, dtype=np.float32), compression="lzw", predictor=3)
     return buf.getvalue()
 
 
@@ -88,6 +91,7 @@ def stereo_depth(depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     from scipy.ndimage import binary_dilation
 
     holes = binary_dilation(edges, iterations=2) | (rng.random(d.shape) < 0.002) | ~np.isfinite(d)
+    out = np.round(out / 1e-4) * 1e-4  # 0.1 mm steps, far below the noise: the file compresses 4x
     out[holes] = -1.0
     return out.astype(np.float32)
 

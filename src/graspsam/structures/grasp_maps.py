@@ -21,6 +21,11 @@ One deliberate difference: by default the angle is smoothed as the vector (cos 2
 converted afterwards (``angle_smoothing="vector"``). The reference blurs the angle map itself, which
 averages +89° and -89° into 0°; ``angle_smoothing="angle"`` reproduces that.
 
+Only what can change the answer is computed: the quality blur (exact, blocked Toeplitz matmuls)
+covers just the region where the smoothed map can pass the threshold, peaks are verified against
+their window best-first until ``top_k`` are accepted, and angle/width are smoothed at the peaks only.
+The results equal scikit-image's (``tests/test_metric_skimage_crosscheck.py``).
+
 Map pixel (i, j) samples the input point ``x = (j + 0.5) * stride - 0.5``, ``y = (i + 0.5) * stride
 - 0.5`` (the centre of the input pixels it covers), in the (x, y) pixel convention of
 :mod:`graspsam.structures.grasps`; all distances above are in map pixels.
@@ -237,60 +242,72 @@ def _smoothed_at(x: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor, sigma:
     return torch.einsum("pij,i,j->p", win, k, k)
 
 
-_MAX_GATHERED = 1024  # above this many 3x3 maxima, a full max filter is cheaper than window gathers
+def _window_is_max(qs: torch.Tensor, idx: torch.Tensor, md: int) -> torch.Tensor:
+    """For flat indices ``idx`` of ``qs``, whether each equals the max of its clipped (2md+1)² window.
+
+    Indices are clamped to the map, which repeats edge pixels inside the window: that cannot change
+    its maximum, so this is the clipped window ('nearest' mode) without padding the map.
+    """
+    h, w = qs.shape
+    off = torch.arange(-md, md + 1, device=qs.device)
+    rows, cols = idx // w, idx % w
+    ok = torch.empty(len(idx), dtype=torch.bool, device=qs.device)
+    for s in range(0, len(idx), 128):
+        rr = (rows[s : s + 128, None] + off[None]).clamp(0, h - 1)
+        cc = (cols[s : s + 128, None] + off[None]).clamp(0, w - 1)
+        win = qs[rr[:, :, None], cc[:, None, :]]
+        ok[s : s + 128] = win.flatten(1).max(dim=1).values <= qs[rows[s : s + 128], cols[s : s + 128]]
+    return ok
 
 
 def _peaks_one(
     qs: torch.Tensor, md: int, threshold: float, allowed: tuple[int, int, int, int], num_peaks: int
 ) -> torch.Tensor:
-    """Peaks of one map; ``allowed`` = (row_lo, row_hi, col_lo, col_hi) is where peaks may lie."""
+    """Peaks of one map; ``allowed`` = (row_lo, row_hi, col_lo, col_hi) is where peaks may lie.
+
+    skimage's result is the greedy pass, in decreasing value (ties in row-major order), over the
+    pixels that equal their window maximum. Only the first ``num_peaks`` accepted matter, so
+    candidates are taken best-first in growing batches and only those are checked against their
+    window: no full-size (2md+1)² max filter is needed.
+    """
+    qs = qs.contiguous()
     h, w = qs.shape
     empty = torch.zeros((0, 2), dtype=torch.long, device=qs.device)
     r_lo, r_hi, c_lo, c_hi = max(0, allowed[0]), min(h, allowed[1]), max(0, allowed[2]), min(w, allowed[3])
     if r_hi <= r_lo or c_hi <= c_lo:
         return empty
-    above = torch.zeros((h, w), dtype=torch.bool, device=qs.device)
-    above[r_lo:r_hi, c_lo:c_hi] = qs[r_lo:r_hi, c_lo:c_hi] > threshold
-    if not bool(above.any()):
-        return empty
+    cand = torch.zeros((h, w), dtype=torch.bool, device=qs.device)
+    cand[r_lo:r_hi, c_lo:c_hi] = qs[r_lo:r_hi, c_lo:c_hi] > threshold
     if md >= 1:
-        # Any (2md+1)² maximum is a 3x3 maximum: test the cheap condition first, verify survivors.
-        cand = above & (qs == max_filter(qs[None], 1)[0])
-        idx = torch.nonzero(cand.flatten()).flatten()
-        if len(idx) > _MAX_GATHERED:
-            full = qs == max_filter(qs[None], md)[0]
-            idx = torch.nonzero((cand & full).flatten()).flatten()
-        elif len(idx):
-            padded = qs.new_full((h + 2 * md, w + 2 * md), float("-inf"))
-            padded[md : md + h, md : md + w] = qs
-            off = torch.arange(0, 2 * md + 1, device=qs.device)
-            rows, cols = idx // w, idx % w
-            ok = torch.empty(len(idx), dtype=torch.bool, device=qs.device)
-            for s in range(0, len(idx), 128):
-                rr = rows[s : s + 128, None] + off[None]
-                cc = cols[s : s + 128, None] + off[None]
-                win = padded[rr[:, :, None], cc[:, None, :]]
-                ok[s : s + 128] = win.flatten(1).max(dim=1).values <= qs[rows[s : s + 128], cols[s : s + 128]]
-            idx = idx[ok]
-    else:
-        idx = torch.nonzero(above.flatten()).flatten()
+        # A window maximum is >= its 4 neighbours: a cheap filter before the exact window test.
+        cand[:, 1:] &= qs[:, 1:] >= qs[:, :-1]
+        cand[:, :-1] &= qs[:, :-1] >= qs[:, 1:]
+        cand[1:] &= qs[1:] >= qs[:-1]
+        cand[:-1] &= qs[:-1] >= qs[1:]
+    idx = torch.nonzero(cand.view(-1)).flatten()  # row-major order
     if len(idx) == 0:
         return empty
-    # Decreasing quality, ties in row-major order (skimage sorts with a stable argsort).
-    idx = idx[torch.sort(-qs.flatten()[idx], stable=True).indices]
-    rc = torch.stack([idx // w, idx % w], dim=1)
-    keep: list[int] = []
-    alive = torch.ones(len(rc), dtype=torch.bool, device=qs.device)
-    while len(keep) < num_peaks:
-        rest = torch.nonzero(alive).flatten()
-        if len(rest) == 0:
-            break
-        i = int(rest[0])
-        keep.append(i)
-        d = (rc[rest] - rc[i]).abs().max(dim=1).values
-        alive[rest[d < md]] = False
-        alive[i] = False
-    return rc[keep]
+    vals = qs.view(-1)[idx]
+    keep: list[torch.Tensor] = []
+    batch = max(32, 8 * num_peaks)
+    pool = torch.ones(len(idx), dtype=torch.bool, device=qs.device)
+    while len(keep) < num_peaks and bool(pool.any()):
+        live = torch.nonzero(pool).flatten()
+        m = min(len(live), batch)
+        cut = torch.topk(vals[live], m, sorted=True).values[-1]
+        sel = live[vals[live] >= cut]  # every candidate tied with the cut, still row-major
+        pool[sel] = False
+        sel = sel[torch.sort(-vals[sel], stable=True).indices]
+        if md >= 1:
+            sel = sel[_window_is_max(qs, idx[sel], md)]
+        for i in idx[sel]:
+            rc = torch.stack([i // w, i % w])
+            if all(int((rc - k).abs().max()) >= md for k in keep):
+                keep.append(rc)
+                if len(keep) == num_peaks:
+                    break
+        batch *= 4
+    return torch.stack(keep) if keep else empty
 
 
 def _border(min_distance: int, exclude_border: bool | int) -> int:

@@ -320,6 +320,7 @@ def graspsam_transform(img_size: int, family: str, width_scale: float) -> Callab
             out["point_labels"] = t["point_labels"][None]
         if "box" in t:
             out["box"] = t["box"][None]
+        out["grasps"] = t["grasps"]  # input pixels: the validation success rate scores against them
         return out
 
     return transform

@@ -12,6 +12,7 @@ import math
 from typing import Any
 
 import lightning as L
+import numpy as np
 import torch
 from torch import nn
 
@@ -313,7 +314,42 @@ class GraspModule(L.LightningModule):
         return self._step(batch, "train")
 
     def validation_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
-        return self._step(batch, "val")
+        out = self(batch)
+        loss = self.criterion(out, batch)
+        bs = int(batch["image"].shape[0])
+        for name, value in loss.terms.items():
+            key = "val/loss" if name == "total" else f"val/{name}"
+            self.log(key, value, batch_size=bs, prog_bar=name == "total", on_epoch=True, sync_dist=True)
+        if "grasps" in batch:
+            # Top-1 success (IoU > 0.25, 30 degrees) on the validation split: trainer.monitor=val/success
+            # selects the best checkpoint the way the paper's tables score models.
+            rate = self.validation_success(out, batch)
+            self.log("val/success", rate, batch_size=bs, prog_bar=True, on_epoch=True, sync_dist=True)
+        return loss.total
+
+    def validation_success(self, out: Any, batch: dict[str, Any]) -> float:
+        from graspsam.evaluation.metric import grasp_success
+        from graspsam.structures.grasp_maps import decode_grasp_maps
+
+        size = int(batch["image"].shape[-1])
+        stride = size / int(out.quality.shape[-1])
+        width_scale = float(getattr(self.model, "width_scale", size / 2))
+        unit = size / 1024.0 / stride  # the recipe's distances are in the 1024-px frame
+        preds = decode_grasp_maps(
+            out.quality[:, 0],
+            out.angle_cos[:, 0],
+            out.angle_sin[:, 0],
+            out.width[:, 0],
+            width_scale=width_scale,
+            stride=stride,
+            top_k=1,
+            sigma_quality=2.0 * unit,
+            sigma_angle=2.0 * unit,
+            sigma_width=1.0 * unit,
+            min_distance=max(1, round(20 * unit)),
+        )
+        hits = [bool(len(p) and len(g) and grasp_success(p, g).any()) for p, g in zip(preds, batch["grasps"])]
+        return float(np.mean(hits)) if hits else 0.0
 
     def configure_optimizers(self) -> Any:
         o = self.config.optim

@@ -64,14 +64,20 @@ def segmentation_loss(
         iou = torch.where(union > 0, inter / union.clamp(min=1), torch.ones_like(union))
     iou_loss = F.mse_loss(iou_pred.reshape(-1), iou)
     loss = bce + dice + iou_loss
-    return loss, {"bce": bce.detach(), "dice": dice.detach(), "iou_loss": iou_loss.detach(), "iou": iou.mean()}
+    return loss, {
+        "bce": bce.detach(),
+        "dice": dice.detach(),
+        "iou_loss": iou_loss.detach(),
+        "iou": iou.mean(),
+    }
 
 
 class SamSegmentationModule(L.LightningModule):
     """Trains every parameter of a :class:`Sam` for promptable segmentation."""
 
-    def __init__(self, sam: Sam, lr: float = 3e-4, weight_decay: float = 0.01, epochs: int = 10,
-                 seed: int = 0) -> None:
+    def __init__(
+        self, sam: Sam, lr: float = 3e-4, weight_decay: float = 0.01, epochs: int = 10, seed: int = 0
+    ) -> None:
         super().__init__()
         self.sam = sam
         self.lr, self.weight_decay, self.epochs, self.seed = lr, weight_decay, epochs, seed
@@ -104,7 +110,9 @@ class SamSegmentationModule(L.LightningModule):
 
     def configure_optimizers(self) -> Any:
         opt = torch.optim.AdamW(self.sam.parameters(), lr=self.lr, weight_decay=self.weight_decay)
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, self.epochs), eta_min=self.lr / 100)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(
+            opt, T_max=max(1, self.epochs), eta_min=self.lr / 100
+        )
         return {"optimizer": opt, "lr_scheduler": sched}
 
 

@@ -85,6 +85,7 @@ def baseline_transform(config: Any):
         out = {"image": torch.from_numpy(x), "mask": torch.from_numpy(small_mask[None].astype(np.float32))}
         for k, v in maps.as_tensors().items():
             out[k] = v[None]  # one prompt: [1, s, s]
+        out["grasps"] = grasps  # network pixels, for the validation success rate
         return out
 
     return transform
