@@ -186,9 +186,18 @@ def _load(source: str, local_files_only: bool | None) -> tuple[Any, Any]:
         raise LanguageModelUnavailable(f"Grounding DINO folder {source!r} does not exist")
     offline = bool(local_files_only) if local_files_only is not None else (is_local or _offline())
     path = str(Path(source).expanduser()) if is_local else source
+
+    def load(local_only: bool) -> tuple[Any, Any]:
+        model = GroundingDinoForObjectDetection.from_pretrained(path, local_files_only=local_only)
+        return model, GroundingDinoProcessor.from_pretrained(path, local_files_only=local_only)
+
     try:
-        model = GroundingDinoForObjectDetection.from_pretrained(path, local_files_only=offline)
-        processor = GroundingDinoProcessor.from_pretrained(path, local_files_only=offline)
+        if offline:
+            return load(True)
+        try:  # a copy in the local HF cache needs no network round trip
+            return load(True)
+        except (OSError, ValueError):
+            return load(False)
     except (OSError, ValueError) as exc:
         where = (
             f"the folder {path!r} is not a Grounding DINO save_pretrained folder (config.json, weights, "
@@ -202,7 +211,6 @@ def _load(source: str, local_files_only: bool | None) -> tuple[Any, Any]:
             f"(huggingface-cli download {DEFAULT_GROUNDING_MODEL}) or pass a local folder "
             f"(--grounding-model DIR). Original error: {exc}"
         ) from exc
-    return model, processor
 
 
 def category_agnostic_boxes(
