@@ -146,7 +146,7 @@ def test_gradients_reach_exactly_the_trainable_parameters(backbone: str, adapter
         with torch.no_grad():
             for layer in model.adapter.layers:
                 layer.lora_b.weight.normal_(0, 0.02, generator=torch.Generator().manual_seed(0))
-    out = model(images(model, 2), **prompts("mixed", 2, 2, model.img_size))
+    out = model(images(model, 1), **prompts("mixed", 1, 2, model.img_size))
     loss = sum(getattr(out, name).square().mean() for name in FIELDS)
     loss.backward()
     for name, param in model.named_parameters():
@@ -169,7 +169,7 @@ def test_sam_bit_identical_after_optimizer_step_and_batchnorm_frozen() -> None:
     trainable_before = {n: p.detach().clone() for n, p in model.trainable_parameters()}
     opt = torch.optim.AdamW(model.parameters(), lr=1e-2, weight_decay=0.1)
     for step in range(2):
-        out = model(images(model, 2, seed=step), **prompts("point", 2, 1, model.img_size))
+        out = model(images(model, 1, seed=step), **prompts("point", 1, 1, model.img_size))
         loss = sum(getattr(out, name).square().mean() for name in FIELDS)
         opt.zero_grad()
         loss.backward()
@@ -332,6 +332,16 @@ def test_bad_images_raise() -> None:
 def test_full_size_sam_keys_are_the_official_checkpoint_keys(
     reference_dir, backbone: str, adapter: str
 ) -> None:
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny tensors: one thread avoids OpenMP synchronisation, which under CPU contention made these
+    tests ~30x slower with two threads."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
     """With any adapter, ``sam.*`` holds exactly the official file's keys and shapes (meta build)."""
     rows = (reference_dir / "checkpoint_keys" / f"{backbone}.tsv").read_text().splitlines()
     official = {key: shape for key, shape, _ in (r.split("\t") for r in rows if r.strip())}

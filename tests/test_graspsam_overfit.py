@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from graspsam.modeling.graspsam import GraspOutput, GraspSAM, build_graspsam
@@ -16,6 +17,16 @@ from graspsam.modeling.graspsam import GraspOutput, GraspSAM, build_graspsam
 def synthetic_sample(
     model: GraspSAM,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny tensors: one thread avoids OpenMP synchronisation, which under CPU contention made these
+    tests ~30x slower with two threads."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
     s, h = model.img_size, model.output_size
     g = torch.Generator().manual_seed(0)
     image = torch.randn(1, 3, s, s, generator=g)

@@ -98,3 +98,12 @@ def test_cli_sim_eval_and_generate(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert summary["scenes_done"] == 1 and (tmp_path / "d" / "splits" / "seen.txt").is_file()
     assert main(["sim", "generate", str(tmp_path / "e"), "--shard", "1/1"]) == 2
+    assert main(["sim-eval", "--predictor", "oracle", "--predictor-arg", "seed"]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
+
+
+def test_predictor_args_are_parsed():
+    from graspsam.apps.commands.sim import _predictor_kwargs
+
+    assert _predictor_kwargs(["model=graspsam_tiny_rein", "seed=3", "half=true"]) == {
+        "model": "graspsam_tiny_rein", "seed": 3, "half": True}

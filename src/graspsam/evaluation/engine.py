@@ -160,6 +160,8 @@ def evaluate(
     if prompt not in EVAL_PROMPTS:
         raise ValueError(f"unknown prompt {prompt!r}; choose from {', '.join(EVAL_PROMPTS)}")
     top_k = tuple(sorted({int(k) for k in top_k}))
+    if prompt == "text" and text_prompts is None:
+        text_prompts = TextPrompts()  # one grounding model for the whole run, loaded on first use
     metric = GraspSuccessMetric(top_k=top_k, **(metric_kwargs or {}))
     samples: dict[str, int] = {}
     skipped = {"no_ground_truth": 0, "empty_mask": 0}
@@ -169,9 +171,12 @@ def evaluate(
         n = len(data) if max_samples is None else min(len(data), max_samples)
         indices: Iterable[int] = range(n)
         if progress:
-            from tqdm import tqdm
-
-            indices = tqdm(indices, desc=f"{dataset_name or 'eval'} {split} {prompt}", leave=False)
+            try:  # tqdm comes with the [train] / [sim] extras; without it, no bar
+                from tqdm import tqdm
+            except ImportError:
+                tqdm = None
+            if tqdm is not None:
+                indices = tqdm(indices, desc=f"{dataset_name or 'eval'} {split} {prompt}", leave=False)
         count = 0
         for i in indices:
             sample = data[i]

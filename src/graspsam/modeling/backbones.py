@@ -231,6 +231,25 @@ register_backbone(
         container="zip",
     )
 )
+# The bundled default model's backbone (docs/default_model.md): a small TinyViT at 256 px that trains
+# on a CPU; its weights come from our own segmentation pretraining on simulated scenes, not SA-1B.
+register_backbone(
+    BackboneSpec(
+        name="mobile_sam_sim",
+        family="mobile_sam",
+        builder=build_mobile_sam,
+        defaults={
+            "img_size": 256,
+            "embed_dims": (32, 64, 96, 128),
+            "depths": (1, 1, 2, 1),
+            "num_heads": (1, 2, 3, 4),
+            "window_sizes": (7, 7, 14, 7),
+            "decoder_mlp_dim": 512,
+            "classification_head": False,
+        },
+        description="TinyViT 32/64/96/128 at 256 px, the bundled graspsam_default's SAM (no official file)",
+    )
+)
 # Tiny configurations: the same code with small widths, for fast tests. No checkpoints.
 register_backbone(
     BackboneSpec(

@@ -103,8 +103,8 @@ class GraspSAMConfig:
 class ImageFeatures:
     """What the decoder needs from an image, computed once and shared by all its prompts.
 
-    ``embedding [B, 256, S/16, S/16]``; ``interm``: the encoder's intermediate features, each
-    ``[B, S/16, S/16, Cv]`` (``interm[0]`` is the early feature fused by the G.S. block);
+    ``embedding [B, 256, S/16, S/16]``; ``interm``: ``[interm[0]]``, the encoder's early feature
+    ``[B, S/16, S/16, Cv]`` fused by the G.S. block (the other intermediate features are not kept);
     ``mask_features``/``grasp_features [B, 32, S/4, S/4]``: the prompt-independent half of the G.S.
     block.
     """
@@ -258,7 +258,8 @@ class GraspSAM(nn.Module):
             self._early = None
         early = interm[0].permute(0, 3, 1, 2)
         mask_features, grasp_features = self.decoder.image_features(embedding, early)
-        return ImageFeatures(embedding, interm, mask_features, grasp_features)
+        # Only interm[0] is used; dropping ViT's other 11 block outputs frees ~37 MB per image at 1024.
+        return ImageFeatures(embedding, interm[:1], mask_features, grasp_features)
 
     def decode(
         self,
@@ -363,6 +364,7 @@ _BACKBONES = {
     "mobile_sam": {"fusion_dim": 128},
     "efficient_sam_vitt": {"fusion_dim": 128},
     "efficient_sam_vits": {"fusion_dim": 256},
+    "mobile_sam_sim": {"fusion_dim": 64},  # the bundled graspsam_default (docs/default_model.md)
 }
 TINY_BACKBONE = "efficient_sam_tiny"
 

@@ -13,6 +13,8 @@ loss with an IoU-prediction loss.
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,23 +26,36 @@ from safetensors.torch import save_file
 from graspsam.modeling.sam import Sam
 
 POINT_CHOICES = (1, 3, 5, 10)
+PROMPT_MODES = (*(f"{k}point" for k in POINT_CHOICES), "box")
 
 
 def sample_prompts(
     masks: torch.Tensor, generator: torch.Generator, mode: str
 ) -> tuple[tuple[torch.Tensor, torch.Tensor] | None, torch.Tensor | None]:
     """Points ``([B, k, 2], [B, k])`` or boxes ``[B, 4]`` (input pixels, XY) from ``[B, S, S]`` masks."""
-    b = masks.shape[0]
+    if mode not in PROMPT_MODES:
+        raise ValueError(f"unknown prompt mode {mode!r}; choose from {PROMPT_MODES}")
+    b, size = masks.shape[0], masks.shape[-1]
+
+    def pixels(i: int) -> tuple[torch.Tensor, torch.Tensor]:
+        ys, xs = torch.nonzero(masks[i] > 0.5, as_tuple=True)
+        if len(ys) == 0:
+            # A fully occluded object (clutter): prompt the image centre; its target is empty, which
+            # the loss handles, so one such sample does not abort a whole run.
+            c = torch.tensor([size // 2])
+            return c, c
+        return ys, xs
+
     if mode == "box":
         boxes = torch.zeros(b, 4)
         for i in range(b):
-            ys, xs = torch.nonzero(masks[i] > 0.5, as_tuple=True)
+            ys, xs = pixels(i)
             boxes[i] = torch.stack([xs.min(), ys.min(), xs.max(), ys.max()]).float()
         return None, boxes
     k = int(mode.removesuffix("point"))
     coords = torch.zeros(b, k, 2)
     for i in range(b):
-        ys, xs = torch.nonzero(masks[i] > 0.5, as_tuple=True)
+        ys, xs = pixels(i)
         # With replacement: tiny masks still give k points, so batches keep one shape.
         pick = torch.randint(len(ys), (k,), generator=generator)
         coords[i] = torch.stack([xs[pick], ys[pick]], dim=1).float()
@@ -85,8 +100,7 @@ class SamSegmentationModule(L.LightningModule):
 
     def _step(self, batch: dict[str, Any], generator: torch.Generator) -> tuple[torch.Tensor, dict]:
         masks = batch["mask"]
-        modes = [f"{k}point" for k in POINT_CHOICES] + ["box"]
-        mode = modes[int(torch.randint(len(modes), (1,), generator=generator))]
+        mode = PROMPT_MODES[int(torch.randint(len(PROMPT_MODES), (1,), generator=generator))]
         points, boxes = sample_prompts(masks.cpu(), generator, mode)
         if points is not None:
             points = (points[0].to(self.device), points[1].to(self.device))
@@ -123,3 +137,170 @@ def save_sam(sam: Sam, path: str | Path) -> Path:
     state = {k: v.detach().contiguous().cpu() for k, v in sam.state_dict().items()}
     save_file(state, str(path), metadata={"backbone": getattr(sam, "backbone_name", "unknown")})
     return path
+
+
+# --------------------------------------------------------------------------- data and the stage-1 run
+class SegmentationSamples(torch.utils.data.Dataset):
+    """``(image, object)`` samples of a grasp dataset as SAM segmentation targets.
+
+    Items: ``image [3, S, S]`` (SAM-normalised, MobileSAM's longest-side resize + pad), ``mask [S, S]``
+    and ``mask_lowres [S/4, S/4]`` (the decoder's output grid; a low-res cell is foreground when at least
+    half of its pixels are).
+    """
+
+    def __init__(self, dataset: Any, img_size: int) -> None:
+        if img_size % 4:
+            raise ValueError(f"img_size must be a multiple of 4, got {img_size}")
+        self.dataset = dataset
+        self.img_size = int(img_size)
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        import numpy as np
+
+        from graspsam.data.transforms import normalize_image, resize_sample
+
+        s, _ = resize_sample(self.dataset[index], self.img_size, "longest")
+        mask = np.asarray(s["mask"], dtype=np.float32)
+        low = self.img_size // 4
+        mask_low = (mask.reshape(low, 4, low, 4).mean(axis=(1, 3)) >= 0.5).astype(np.float32)
+        return {
+            "image": normalize_image(s["image"]),
+            "mask": torch.from_numpy(mask),
+            "mask_lowres": torch.from_numpy(mask_low),
+        }
+
+
+@dataclass
+class PretrainConfig:
+    """Stage-1 recipe (``configs/default_model/pretrain.yaml``)."""
+
+    datasets: list[str] = field(default_factory=list)  # FORMAT:ROOT specs, e.g. jacquard:data_sim/x
+    backbone: str = "mobile_sam_sim"
+    train_split: str = "train"
+    val_split: str = "val"
+    batch_size: int = 8
+    epochs: int = 10
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    seed: int = 0
+    max_minutes: float | None = None  # wall-clock cap: the run stops cleanly and saves what it has
+    max_val_samples: int | None = 64
+    output_dir: str = "runs/default_model/pretrain"
+    num_threads: int | None = None
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PretrainConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown pretrain config key(s) {unknown}; known: {sorted(known)}")
+        config = cls(**data)
+        if not config.datasets:
+            raise ValueError("pretrain config: 'datasets' is empty; give FORMAT:ROOT specs")
+        if config.batch_size < 1 or config.epochs < 1:
+            raise ValueError("pretrain config: batch_size and epochs must be >= 1")
+        return config
+
+    @classmethod
+    def from_yaml(cls, path: str | Path, overrides: dict[str, Any] | None = None) -> PretrainConfig:
+        import yaml
+
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"pretrain config {path} does not exist")
+        data = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(data, dict):
+            raise ValueError(f"pretrain config {path} must be a mapping")
+        return cls.from_dict({**data, **(overrides or {})})
+
+
+def _loader(dataset: Any, batch_size: int, shuffle: bool, seed: int) -> torch.utils.data.DataLoader:
+    return torch.utils.data.DataLoader(
+        dataset,
+        batch_size=batch_size,
+        shuffle=shuffle,
+        generator=torch.Generator().manual_seed(seed) if shuffle else None,
+        num_workers=0,
+    )
+
+
+@torch.no_grad()
+def evaluate_segmentation(
+    sam: Sam, dataset: Any, modes: tuple[str, ...] = ("1point", "10point", "box"), seed: int = 0,
+    batch_size: int = 8,
+) -> dict[str, float]:
+    """Mean IoU of the low-res mask per prompt mode on ``dataset`` (:class:`SegmentationSamples`)."""
+    sam.eval()
+    out = {}
+    for m, mode in enumerate(modes):
+        generator = torch.Generator().manual_seed(seed * 1009 + m)
+        ious = []
+        for batch in _loader(dataset, batch_size, False, seed):
+            points, boxes = sample_prompts(batch["mask"], generator, mode)
+            logits, iou_pred = sam(batch["image"], points=points, boxes=boxes, multimask_output=False)
+            _, parts = segmentation_loss(logits, iou_pred, batch["mask_lowres"])
+            ious.append(parts["iou"] * len(batch["image"]))
+        out[mode] = float(torch.stack(ious).sum() / len(dataset)) if ious else float("nan")
+    return out
+
+
+def pretrain(config: PretrainConfig) -> dict[str, Any]:
+    """Run stage 1: train a fresh ``config.backbone`` SAM on the datasets' promptable masks.
+
+    Writes ``<output_dir>/sam.safetensors`` (loadable by ``build_sam(backbone, checkpoint=...)``),
+    ``metrics.json`` and CSV logs; returns the metrics.
+    """
+    import json
+    import time
+
+    from graspsam.modeling.backbones import build_sam
+    from graspsam.training.datamodule import build_datasets
+
+    if config.num_threads:
+        torch.set_num_threads(config.num_threads)
+    L.seed_everything(config.seed, verbose=False)
+    out = Path(config.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sam = build_sam(config.backbone, seed=config.seed)
+    train_set = SegmentationSamples(build_datasets(config.datasets, config.train_split), sam.img_size)
+    val_set = SegmentationSamples(build_datasets(config.datasets, config.val_split), sam.img_size)
+    if config.max_val_samples is not None and len(val_set) > config.max_val_samples:
+        # An evenly spaced subset: every dataset of a concatenation keeps its share.
+        step = len(val_set) / config.max_val_samples
+        val_set = torch.utils.data.Subset(val_set, [int(i * step) for i in range(config.max_val_samples)])
+    module = SamSegmentationModule(sam, config.lr, config.weight_decay, config.epochs, config.seed)
+    trainer = L.Trainer(
+        max_epochs=config.epochs,
+        max_time={"minutes": config.max_minutes} if config.max_minutes else None,
+        accelerator="cpu" if not torch.cuda.is_available() else "auto",
+        devices=1,
+        logger=L.pytorch.loggers.CSVLogger(str(out), name="logs", version=""),
+        enable_checkpointing=False,
+        num_sanity_val_steps=0,
+        enable_model_summary=False,
+        log_every_n_steps=5,
+    )
+    start = time.time()
+    trainer.fit(
+        module,
+        train_dataloaders=_loader(train_set, config.batch_size, True, config.seed),
+        val_dataloaders=_loader(val_set, config.batch_size, False, config.seed),
+    )
+    sam = module.sam.cpu().eval()
+    path = save_sam(sam, out / "sam.safetensors")
+    metrics = {
+        "backbone": config.backbone,
+        "img_size": sam.img_size,
+        "train_samples": len(train_set),
+        "val_samples": len(val_set),
+        "epochs_completed": int(trainer.current_epoch),
+        "global_step": int(trainer.global_step),
+        "minutes": round((time.time() - start) / 60, 2),
+        "val_miou": evaluate_segmentation(sam, val_set, seed=config.seed),
+        "checkpoint": str(path),
+    }
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics

@@ -70,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
     from graspsam.data import build_dataset
     from graspsam.evaluation.engine import evaluate, format_table
     from graspsam.inference.detector import build_detector
+    from graspsam.inference.language import LanguageModelUnavailable
     from graspsam.utils.io import write_json
 
     detectors = []
@@ -85,6 +86,11 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--model {spec}: {exc}") from None
         detectors.append((spec, det))
 
+    text_prompts = None
+    if "text" in prompts:
+        from graspsam.evaluation.engine import TextPrompts
+
+        text_prompts = TextPrompts()  # one Grounding DINO for every model and dataset
     results = []
     for spec in args.data:
         fmt, _, root = spec.partition(":")
@@ -94,16 +100,20 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--data {spec}: {exc}") from None
         for model_spec, det in detectors:
             for prompt in prompts:
-                r = evaluate(
-                    det,
-                    data,
-                    prompt=prompt,
-                    seed=args.seed,
-                    top_k=top_k,
-                    dataset_name=fmt,
-                    max_samples=args.max_samples,
-                    progress=not args.no_progress,
-                )
+                try:
+                    r = evaluate(
+                        det,
+                        data,
+                        prompt=prompt,
+                        seed=args.seed,
+                        top_k=top_k,
+                        dataset_name=fmt,
+                        max_samples=args.max_samples,
+                        progress=not args.no_progress,
+                        text_prompts=text_prompts,
+                    )
+                except LanguageModelUnavailable as exc:
+                    raise UsageError(f"--prompt text: {exc}") from None
                 r.model = model_spec
                 results.append(r)
     print(format_table(results))

@@ -53,6 +53,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     ev.add_argument("--predictor", required=True, metavar="NAME|CHECKPOINT",
                     help="a registered detector name (e.g. oracle) or a checkpoint path")
+    ev.add_argument("--predictor-arg", action="append", default=[], metavar="KEY=VALUE",
+                    help="keyword argument for the detector factory, repeatable "
+                    "(e.g. model=graspsam_tiny_rein, device=cpu)")
     ev.add_argument("--scenes", type=int, default=100, help="scenarios (default 100 = 5 per object)")
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--prompt", choices=("points10", "point1", "box", "text"), default="points10",
@@ -95,6 +98,22 @@ def run_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _predictor_kwargs(items: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` strings -> kwargs; values that parse as JSON (numbers, true/false) are converted."""
+    import json
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--predictor-arg must be KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
 def run_eval(args: argparse.Namespace) -> int:
     from graspsam.inference.detector import build_detector
     from graspsam.sim.evaluate import SimEvalConfig, print_progress, sim_eval
@@ -103,7 +122,7 @@ def run_eval(args: argparse.Namespace) -> int:
     try:
         config = SimEvalConfig(scenes=args.scenes, seed=args.seed, prompt=args.prompt,
                                image_size=args.image_size)
-        detector: Any = build_detector(args.predictor)
+        detector: Any = build_detector(args.predictor, **_predictor_kwargs(args.predictor_arg))
     except ValueError as exc:
         raise _usage_error(str(exc)) from exc
     pictures = args.pictures
