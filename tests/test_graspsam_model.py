@@ -17,6 +17,17 @@ from graspsam.modeling.graspsam import (
     list_graspsam_models,
 )
 
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny tensors: one thread avoids OpenMP synchronisation, which under CPU contention made these
+    tests ~30x slower with two threads."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 BACKBONES = ("mobile_sam_tiny", "efficient_sam_tiny")
 ADAPTERS = ("rein", "lora", "none")
 FIELDS = ("mask", "quality", "angle_cos", "angle_sin", "width")
@@ -332,16 +343,6 @@ def test_bad_images_raise() -> None:
 def test_full_size_sam_keys_are_the_official_checkpoint_keys(
     reference_dir, backbone: str, adapter: str
 ) -> None:
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny tensors: one thread avoids OpenMP synchronisation, which under CPU contention made these
-    tests ~30x slower with two threads."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
     """With any adapter, ``sam.*`` holds exactly the official file's keys and shapes (meta build)."""
     rows = (reference_dir / "checkpoint_keys" / f"{backbone}.tsv").read_text().splitlines()
     official = {key: shape for key, shape, _ in (r.split("\t") for r in rows if r.strip())}

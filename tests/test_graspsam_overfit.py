@@ -14,11 +14,6 @@ import torch
 from graspsam.modeling.graspsam import GraspOutput, GraspSAM, build_graspsam
 
 
-def synthetic_sample(
-    model: GraspSAM,
-) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, torch.Tensor]]:
-
-
 @pytest.fixture(autouse=True)
 def _one_thread():
     """Tiny tensors: one thread avoids OpenMP synchronisation, which under CPU contention made these
@@ -27,6 +22,12 @@ def _one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+def synthetic_sample(
+    model: GraspSAM,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+
     s, h = model.img_size, model.output_size
     g = torch.Generator().manual_seed(0)
     image = torch.randn(1, 3, s, s, generator=g)
