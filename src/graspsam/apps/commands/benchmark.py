@@ -72,8 +72,9 @@ def run(args: argparse.Namespace) -> int:
     for name, entry in report["results"].items():
         for precision, ratio in entry.get("speedup_vs_official", {}).items():
             log(
-                f"{name} {precision}: {ratio['end_to_end_1']:.2f}x faster end to end than the official figure"
-                + (f", {ratio['end_to_end_10']:.1f}x for 10 prompts" if "end_to_end_10" in ratio else "")
+                f"{name} {precision}: official / ours end to end = {ratio['end_to_end_1']:.2f} "
+                "(> 1: faster than the official figure quoted in issue 7)"
+                + (f", 10 prompts: {ratio['end_to_end_10']:.2f}" if "end_to_end_10" in ratio else "")
             )
         if "bfloat16_vs_float32" in entry:
             log(f"{name} bfloat16 vs float32: {entry['bfloat16_vs_float32']}")

@@ -30,6 +30,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--max-samples", type=int, default=None, help="per split, for quick looks")
     p.add_argument("--device", default="cpu")
     p.add_argument("--sam-checkpoint", default=None, help="SAM weights for the two-stage baselines")
+    p.add_argument(
+        "--sam-backbone",
+        default=None,
+        help="backbone of --sam-checkpoint (default efficient_sam_vitt, as the paper)",
+    )
     p.add_argument("--json", default=None, metavar="OUT", help="write the results as JSON ('-' = stdout)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
@@ -80,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
             kwargs["device"] = args.device
         if args.sam_checkpoint:
             kwargs["sam_checkpoint"] = args.sam_checkpoint
+        if args.sam_backbone:
+            kwargs["sam_backbone"] = args.sam_backbone
         try:
             det = build_detector(spec, **kwargs)
         except (ValueError, FileNotFoundError) as exc:

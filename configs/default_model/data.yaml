@@ -1,0 +1,12 @@
+# Simulated data of the bundled graspsam_default (Bullet, `graspsam sim generate`), 256-px images.
+# Training: Base objects only (random_urdfs ids of the Base pool), single-object and cluttered scenes.
+# Held-out tests: other seeds; single-object Base and New objects, cluttered scenes mixing both.
+# Run: python scripts/default_model.py data   (resumable: rerun to finish an interrupted run)
+image_size: 256
+workers: 2
+sets:
+  train_single: {out: data_sim/train_single, kind: single, split: base, scenes: 250, seed: 1000, candidates: 24}
+  train_clutter: {out: data_sim/train_clutter, kind: clutter, split: base, scenes: 23, seed: 2000, candidates: 8}
+  test_single_base: {out: data_sim/test_single_base, kind: single, split: base, scenes: 40, seed: 3000, candidates: 24}
+  test_single_new: {out: data_sim/test_single_new, kind: single, split: new, scenes: 40, seed: 3001, candidates: 24}
+  test_clutter: {out: data_sim/test_clutter, kind: clutter, split: all, scenes: 20, seed: 4000, candidates: 8}

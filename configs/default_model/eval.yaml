@@ -1,0 +1,16 @@
+# Evaluation of the bundled model against the two-stage baselines and the ground-truth oracle.
+# Grasp success: the `graspsam eval` engine (top-1, IoU > 0.25 and angle < 30 deg), 10 positive clicks.
+# Physical: `graspsam sim-eval` (paper protocol: 6 cluttered objects, 10 clicks, lift 20 cm).
+# Run: python scripts/default_model.py eval
+prompt: 10points
+seed: 0
+graspsam: src/graspsam/weights/graspsam_default.safetensors
+ggcnn: runs/default_model/ggcnn/export
+grconvnet: runs/default_model/grconvnet/export
+sam_backbone: mobile_sam_sim
+sam_checkpoint: runs/default_model/pretrain/sam.safetensors
+test_sets:
+  single: {format: jacquard, base: data_sim/test_single_base, new: data_sim/test_single_new}
+  clutter: {format: grasp-anything, root: data_sim/test_clutter}
+sim_scenes: 20
+sim_image_size: 256

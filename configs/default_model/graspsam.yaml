@@ -1,0 +1,27 @@
+# Stage 2 of the bundled graspsam_default: GraspSAM on top of the stage-1 SAM, which stays frozen.
+# Paper recipe (loss 2*MSE mask + 1*grasp, fg 1 / bg 0.01, AdamW, cosine) with the changes a CPU budget
+# forces: adapter none (the frozen encoder's outputs are cached after epoch 1), lr 1e-3 for a decoder
+# trained from scratch, few epochs, mixed prompts (box or 10 points) so both prompt kinds work.
+# Run: python scripts/default_model.py train
+model:
+  arch: graspsam
+  backbone: mobile_sam_sim
+  adapter: none
+  sam_checkpoint: runs/default_model/pretrain/sam.safetensors
+data:
+  datasets: [jacquard:data_sim/train_single, grasp-anything:data_sim/train_clutter]
+  train_split: train
+  val_split: val
+prompt: {train: mixed, val: 10points}
+loss: {mask_weight: 2.0, grasp_weight: 1.0, fg_weight: 1.0, bg_weight: 0.01, mask_loss: mse}
+optim: {lr: 1.0e-3, weight_decay: 0.01, scheduler: cosine, min_lr: 1.0e-5}
+trainer:
+  epochs: 4
+  batch_size: 8
+  accelerator: cpu
+  seed: 0
+  output_dir: runs/default_model/graspsam
+  checkpoint_every_n_steps: 0
+  loggers: [csv]
+  progress_bar: false
+  cache_features: true

@@ -1,0 +1,20 @@
+# Two-stage grconvnet baseline for the bundled model's table: same simulated training data and the same
+# number of epochs and batch size as configs/default_model/graspsam.yaml; trained on ground-truth-masked
+# RGB; at test time the stage-1 SAM (runs/default_model/pretrain/sam.safetensors) segments the object.
+# Run: python scripts/default_model.py baselines
+model: {arch: grconvnet, baseline_modality: rgb, baseline_input_size: 224, baseline_channels: 32, baseline_dropout: 0.1}
+data:
+  datasets: [jacquard:data_sim/train_single, grasp-anything:data_sim/train_clutter]
+  train_split: train
+  val_split: val
+loss: {mask_weight: 0.0, fg_weight: 1.0, bg_weight: 1.0}
+optim: {lr: 1.0e-3, weight_decay: 0.0}
+trainer:
+  epochs: 4
+  batch_size: 8
+  accelerator: cpu
+  seed: 0
+  output_dir: runs/default_model/grconvnet
+  checkpoint_every_n_steps: 0
+  loggers: [csv]
+  progress_bar: false

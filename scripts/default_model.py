@@ -1,0 +1,226 @@
+"""The bundled ``graspsam_default`` model, reproducibly: one command per stage.
+
+    python scripts/default_model.py data        # simulated train + held-out test scenes (Bullet)
+    python scripts/default_model.py pretrain    # stage 1: promptable segmentation of a fresh SAM
+    python scripts/default_model.py train       # stage 2: GraspSAM on the frozen stage-1 SAM
+    python scripts/default_model.py baselines   # two-stage GG-CNN and GR-ConvNet, same data and budget
+    python scripts/default_model.py eval        # grasp success (Base/New/H) + physical sim-eval, one table
+    python scripts/default_model.py bundle      # copy the trained model into src/graspsam/weights/
+
+Every stage reads its recipe from ``configs/default_model/*.yaml`` and writes under ``runs/default_model``
+(data under ``data_sim/``); ``--dry-run`` prints the commands instead of running them. See
+docs/default_model.md for the recipe, the measured results and their limits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIGS = REPO / "configs" / "default_model"
+RUNS = Path("runs/default_model")
+WEIGHTS = REPO / "src" / "graspsam" / "weights"
+BUNDLE_NAME = "graspsam_default"
+BASELINES = ("ggcnn", "grconvnet")
+
+
+def _graspsam_cli() -> list[str]:
+    return [sys.executable, "-m", "graspsam.apps.cli"]
+
+
+def _run(cmd: list[str], dry_run: bool) -> None:
+    print("+", shlex.join(cmd), flush=True)
+    if not dry_run:
+        subprocess.run(cmd, check=True)
+
+
+def _data_config() -> dict[str, Any]:
+    return yaml.safe_load((CONFIGS / "data.yaml").read_text())
+
+
+# --------------------------------------------------------------------------- stages
+def stage_data(args: argparse.Namespace) -> None:
+    cfg = _data_config()
+    common = ["--image-size", str(cfg["image_size"]), "--workers", str(args.workers or cfg["workers"])]
+    for name, spec in cfg["sets"].items():
+        cmd = [*_graspsam_cli(), "sim", "generate", spec["out"], "--kind", spec["kind"],
+               "--scenes", str(spec["scenes"]), "--seed", str(spec["seed"]), "--split", spec["split"],
+               "--candidates", str(spec["candidates"]), *common,
+               "--json", str(RUNS / "data" / f"{name}.json")]
+        if not args.dry_run:
+            (RUNS / "data").mkdir(parents=True, exist_ok=True)
+        _run(cmd, args.dry_run)
+
+
+def stage_pretrain(args: argparse.Namespace) -> None:
+    from graspsam.training.segmentation import PretrainConfig, pretrain
+
+    config = PretrainConfig.from_yaml(CONFIGS / "pretrain.yaml")
+    print(f"+ pretrain {config}", flush=True)
+    if not args.dry_run:
+        print(json.dumps(pretrain(config), indent=2))
+
+
+def stage_train(args: argparse.Namespace) -> None:
+    _run([*_graspsam_cli(), "train", str(CONFIGS / "graspsam.yaml"), *args.overrides], args.dry_run)
+
+
+def stage_baselines(args: argparse.Namespace) -> None:
+    for arch in BASELINES:
+        _run([*_graspsam_cli(), "train", str(CONFIGS / f"{arch}.yaml"), *args.overrides], args.dry_run)
+
+
+def _eval_config() -> dict[str, Any]:
+    return yaml.safe_load((CONFIGS / "eval.yaml").read_text())
+
+
+def _models(cfg: dict[str, Any]) -> dict[str, tuple[str, dict[str, Any]]]:
+    """Table row -> (detector spec, build kwargs). The baselines segment with the stage-1 SAM."""
+    sam = {"sam_backbone": cfg["sam_backbone"], "sam_checkpoint": cfg["sam_checkpoint"]}
+    return {
+        "GraspSAM (ours, bundled)": (cfg["graspsam"], {}),
+        "GG-CNN (two-stage)": (cfg["ggcnn"], sam),
+        "GR-ConvNet (two-stage)": (cfg["grconvnet"], sam),
+        "oracle (ground truth)": ("oracle", {}),
+    }
+
+
+def _test_splits(spec: dict[str, Any]) -> dict[str, Any]:
+    """``{"base": dataset, "new": dataset}`` for one test set of ``eval.yaml``.
+
+    Single-object scenes come as two folders (Base objects, New objects), each used whole. Cluttered
+    scenes mix Base and New objects in one folder: every seen key is Base, every unseen key New.
+    """
+    from torch.utils.data import ConcatDataset
+
+    from graspsam.data import build_dataset
+
+    fmt = spec["format"]
+    if "base" in spec:
+        return {"base": build_dataset(fmt, spec["base"], split="all"),
+                "new": build_dataset(fmt, spec["new"], split="all")}
+    root = spec["root"]
+    seen = ConcatDataset([build_dataset(fmt, root, split="trainval"), build_dataset(fmt, root, split="base")])
+    return {"base": seen, "new": build_dataset(fmt, root, split="new")}
+
+
+def stage_eval(args: argparse.Namespace) -> None:
+    from graspsam.evaluation.engine import evaluate, format_table
+    from graspsam.inference.detector import build_detector
+    from graspsam.utils.io import write_json
+
+    cfg = _eval_config()
+    out = RUNS / "eval"
+    out.mkdir(parents=True, exist_ok=True)
+    models = _models(cfg)
+    grasp_results: dict[str, dict[str, Any]] = {}
+    printable = []
+    for row, (spec, kwargs) in models.items():
+        det = build_detector(spec, **kwargs)
+        for set_name, set_spec in cfg["test_sets"].items():
+            res = evaluate(det, _test_splits(set_spec), prompt=cfg["prompt"], seed=cfg["seed"],
+                           top_k=(1,), dataset_name=set_name)
+            res.model = row
+            printable.append(res)
+            grasp_results.setdefault(row, {})[set_name] = res.to_dict()
+            print(f"{row} / {set_name}: base {res.base} new {res.new} h {res.h()}", flush=True)
+    table = format_table(printable)
+    print(table)
+
+    sim_results: dict[str, Any] = {}
+    if not args.skip_sim:
+        for row, (spec, kwargs) in models.items():
+            report = out / f"sim_eval_{spec.replace('/', '_')}.json"
+            cmd = [*_graspsam_cli(), "sim-eval", "--predictor", spec, "--scenes", str(cfg["sim_scenes"]),
+                   "--seed", str(cfg["seed"]), "--image-size", str(cfg["sim_image_size"]), "--quiet",
+                   "--json", str(report)]
+            for key, value in kwargs.items():
+                cmd += ["--predictor-arg", f"{key}={value}"]
+            _run(cmd, args.dry_run)
+            if not args.dry_run:
+                sim_results[row] = json.loads(report.read_text())
+    summary = {"prompt": cfg["prompt"], "seed": cfg["seed"], "grasp_success": grasp_results,
+               "sim_eval": {row: {k: r.get(k) for k in ("success_rate", "attempts", "base", "new")}
+                            for row, r in sim_results.items()}}
+    write_json(summary, str(out / "results.json"))
+    (out / "results.md").write_text(_markdown(grasp_results, sim_results, cfg) + "\n")
+    print((out / "results.md").read_text())
+
+
+def _pct(x: Any) -> str:
+    if isinstance(x, dict):
+        x = x.get("success_rate")
+    return "-" if x is None else f"{100 * float(x):.1f}"
+
+
+def _markdown(grasp: dict[str, Any], sim: dict[str, Any], cfg: dict[str, Any]) -> str:
+    sets = list(cfg["test_sets"])
+    head = "| model | " + " | ".join(f"{s} Base | {s} New | {s} H" for s in sets) + " | sim-eval physical |"
+    lines = [head, "|" + "---|" * (2 + 3 * len(sets))]
+    for row, per_set in grasp.items():
+        cells = []
+        for s in sets:
+            r = per_set[s]
+            n = r["samples"]
+            cells += [f"{_pct(r['base'])} (n={n.get('base', 0)})", f"{_pct(r['new'])} (n={n.get('new', 0)})",
+                      _pct(r["h"])]
+        phys = sim.get(row)
+        phys_cell = "-" if phys is None else f"{_pct(phys['success_rate'])} ({phys['attempts']} attempts)"
+        lines.append(f"| {row} | " + " | ".join(cells) + f" | {phys_cell} |")
+    return "\n".join(lines)
+
+
+def stage_bundle(args: argparse.Namespace) -> None:
+    """Re-save the stage-2 export self-contained (frozen SAM included) as the package's default."""
+    from graspsam.modeling.serialization import load_graspsam, save_graspsam
+
+    export = RUNS / "graspsam" / "export"
+    model = load_graspsam(export)
+    extra = {"bundled_as": BUNDLE_NAME, "recipe": "scripts/default_model.py, configs/default_model/",
+             "sam_pretrain": str(RUNS / "pretrain" / "metrics.json")}
+    if args.dry_run:
+        print(f"+ bundle {export} -> {WEIGHTS / (BUNDLE_NAME + '.safetensors')}")
+        return
+    tmp = RUNS / "bundle"
+    save_graspsam(model, tmp, self_contained=True, extra=extra)
+    WEIGHTS.mkdir(parents=True, exist_ok=True)
+    (WEIGHTS / f"{BUNDLE_NAME}.safetensors").write_bytes((tmp / "model.safetensors").read_bytes())
+    (WEIGHTS / "config.json").write_text((tmp / "config.json").read_text())
+    size = (WEIGHTS / f"{BUNDLE_NAME}.safetensors").stat().st_size
+    print(f"bundled {BUNDLE_NAME}: {size / 1e6:.1f} MB in {WEIGHTS}")
+
+
+STAGES = {
+    "data": stage_data,
+    "pretrain": stage_pretrain,
+    "train": stage_train,
+    "baselines": stage_baselines,
+    "eval": stage_eval,
+    "bundle": stage_bundle,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("stage", choices=list(STAGES))
+    parser.add_argument("overrides", nargs="*", help="key=value overrides for train / baselines")
+    parser.add_argument("--dry-run", action="store_true", help="print the commands only")
+    parser.add_argument("--workers", type=int, default=None, help="data: parallel simulation workers")
+    parser.add_argument("--skip-sim", action="store_true", help="eval: grasp success only, no sim-eval")
+    args = parser.parse_args(argv)
+    STAGES[args.stage](args)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,93 @@
+"""The bundled ``graspsam_default``: ships in the package, loads offline, gives grasps on the example."""
+
+from __future__ import annotations
+
+import json
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from graspsam.modeling.pretrained import (
+    DEFAULT_MODEL,
+    bundled_path,
+    list_pretrained,
+    load_pretrained,
+    model_card,
+)
+from graspsam.modeling.weights import CheckpointError
+
+ASSETS = Path(__file__).resolve().parents[1] / "src" / "graspsam" / "assets"
+
+
+@pytest.fixture
+def offline(monkeypatch, tmp_path):
+    """No network and an empty weights cache: anything that tries to download fails loudly."""
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the bundled model must load without network access")
+
+    monkeypatch.setattr(socket, "create_connection", refuse)
+    monkeypatch.setattr(socket.socket, "connect", refuse)
+    monkeypatch.setenv("GRASPSAM_HOME", str(tmp_path / "empty_cache"))
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_pretrained()
+
+
+def test_bundled_files_are_package_data_of_a_few_megabytes():
+    path = bundled_path()
+    assert path.parent.name == "weights" and DEFAULT_MODEL in list_pretrained()
+    size_mb = path.stat().st_size / 1e6
+    assert 1 < size_mb < 25, size_mb
+    card = model_card()
+    assert "simulat" in card.lower() and "limitations" in card.lower()
+    config = json.loads((path.parent / "config.json").read_text())
+    assert config["format"] == "graspsam" and config["contents"] == "full"
+    assert config["config"]["backbone"] == "mobile_sam_sim"
+
+
+def test_unknown_bundled_name_is_a_clear_error():
+    with pytest.raises(CheckpointError, match="not_a_model"):
+        bundled_path("not_a_model")
+
+
+def test_loads_offline_and_the_name_resolves_through_the_predictor(offline):
+    from graspsam.inference.predictor import load_model
+
+    a = load_pretrained()
+    b = load_model(DEFAULT_MODEL)
+    assert a.config.backbone == b.config.backbone == "mobile_sam_sim" and a.img_size == 256
+    sa, sb = a.state_dict(), b.state_dict()
+    assert sa.keys() == sb.keys()
+    # Trained weights, not a random init: the frozen SAM differs from the seeded random backbone.
+    from graspsam.modeling.backbones import build_sam
+
+    random_sam = build_sam("mobile_sam_sim").state_dict()
+    key = "image_encoder.patch_embed.seq.0.c.weight"
+    assert key in random_sam, sorted(random_sam)[:5]
+    assert not np.allclose(sa["sam." + key].numpy(), random_sam[key].numpy())
+
+
+def test_gives_grasps_on_the_bundled_example(model, offline):
+    from graspsam.inference.predictor import GraspPredictor
+
+    scene = json.loads((ASSETS / "example_scene.json").read_text())
+    image = np.asarray(Image.open(ASSETS / scene["image"]).convert("RGB"))
+    predictor = GraspPredictor(model)
+    predictor.set_image(image)
+    h, w = image.shape[:2]
+    for obj in scene["objects"][:2]:
+        res = predictor.predict(box=obj["box"], top_k=3)
+        assert res.mask.shape == (h, w)
+        g = res.grasps
+        assert len(g) >= 1, f"no grasp for {obj['name']}"
+        assert np.isfinite(g.center).all() and (g.width > 0).all()
+        assert (g.center[:, 0] >= 0).all() and (g.center[:, 0] < w).all()
+        assert (g.center[:, 1] >= 0).all() and (g.center[:, 1] < h).all()
+        again = predictor.predict(box=obj["box"], top_k=3)
+        np.testing.assert_allclose(again.grasps.center, g.center)
