@@ -6,6 +6,7 @@
     python scripts/default_model.py baselines   # two-stage GG-CNN and GR-ConvNet, same data and budget
     python scripts/default_model.py eval        # grasp success (Base/New/H) + physical sim-eval, one table
     python scripts/default_model.py bundle      # copy the trained model into src/graspsam/weights/
+    python scripts/default_model.py card        # write weights/MODEL_CARD.md from the recorded results
 
 Every stage reads its recipe from ``configs/default_model/*.yaml`` and writes under ``runs/default_model``
 (data under ``data_sim/``); ``--dry-run`` prints the commands instead of running them. See
@@ -138,7 +139,12 @@ def stage_eval(args: argparse.Namespace) -> None:
     sim_results: dict[str, Any] = {}
     if not args.skip_sim:
         for row, (spec, kwargs) in models.items():
-            report = out / f"sim_eval_{spec.replace('/', '_')}.json"
+            report = out / f"sim_eval_{_slug(spec)}.json"
+            if args.reuse_sim and report.is_file():
+                # Deterministic for a seed: a finished report of the same predictor is the same run.
+                print(f"reusing {report}", flush=True)
+                sim_results[row] = json.loads(report.read_text())
+                continue
             cmd = [*_graspsam_cli(), "sim-eval", "--predictor", spec, "--scenes", str(cfg["sim_scenes"]),
                    "--seed", str(cfg["seed"]), "--image-size", str(cfg["sim_image_size"]), "--quiet",
                    "--json", str(report)]
@@ -153,6 +159,10 @@ def stage_eval(args: argparse.Namespace) -> None:
     write_json(summary, str(out / "results.json"))
     (out / "results.md").write_text(_markdown(grasp_results, sim_results, cfg) + "\n")
     print((out / "results.md").read_text())
+
+
+def _slug(spec: str) -> str:
+    return spec.replace("/", "_").removesuffix(".safetensors")
 
 
 def _pct(x: Any) -> str:
@@ -198,6 +208,97 @@ def stage_bundle(args: argparse.Namespace) -> None:
     print(f"bundled {BUNDLE_NAME}: {size / 1e6:.1f} MB in {WEIGHTS}")
 
 
+def _last_metrics(csv_path: Path) -> dict[str, str]:
+    """The last logged value of every column of a Lightning CSV log."""
+    import csv
+
+    last: dict[str, str] = {}
+    if csv_path.is_file():
+        with csv_path.open() as f:
+            for row in csv.DictReader(f):
+                last.update({k: v for k, v in row.items() if v not in ("", None)})
+    return last
+
+
+def stage_card(args: argparse.Namespace) -> None:
+    """Write ``weights/MODEL_CARD.md`` from the recorded outputs of the other stages (no typed numbers)."""
+    pre = json.loads((RUNS / "pretrain" / "metrics.json").read_text())
+    stage2 = _last_metrics(RUNS / "graspsam" / "logs" / "metrics.csv")
+    table = (RUNS / "eval" / "results.md").read_text().strip()
+    results = json.loads((RUNS / "eval" / "results.json").read_text())
+    header = json.loads((WEIGHTS / "config.json").read_text())
+    data = _data_config()
+    size_mb = (WEIGHTS / f"{BUNDLE_NAME}.safetensors").stat().st_size / 1e6
+    data_rows = "\n".join(
+        f"| `{name}` | {spec['kind']} | {spec['split']} | {spec['seed']} | {spec['scenes']} |"
+        for name, spec in data["sets"].items()
+    )
+    sim_rows = "\n".join(
+        f"| {row} | {_pct(r.get('success_rate'))} | {r.get('attempts')} | {_pct(r.get('base'))} | "
+        f"{_pct(r.get('new'))} |"
+        for row, r in results["sim_eval"].items()
+    )
+    sim_attempts = next(iter(results["sim_eval"].values()), {}).get("attempts", "?")
+    miou = ", ".join(f"{k} {v:.3f}" for k, v in pre["val_miou"].items())
+    text = f"""# Model card: graspsam_default
+
+The GraspSAM model bundled with the `graspsam` package (`{BUNDLE_NAME}.safetensors`, {size_mb:.1f} MB,
+float32, self-contained: frozen SAM + grasp decoder; config in `config.json`). Built by
+`scripts/default_model.py` from `configs/default_model/*.yaml`; details in `docs/default_model.md`.
+
+## Model
+
+* SAM backbone `{pre['backbone']}` (MobileSAM family, TinyViT 32/64/96/128) at {pre['img_size']} px,
+  trained by us from random initialisation (stage 1, promptable segmentation).
+* GraspSAM `{header['config']['name']}`: adapter `{header['config']['adapter']}`, SAM frozen; grasp
+  decoder trained in stage 2. `width_scale` {header['config']['width_scale']}.
+
+## Data
+
+Simulated only: Bullet scenes of `pybullet_data`'s procedural `random_urdfs` objects, 256 px, grasp
+rectangles from simulated parallel-jaw trials (`graspsam sim generate`).
+
+| set | kind | objects | seed | scenes |
+|---|---|---|---|---|
+{data_rows}
+
+## Training (seed 0)
+
+* Stage 1 (SAM segmentation): {pre['train_samples']} training samples, {pre['epochs_completed']} epochs
+  ({pre['global_step']} steps, {pre['minutes']} min, capped by wall time), validation mIoU of the
+  low-res mask ({pre['val_samples']} samples): {miou}.
+* Stage 2 (GraspSAM, SAM frozen): last logged epoch {stage2.get('epoch', '?')}, step
+  {stage2.get('step', '?')}, val/loss {stage2.get('val/loss', '?')}.
+
+## Results (held-out simulated scenes, seed 0)
+
+Grasp success rate, top-1, 10 positive clicks on the ground-truth mask (IoU > 0.25 and angle < 30 deg
+against any ground-truth rectangle), through the `graspsam eval` engine; physical success through
+`graspsam sim-eval` (6 cluttered objects from a 20-object set, 10 clicks, top grasp executed, lift
+20 cm, wrong object = failure). Baselines: two-stage GG-CNN / GR-ConvNet trained on the same data for
+the same epochs, segmenting with the stage-1 SAM. n = samples.
+
+{table}
+
+| sim-eval | success | attempts | Base objects | New objects |
+|---|---|---|---|---|
+{sim_rows}
+
+## Limitations
+
+* Trained on simulation only, on a CPU budget of tens of minutes: small data, few epochs, a small SAM
+  that was never trained on real images. Expect poor results on real photographs. For real images,
+  train on Jacquard / Grasp-Anything from the official SAM checkpoints with `graspsam train`
+  (`configs/graspsam_paper.yaml`).
+* Deviations from the paper: our own SAM instead of SA-1B weights; no Rein adapter; lr 1e-3; few
+  epochs (see `docs/default_model.md`).
+* The test sets are small (tens of samples; sim-eval {sim_attempts} attempts per model): the figures
+  have wide confidence intervals.
+"""
+    (WEIGHTS / "MODEL_CARD.md").write_text(text)
+    print(text)
+
+
 STAGES = {
     "data": stage_data,
     "pretrain": stage_pretrain,
@@ -205,6 +306,7 @@ STAGES = {
     "baselines": stage_baselines,
     "eval": stage_eval,
     "bundle": stage_bundle,
+    "card": stage_card,
 }
 
 
@@ -217,6 +319,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dry-run", action="store_true", help="print the commands only")
     parser.add_argument("--workers", type=int, default=None, help="data: parallel simulation workers")
     parser.add_argument("--skip-sim", action="store_true", help="eval: grasp success only, no sim-eval")
+    parser.add_argument("--reuse-sim", action="store_true", help="eval: keep finished sim-eval reports")
     args = parser.parse_args(argv)
     STAGES[args.stage](args)
     return 0

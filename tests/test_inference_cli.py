@@ -209,3 +209,47 @@ def test_compare_outputs_bfloat16() -> None:
 def test_serve_rejects_unknown_model(capsys) -> None:
     assert main(["serve", "--model", "graspsam_nope"]) == 2
     assert "unknown model" in capsys.readouterr().err
+
+
+def test_predict_text_and_all_objects(scene: tuple[Path, Path], tmp_path: Path, capsys) -> None:
+    pytest.importorskip("transformers")
+    from inference_standin import tiny_grounding_dino
+
+    model, processor = tiny_grounding_dino()
+    gdino = tmp_path / "gdino"
+    model.save_pretrained(gdino)
+    processor.save_pretrained(gdino)
+    image, _ = scene
+    base = [
+        "predict",
+        str(image),
+        "--model",
+        "graspsam_tiny_rein",
+        "--grounding-model",
+        str(gdino),
+        "--out",
+        str(tmp_path),
+    ]
+    assert (
+        main(
+            [
+                *base,
+                "--text",
+                "red mug",
+                "--all-objects",
+                "--box-threshold",
+                "0.3",
+                "--json",
+                str(tmp_path / "t.json"),
+            ]
+        )
+        == 0
+    )
+    report = json.loads((tmp_path / "t.json").read_text())
+    assert report["success"] and len(report["results"]) >= 2  # the text prompt + every object box
+    assert report["results"][0]["detection"]["text"] == "red mug."
+    # No box for the category-agnostic phrase: reported as a failure, exit code 1.
+    assert main([*base, "--all-objects", "--box-threshold", "1.0", "--json", str(tmp_path / "f.json")]) == 1
+    failed = json.loads((tmp_path / "f.json").read_text())
+    assert failed["success"] is False and "no object detected" in failed["error"]
+    assert "failure" in capsys.readouterr().out

@@ -97,6 +97,12 @@ def test_decoder_calls_are_grouped_by_box() -> None:
     model.decode_calls.clear()
     pred.predict_batch([{"point_coords": [[10 + i, 20]]} for i in range(10)])
     assert model.decode_calls == [10]
+    model.decode_calls.clear()
+    chunked = GraspPredictor(model, decoder_batch_size=4)
+    chunked.set_image(_image())
+    res = chunked.predict_batch([{"point_coords": [[10 + 10 * i, 20]]} for i in range(10)])
+    assert model.decode_calls == [4, 4, 2]
+    assert [round(r.prompt.point_coords[0, 0]) for r in res] == [10 + 10 * i for i in range(10)]
 
 
 def test_encode_runs_once_per_image(tiny_model: torch.nn.Module) -> None:

@@ -2,10 +2,21 @@
 
 from __future__ import annotations
 
+import numpy as np
+import pytest
 import torch
+from PIL import Image
 
 from graspsam.modeling.backbones import build_sam
-from graspsam.training.segmentation import sample_prompts, save_sam, segmentation_loss
+from graspsam.training.segmentation import (
+    PretrainConfig,
+    SegmentationSamples,
+    pretrain,
+    recalibrate_batchnorm,
+    sample_prompts,
+    save_sam,
+    segmentation_loss,
+)
 
 
 def _square_masks(b: int, s: int) -> torch.Tensor:
@@ -59,3 +70,83 @@ def test_tiny_sam_learns_to_segment_and_saves_loadable_weights(tmp_path):
     again = build_sam("mobile_sam_tiny", checkpoint=path)
     for (k, a), b in zip(sam.state_dict().items(), again.state_dict().values()):
         assert torch.equal(a, b), k
+
+
+def test_prompt_modes_are_checked_and_an_empty_mask_still_gives_a_prompt():
+    g = torch.Generator().manual_seed(0)
+    with pytest.raises(ValueError, match="2point"):
+        sample_prompts(_square_masks(1, 16), g, "2point")
+    masks = torch.cat([_square_masks(1, 16), torch.zeros(1, 16, 16)])
+    (coords, _), _ = sample_prompts(masks, g, "3point")
+    assert coords[1].eq(8).all()  # the image centre for the fully occluded object
+    _, boxes = sample_prompts(masks, g, "box")
+    assert boxes[1].tolist() == [8, 8, 8, 8]
+
+
+def _write_jacquard(root, n: int = 4, size: int = 64) -> None:
+    """``n`` single-object scenes in the Jacquard layout: a bright square on a dark table."""
+    rng = np.random.default_rng(0)
+    for i in range(n):
+        obj = f"ob{i}"
+        d = root / obj
+        d.mkdir(parents=True)
+        x0, y0 = rng.integers(8, size - 28, 2)
+        mask = np.zeros((size, size), np.uint8)
+        mask[y0 : y0 + 20, x0 : x0 + 20] = 255
+        rgb = np.full((size, size, 3), 30, np.uint8)
+        rgb[mask > 0] = (220, 60, 40)
+        Image.fromarray(rgb).save(d / f"0_{obj}_RGB.png")
+        Image.fromarray(mask).save(d / f"0_{obj}_mask.png")
+        (d / f"0_{obj}_grasps.txt").write_text(f"{x0 + 10};{y0 + 10};0.0;24.0;8.0\n")
+    (root / "splits").mkdir()
+    (root / "splits" / "seen.txt").write_text("\n".join(f"0_ob{i}" for i in range(n)) + "\n")
+    (root / "splits" / "unseen.txt").write_text("")
+
+
+def test_segmentation_samples_match_the_decoder_grid(tmp_path):
+    from graspsam.data import build_dataset
+
+    _write_jacquard(tmp_path)
+    items = SegmentationSamples(build_dataset("jacquard", tmp_path, split="all"), 32)
+    item = items[0]
+    assert item["image"].shape == (3, 32, 32) and item["mask"].shape == (32, 32)
+    low = item["mask_lowres"]
+    assert low.shape == (8, 8) and 0 < low.sum() < 64
+    pooled = item["mask"].reshape(8, 4, 8, 4).mean((1, 3)) >= 0.5
+    assert torch.equal(low.bool(), pooled)
+    with pytest.raises(ValueError, match="multiple of 4"):
+        SegmentationSamples(items.dataset, 30)
+
+
+def test_pretrain_config_names_bad_keys():
+    with pytest.raises(ValueError, match="lerning_rate"):
+        PretrainConfig.from_dict({"datasets": ["jacquard:x"], "lerning_rate": 1})
+    with pytest.raises(ValueError, match="datasets"):
+        PretrainConfig.from_dict({})
+
+
+def test_pretrain_runs_end_to_end_and_writes_a_loadable_sam(tmp_path):
+    _write_jacquard(tmp_path / "data")
+    config = PretrainConfig(
+        datasets=[f"jacquard:{tmp_path / 'data'}"], backbone="mobile_sam_tiny", batch_size=2, epochs=1,
+        output_dir=str(tmp_path / "run"), lr=1e-3,
+    )
+    metrics = pretrain(config)
+    assert metrics["train_samples"] == 2 and metrics["val_samples"] == 1 and metrics["global_step"] == 1
+    assert set(metrics["val_miou"]) == {"1point", "10point", "box"}
+    assert all(0.0 <= v <= 1.0 for v in metrics["val_miou"].values())
+    sam = build_sam("mobile_sam_tiny", checkpoint=tmp_path / "run" / "sam.safetensors")
+    assert (tmp_path / "run" / "metrics.json").is_file() and sam.img_size == 128
+
+
+def test_batchnorm_recalibration_gives_the_data_statistics():
+    sam = build_sam("mobile_sam_tiny")
+    s = sam.img_size
+    data = [{"image": torch.randn(3, s, s) * 2 + 1} for _ in range(4)]
+    conv, bn = sam.image_encoder.patch_embed.seq[0].c, sam.image_encoder.patch_embed.seq[0].bn
+    bn.running_mean.fill_(123.0)
+    assert recalibrate_batchnorm(sam, data, batch_size=2) == 2
+    with torch.no_grad():
+        expected = conv(torch.stack([d["image"] for d in data])).mean((0, 2, 3))
+    torch.testing.assert_close(bn.running_mean, expected, rtol=1e-4, atol=1e-4)
+    assert not sam.training and bn.momentum == 0.1

@@ -4,7 +4,7 @@
 # Run: python scripts/default_model.py eval
 prompt: 10points
 seed: 0
-graspsam: src/graspsam/weights/graspsam_default.safetensors
+graspsam: graspsam  # the registered detector; it loads the bundled graspsam_default
 ggcnn: runs/default_model/ggcnn/export
 grconvnet: runs/default_model/grconvnet/export
 sam_backbone: mobile_sam_sim
@@ -12,5 +12,5 @@ sam_checkpoint: runs/default_model/pretrain/sam.safetensors
 test_sets:
   single: {format: jacquard, base: data_sim/test_single_base, new: data_sim/test_single_new}
   clutter: {format: grasp-anything, root: data_sim/test_clutter}
-sim_scenes: 20
+sim_scenes: 30
 sim_image_size: 256

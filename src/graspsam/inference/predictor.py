@@ -149,6 +149,11 @@ class GraspPredictor:
         channels_last: store the model's conv weights and the input NHWC. Same numbers (within a
             few ulps), faster oneDNN convolutions on CPU (measured here: encoder 1.2x in float32,
             2x under bfloat16 autocast). Converts the given model in place.
+        decoder_batch_size: at most this many prompts per decoder call (None: all prompts of one
+            shape in one call). The decoder's per-prompt work does not shrink with batching; on a
+            CPU, 10 MobileSAM prompts cost 25% less CPU time one at a time than in one batch of 10
+            (cache effects of the 10 x 32 x 256 x 256 activations; measured single-threaded), on a
+            GPU batching wins.
     """
 
     def __init__(
@@ -162,6 +167,7 @@ class GraspPredictor:
         mask_gate: bool = False,
         precision: str = "float32",
         channels_last: bool = True,
+        decoder_batch_size: int | None = None,
     ) -> None:
         for attr in ("preprocess", "encode_image", "decode"):
             if not callable(getattr(model, attr, None)):
@@ -179,6 +185,9 @@ class GraspPredictor:
         self.mask_gate = mask_gate
         self.precision = precision
         self.channels_last = channels_last
+        if decoder_batch_size is not None and decoder_batch_size < 1:
+            raise ValueError(f"decoder_batch_size must be >= 1 or None, got {decoder_batch_size}")
+        self.decoder_batch_size = decoder_batch_size
         if channels_last:
             self.model.to(memory_format=torch.channels_last)
         self._state: ImageState | None = None
@@ -389,7 +398,11 @@ class GraspPredictor:
             n = 0 if p.point_coords is None else len(p.point_coords)
             groups.setdefault((p.box is not None, n), []).append(i)
         for idx in groups.values():
-            for i, res in zip(idx, self._run_group(state, [resolved[i] for i in idx], top_k)):
+            step = self.decoder_batch_size or len(idx)
+            chunks = [idx[k : k + step] for k in range(0, len(idx), step)]
+            for i, res in zip(
+                idx, [r for c in chunks for r in self._run_group(state, [resolved[i] for i in c], top_k)]
+            ):
                 res.detection = detections[i]
                 results[i] = res
         return results  # type: ignore[return-value]

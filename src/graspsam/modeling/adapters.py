@@ -33,7 +33,10 @@ from collections.abc import Callable
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import nn
+
+from .fast_paths import fast_paths_enabled
 
 ADAPTER_KINDS = ("rein", "lora", "none")
 REIN_VARIANTS = ("auto", "full", "low_rank")
@@ -92,8 +95,21 @@ class Rein(nn.Module):
             raise ValueError(f"Rein of width {self.dim} got features with {feats.shape[-1]} channels")
         tokens = self.tokens(layer).to(feats.dtype)
         attn = torch.softmax((feats @ tokens.t()) * self.dim**-0.5, dim=-1)
-        delta = attn[..., 1:] @ self.mlp_token2feat(tokens[1:])
-        return feats + self.scale * self.mlp_delta_f(delta + feats)
+        if not fast_paths_enabled():
+            delta = attn[..., 1:] @ self.mlp_token2feat(tokens[1:])
+            return feats + self.scale * self.mlp_delta_f(delta + feats)
+        # Same arithmetic with fewer passes over the [N, C] features: a zero value row for the sink
+        # token replaces the strided attn[..., 1:] copy, addmm folds "+ feats" into the matmul and
+        # addcmul folds "feats + scale * y" into one kernel.
+        values = self.mlp_token2feat(tokens[1:])
+        values = torch.cat([values.new_zeros(1, values.shape[1]), values])
+        f2 = feats.reshape(-1, self.dim)
+        y = F.linear(
+            torch.addmm(f2, attn.reshape(-1, attn.shape[-1]), values),
+            self.mlp_delta_f.weight,
+            self.mlp_delta_f.bias,
+        )
+        return torch.addcmul(f2, self.scale.to(feats.dtype), y).view(feats.shape)
 
 
 class LoRA(nn.Module):

@@ -15,6 +15,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from graspsam.modeling.common import LayerNorm2d
+from graspsam.modeling.fast_paths import fast_paths_enabled
 
 __all__ = ["EfficientViT", "resize_abs_pos"]
 
@@ -44,8 +45,15 @@ class Attention(nn.Module):
         b, n, c = x.shape
         qkv = self.qkv(x).reshape(b, n, 3, self.num_heads, c // self.num_heads).permute(2, 0, 3, 1, 4)
         q, k, v = qkv[0], qkv[1], qkv[2]
-        attn = ((q @ k.transpose(-2, -1)) * self.scale).softmax(dim=-1)
-        return self.proj((attn @ v).transpose(1, 2).reshape(b, n, c))
+        if fast_paths_enabled():
+            # Same softmax(q k^T * scale) v (SDPA's default scale is head_dim^-0.5), computed blockwise
+            # by the fused kernel: the 4096 x 4096 attention matrix per head at 1024 px is never
+            # materialised, nor kept for the backward pass.
+            out = F.scaled_dot_product_attention(q, k, v)
+        else:
+            attn = ((q @ k.transpose(-2, -1)) * self.scale).softmax(dim=-1)
+            out = attn @ v
+        return self.proj(out.transpose(1, 2).reshape(b, n, c))
 
 
 class Mlp(nn.Module):

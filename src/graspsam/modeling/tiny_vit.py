@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from graspsam.modeling.common import LayerNorm2d
+from graspsam.modeling.fast_paths import fast_paths_enabled
 
 __all__ = ["TinyViT"]
 
@@ -51,6 +52,46 @@ class Conv2dBN(nn.Sequential):
         nn.init.constant_(bn.weight, bn_weight_init)
         nn.init.zeros_(bn.bias)
         self.add_module("bn", bn)
+        # Folded (weight, bias) and the state they were computed from; plain attributes, so the
+        # state dict keeps the official ``c``/``bn`` keys.
+        self._folded: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._folded_key: tuple | None = None
+
+    def _sources(self) -> tuple[torch.Tensor, ...]:
+        bn = self.bn
+        return (self.c.weight, bn.weight, bn.bias, bn.running_mean, bn.running_var)  # type: ignore[return-value]
+
+    def folded(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Conv weight and bias with the (eval-mode) BatchNorm folded in, cached.
+
+        The cache is keyed on every source tensor's storage and version counter, so loading a state
+        dict (in-place copy), ``.to()``, a deep copy or any in-place edit of the weights or BN
+        statistics recomputes it.
+        """
+        key = tuple((t.data_ptr(), t._version, t.dtype, t.device) for t in self._sources())
+        if self._folded is None or key != self._folded_key:
+            # Ordinary tensors even when first called under inference_mode: a later training step
+            # saves the weight for the backward pass, which inference tensors cannot be.
+            with torch.inference_mode(False), torch.no_grad():
+                w, gamma, beta, mean, var = self._sources()
+                s = gamma / torch.sqrt(var + self.bn.eps)
+                self._folded = (w * s.view(-1, 1, 1, 1), beta - mean * s)
+            self._folded_key = key
+        return self._folded
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # Folding is exact algebra for a BN in eval mode; only frozen layers use it, so gradients of
+        # trainable Conv/BN parameters (if anyone unfreezes them) still flow the ordinary way.
+        if (
+            fast_paths_enabled()
+            and not self.bn.training
+            and self.bn.track_running_stats
+            and not any(t.requires_grad for t in self._sources())
+        ):
+            w, b = self.folded()
+            c = self.c
+            return F.conv2d(x, w, b, c.stride, c.padding, c.dilation, c.groups)
+        return self.bn(self.c(x))
 
 
 class PatchEmbed(nn.Module):

@@ -18,9 +18,11 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from graspsam.modeling.common import FeedForward, LinearActMLP
+from graspsam.modeling.fast_paths import fast_paths_enabled
 
 __all__ = ["Attention", "TwoWayAttentionBlock", "TwoWayTransformer"]
 
@@ -49,9 +51,13 @@ class Attention(nn.Module):
         q = self._heads(self.q_proj(q))
         k = self._heads(self.k_proj(k))
         v = self._heads(self.v_proj(v))
-        attn = q @ k.permute(0, 1, 3, 2)
-        attn = attn / math.sqrt(q.shape[-1])
-        out = torch.softmax(attn, dim=-1) @ v
+        if fast_paths_enabled():
+            # softmax(q k^T / sqrt(d)) v: SDPA's default scale is the same 1/sqrt(head_dim).
+            out = F.scaled_dot_product_attention(q, k, v)
+        else:
+            attn = q @ k.permute(0, 1, 3, 2)
+            attn = attn / math.sqrt(q.shape[-1])
+            out = torch.softmax(attn, dim=-1) @ v
         b, h, n, c = out.shape
         return self.out_proj(out.transpose(1, 2).reshape(b, n, h * c))
 

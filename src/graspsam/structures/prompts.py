@@ -3,7 +3,8 @@
 Conventions (identical to ``SamPredictor.predict``):
 
 * ``point_coords``: ``(N, 2)`` float array of **(x, y)** pixel coordinates in the image the prompt
-  refers to (x = column, y = row, origin at the top-left pixel's corner).
+  refers to: x = column index, y = row index, so integer values are pixel centres (as in SAM, whose
+  prompt encoder adds 0.5 before encoding, and in OpenCV's camera matrices).
 * ``point_labels``: ``(N,)`` int array, **1 = foreground, 0 = background**.
 * ``box``: length-4 float array **XYXY** (x_min, y_min, x_max, y_max) in the same pixels.
 * ``text``: a phrase, resolved to boxes by a language grounding model.

@@ -247,13 +247,42 @@ def evaluate_segmentation(
     return out
 
 
+@torch.no_grad()
+def recalibrate_batchnorm(sam: Sam, dataset: Any, batch_size: int = 8, max_batches: int | None = None) -> int:
+    """Recompute the BatchNorm running statistics of ``sam`` as plain averages over ``dataset``.
+
+    After a short training run the running averages (momentum 0.1) still mix in the statistics of the
+    random initial network; GraspSAM then freezes the SAM in eval mode and would inherit them. One
+    pass over the training images with cumulative averaging fixes that. Returns the batches seen.
+    """
+    norms = [m for m in sam.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    if not norms:
+        return 0
+    saved = [(m, m.momentum) for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative moving average over the whole pass
+    sam.image_encoder.train()
+    seen = 0
+    try:
+        for batch in _loader(dataset, batch_size, False, 0):
+            sam.image_encoder(batch["image"])
+            seen += 1
+            if max_batches is not None and seen >= max_batches:
+                break
+    finally:
+        for m, momentum in saved:
+            m.momentum = momentum
+        sam.eval()
+    return seen
+
+
 def pretrain(config: PretrainConfig) -> dict[str, Any]:
     """Run stage 1: train a fresh ``config.backbone`` SAM on the datasets' promptable masks.
 
     Writes ``<output_dir>/sam.safetensors`` (loadable by ``build_sam(backbone, checkpoint=...)``),
     ``metrics.json`` and CSV logs; returns the metrics.
     """
-    import json
     import time
 
     from graspsam.modeling.backbones import build_sam
@@ -289,16 +318,33 @@ def pretrain(config: PretrainConfig) -> dict[str, Any]:
         train_dataloaders=_loader(train_set, config.batch_size, True, config.seed),
         val_dataloaders=_loader(val_set, config.batch_size, False, config.seed),
     )
-    sam = module.sam.cpu().eval()
+    info = {
+        "epochs_completed": int(trainer.current_epoch),
+        "global_step": int(trainer.global_step),
+        "minutes": round((time.time() - start) / 60, 2),
+    }
+    return finish_pretrain(config, module.sam, train_set, val_set, info)
+
+
+def finish_pretrain(
+    config: PretrainConfig, sam: Sam, train_set: Any, val_set: Any, info: dict[str, Any]
+) -> dict[str, Any]:
+    """BatchNorm recalibration, ``sam.safetensors`` and ``metrics.json`` (mIoU before/after)."""
+    import json
+
+    out = Path(config.output_dir)
+    sam = sam.cpu().eval()
+    before = evaluate_segmentation(sam, val_set, seed=config.seed)
+    bn_batches = recalibrate_batchnorm(sam, train_set, config.batch_size)
     path = save_sam(sam, out / "sam.safetensors")
     metrics = {
         "backbone": config.backbone,
         "img_size": sam.img_size,
         "train_samples": len(train_set),
         "val_samples": len(val_set),
-        "epochs_completed": int(trainer.current_epoch),
-        "global_step": int(trainer.global_step),
-        "minutes": round((time.time() - start) / 60, 2),
+        **info,
+        "batchnorm_recalibration_batches": bn_batches,
+        "val_miou_before_batchnorm_recalibration": before,
         "val_miou": evaluate_segmentation(sam, val_set, seed=config.seed),
         "checkpoint": str(path),
     }

@@ -1,0 +1,147 @@
+"""CPU speed of the GraspSAM model code, fast paths off (reference code) vs on.
+
+Per backbone (with the Rein adapter, random weights: speed does not depend on the values), at
+``--img-size`` (1024 = the issues' reference), float32 unless ``--bf16``:
+
+* ``encode``: ``GraspSAM.encode_image`` (SAM image encoder + Rein + prompt-independent decoder half),
+* ``decode``: ``GraspSAM.decode`` for one 10-point prompt,
+* ``e2e``: both (no post-processing: that belongs to the predictor, ``graspsam benchmark``),
+* ``train``: forward + the paper's loss + backward + AdamW step, batch 1.
+
+Inference runs under ``torch.inference_mode``. Each (backbone, task, fast on/off) runs in its own
+process, so ``peak GB`` (ru_maxrss) is its own. The primary figure is **CPU seconds of the process**
+(``time.process_time``), which a busy shared machine distorts far less than wall time; with
+``--threads 1`` it is the single-core cost. Wall seconds are printed beside it.
+
+    python benchmarks/model_speed.py --threads 1 --reps 2
+    python benchmarks/model_speed.py --backbones mobile_sam --tasks infer --img-size 512
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+
+REFERENCE_WALL_S = {  # the issues' official-code figures: 1024 px, 2 threads, float32
+    ("mobile_sam", "encode"): 1.16,
+    ("mobile_sam", "decode"): 0.23,
+    ("mobile_sam", "e2e"): 1.43,
+    ("mobile_sam", "train"): 2.12,
+    ("efficient_sam_vitt", "encode"): 3.24,
+    ("efficient_sam_vitt", "decode"): 0.28,
+    ("efficient_sam_vitt", "e2e"): 3.69,
+    ("efficient_sam_vitt", "train"): 10.9,
+}
+
+
+def _timed(fn, reps: int) -> tuple[float, float]:
+    fn()  # warm-up: allocator, oneDNN primitive caches, the folded Conv-BN weights
+    c0, t0 = time.process_time(), time.perf_counter()
+    for _ in range(reps):
+        fn()
+    return (time.process_time() - c0) / reps, (time.perf_counter() - t0) / reps
+
+
+def _child(backbone: str, task: str, fast: bool, img_size: int, reps: int, threads: int, bf16: bool) -> dict:
+    import torch
+
+    torch.set_num_threads(threads)
+    from graspsam.modeling.fast_paths import set_fast_paths
+    from graspsam.modeling.graspsam import build_graspsam
+
+    set_fast_paths(fast)
+    overrides = {} if img_size == 1024 else {"sam_overrides": {"img_size": img_size}}
+    model = build_graspsam(f"graspsam_{backbone}_rein", **overrides)
+    s = model.img_size
+    g = torch.Generator().manual_seed(0)
+    images = torch.randn(1, 3, s, s, generator=g)
+    coords = torch.rand(1, 1, 10, 2, generator=g) * s
+    labels = torch.ones(1, 1, 10, dtype=torch.long)
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16)
+    out: dict = {"backbone": backbone, "fast": fast, "img_size": s, "threads": threads, "bf16": bf16}
+    if task == "infer":
+        model.eval()
+        with torch.inference_mode(), autocast:
+            feats = model.encode_image(images)
+            out["encode"] = _timed(lambda: model.encode_image(images), reps)
+            out["decode"] = _timed(lambda: model.decode(feats, coords, labels), reps)
+            out["e2e"] = _timed(lambda: model.decode(model.encode_image(images), coords, labels), reps)
+    else:
+        from graspsam.training.config import LossConfig
+        from graspsam.training.losses import GraspLoss
+
+        h = s // 4
+        mask = torch.zeros(1, 1, h, h)
+        mask[..., h // 4 : h // 2, h // 4 : h // 2] = 1
+        target = {
+            "mask": mask,
+            "quality": mask,
+            "angle_cos": torch.ones_like(mask),
+            "angle_sin": 0 * mask,
+            "width": 0.2 * mask,
+        }
+        crit = GraspLoss(LossConfig())
+        opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-5)
+        model.train()
+
+        def step() -> None:
+            opt.zero_grad(set_to_none=True)
+            with autocast:
+                loss = crit(model(images, coords, labels), target).total
+            loss.backward()
+            opt.step()
+
+        out["train"] = _timed(step, reps)
+    out["peak_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # KiB on Linux
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--backbones", default="mobile_sam,efficient_sam_vitt")
+    ap.add_argument("--tasks", default="infer,train", help="comma list of infer, train")
+    ap.add_argument("--modes", default="off,on", help="fast paths: comma list of off, on")
+    ap.add_argument("--img-size", type=int, default=1024)
+    ap.add_argument("--reps", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--bf16", action="store_true", help="bfloat16 autocast")
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--_child", default=None, help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a._child:
+        backbone, task, mode = a._child.split(":")
+        r = _child(backbone, task, mode == "on", a.img_size, a.reps, a.threads, a.bf16)
+        print("RESULT " + json.dumps(r))
+        return
+    rows = []
+    print(f"{'backbone':<20}{'part':<8}{'fast':<6}{'cpu s':>8}{'wall s':>8}{'peak GB':>9}{'ref wall s':>11}")
+    for backbone in a.backbones.split(","):
+        for task in a.tasks.split(","):
+            for mode in a.modes.split(","):
+                cmd = [sys.executable, __file__, "--_child", f"{backbone}:{task}:{mode}", "--img-size",
+                       str(a.img_size), "--reps", str(a.reps), "--threads", str(a.threads)]
+                cmd += ["--bf16"] if a.bf16 else []
+                proc = subprocess.run(cmd, capture_output=True, text=True)
+                line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+                if proc.returncode or not line:
+                    raise SystemExit(f"{backbone} {task} {mode} failed:\n{proc.stderr}")
+                r = json.loads(line[0][7:])
+                rows.append(r)
+                for part in ("encode", "decode", "e2e", "train"):
+                    if part in r:
+                        cpu, wall = r[part]
+                        ref = REFERENCE_WALL_S.get((backbone, part)) if a.img_size == 1024 else None
+                        print(f"{backbone:<20}{part:<8}{mode:<6}{cpu:>8.3f}{wall:>8.3f}{r['peak_gb']:>9.2f}"
+                              f"{ref if ref is not None else '-':>11}")
+    if a.json:
+        from graspsam.utils.io import write_json
+
+        write_json(rows, a.json)
+
+
+if __name__ == "__main__":
+    main()
