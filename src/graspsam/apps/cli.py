@@ -23,15 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"graspsam {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(f"graspsam.apps.commands.{name}")
-        except ModuleNotFoundError as exc:
-            # A command whose module is not written yet must not hide the others; an import error
-            # from inside an existing command module is a real bug and propagates.
-            if exc.name == f"graspsam.apps.commands.{name}":
-                continue
-            raise
-        module.register(subparsers)
+        importlib.import_module(f"graspsam.apps.commands.{name}").register(subparsers)
     return parser
 
 

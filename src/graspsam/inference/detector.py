@@ -103,11 +103,9 @@ def _import_builtin_detectors() -> None:
     # Importing these modules registers their detectors; kept lazy so importing the protocol is cheap.
     import importlib
 
-    for module in ("graspsam.inference.oracle", "graspsam.inference.graspsam_detector",
-                   "graspsam.training.baselines.detectors"):
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            # Only a not-yet-installed part is skipped; a broken import inside it propagates.
-            if exc.name is None or not module.startswith(exc.name):
-                raise
+    for module in (
+        "graspsam.inference.oracle",
+        "graspsam.inference.graspsam_detector",
+        "graspsam.training.baselines.detectors",
+    ):
+        importlib.import_module(module)

@@ -88,17 +88,12 @@ def _as_rgb_uint8(image: Any, image_format: str) -> np.ndarray:
     """Validate an image into a contiguous HWC uint8 RGB array; errors name what is wrong."""
     if image_format not in ("RGB", "BGR"):
         raise ValueError(f"image_format must be 'RGB' or 'BGR', got {image_format!r}")
-    try:
-        from PIL import Image as PILImage
+    from PIL import Image as PILImage
 
-        if isinstance(image, PILImage.Image):
-            if image.mode != "RGB":
-                raise ValueError(
-                    f"PIL image mode is {image.mode!r}; expected 'RGB' (use image.convert('RGB'))"
-                )
-            image = np.asarray(image)
-    except ImportError:  # pragma: no cover - pillow is a core dependency
-        pass
+    if isinstance(image, PILImage.Image):
+        if image.mode != "RGB":
+            raise ValueError(f"PIL image mode is {image.mode!r}; expected 'RGB' (use image.convert('RGB'))")
+        image = np.asarray(image)
     if isinstance(image, torch.Tensor):
         raise TypeError("image must be a numpy HWC uint8 array (not a torch tensor); use tensor.numpy()")
     if not isinstance(image, np.ndarray):

@@ -183,10 +183,8 @@ def exportable(model: torch.nn.Module) -> bool:
 
     if isinstance(model, BaselineGraspModel):
         return True
-    try:
-        from graspsam.modeling.graspsam import GraspSAM
-    except ImportError:
-        return False
+    from graspsam.modeling.graspsam import GraspSAM
+
     return isinstance(model, GraspSAM)
 
 

@@ -16,15 +16,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from graspsam.modeling.serialization import CheckpointError
 from graspsam.training.config import ModelConfig, TrainConfig
 from graspsam.training.losses import GraspLoss
-
-try:  # one CheckpointError for the package: the model package's, when it is there
-    from graspsam.modeling.serialization import CheckpointError
-except ImportError:  # pragma: no cover - only while the model package is incomplete
-
-    class CheckpointError(ValueError):  # type: ignore[no-redef]
-        """A checkpoint that does not fit the model being trained or evaluated."""
 
 
 @dataclasses.dataclass
