@@ -11,7 +11,8 @@ Per backbone (with the Rein adapter, random weights: speed does not depend on th
 Inference runs under ``torch.inference_mode``. Each (backbone, task, fast on/off) runs in its own
 process, so ``peak GB`` (ru_maxrss) is its own. The primary figure is **CPU seconds of the process**
 (``time.process_time``), which a busy shared machine distorts far less than wall time; with
-``--threads 1`` it is the single-core cost. Wall seconds are printed beside it.
+``--threads 1`` it is the single-core cost. Wall seconds are printed beside it. Both are the best of
+``--reps`` repetitions after one warm-up.
 
     python benchmarks/model_speed.py --threads 1 --reps 2
     python benchmarks/model_speed.py --backbones mobile_sam --tasks infer --img-size 512
@@ -39,11 +40,16 @@ REFERENCE_WALL_S = {  # the issues' official-code figures: 1024 px, 2 threads, f
 
 
 def _timed(fn, reps: int) -> tuple[float, float]:
+    """Best of ``reps`` (CPU s, wall s): other processes only ever add time, so the minimum is the
+    least disturbed figure."""
     fn()  # warm-up: allocator, oneDNN primitive caches, the folded Conv-BN weights
-    c0, t0 = time.process_time(), time.perf_counter()
+    cpu, wall = [], []
     for _ in range(reps):
+        c0, t0 = time.process_time(), time.perf_counter()
         fn()
-    return (time.process_time() - c0) / reps, (time.perf_counter() - t0) / reps
+        cpu.append(time.process_time() - c0)
+        wall.append(time.perf_counter() - t0)
+    return min(cpu), min(wall)
 
 
 def _child(backbone: str, task: str, fast: bool, img_size: int, reps: int, threads: int, bf16: bool) -> dict:
@@ -63,13 +69,48 @@ def _child(backbone: str, task: str, fast: bool, img_size: int, reps: int, threa
     labels = torch.ones(1, 1, 10, dtype=torch.long)
     autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16)
     out: dict = {"backbone": backbone, "fast": fast, "img_size": s, "threads": threads, "bf16": bf16}
-    if task == "infer":
+    if task == "ab":
+        # Inference A/B in one process, plain and fast code alternating rep by rep, so that both see
+        # the same machine load; best of reps each.
+        model.eval()
+        parts = {
+            "encode": lambda: model.encode_image(images),
+            "decode": lambda: model.decode(feats, coords, labels),
+            "e2e": lambda: model.decode(model.encode_image(images), coords, labels),
+        }
+        best: dict = {m: {p: [float("inf"), float("inf")] for p in parts} for m in ("off", "on")}
+        with torch.inference_mode(), autocast:
+            feats = model.encode_image(images)
+            for rep in range(reps + 1):  # rep 0 is the warm-up
+                for mode in ("off", "on"):
+                    set_fast_paths(mode == "on")
+                    for part, fn in parts.items():
+                        c0, t0 = time.process_time(), time.perf_counter()
+                        fn()
+                        cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+                        if rep:
+                            b = best[mode][part]
+                            b[0], b[1] = min(b[0], cpu), min(b[1], wall)
+        out.update(best)
+    elif task == "infer":
         model.eval()
         with torch.inference_mode(), autocast:
             feats = model.encode_image(images)
             out["encode"] = _timed(lambda: model.encode_image(images), reps)
             out["decode"] = _timed(lambda: model.decode(feats, coords, labels), reps)
             out["e2e"] = _timed(lambda: model.decode(model.encode_image(images), coords, labels), reps)
+            if bf16:  # the effect of reduced precision on the outputs, against float32
+                low = model.decode(model.encode_image(images), coords, labels)
+                with torch.autocast("cpu", enabled=False):
+                    ref = model.decode(model.encode_image(images), coords, labels)
+                out["bf16_max_abs_diff"] = {
+                    k: (getattr(low, k).float() - getattr(ref, k)).abs().max().item()
+                    for k in ("mask", "quality", "angle_cos", "angle_sin", "width")
+                }
+                out["fp32_max_abs"] = {
+                    k: getattr(ref, k).abs().max().item()
+                    for k in ("mask", "quality", "angle_cos", "angle_sin", "width")
+                }
     else:
         from graspsam.training.config import LossConfig
         from graspsam.training.losses import GraspLoss
@@ -103,8 +144,12 @@ def _child(backbone: str, task: str, fast: bool, img_size: int, reps: int, threa
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--backbones", default="mobile_sam,efficient_sam_vitt")
-    ap.add_argument("--tasks", default="infer,train", help="comma list of infer, train")
-    ap.add_argument("--modes", default="off,on", help="fast paths: comma list of off, on")
+    ap.add_argument(
+        "--tasks",
+        default="ab,train",
+        help="comma list of ab (inference, plain and fast alternating in one process), infer, train",
+    )
+    ap.add_argument("--modes", default="off,on", help="fast paths for infer/train: comma list of off, on")
     ap.add_argument("--img-size", type=int, default=1024)
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1)
@@ -121,9 +166,19 @@ def main() -> None:
     print(f"{'backbone':<20}{'part':<8}{'fast':<6}{'cpu s':>8}{'wall s':>8}{'peak GB':>9}{'ref wall s':>11}")
     for backbone in a.backbones.split(","):
         for task in a.tasks.split(","):
-            for mode in a.modes.split(","):
-                cmd = [sys.executable, __file__, "--_child", f"{backbone}:{task}:{mode}", "--img-size",
-                       str(a.img_size), "--reps", str(a.reps), "--threads", str(a.threads)]
+            for mode in ["ab"] if task == "ab" else a.modes.split(","):
+                cmd = [
+                    sys.executable,
+                    __file__,
+                    "--_child",
+                    f"{backbone}:{task}:{mode}",
+                    "--img-size",
+                    str(a.img_size),
+                    "--reps",
+                    str(a.reps),
+                    "--threads",
+                    str(a.threads),
+                ]
                 cmd += ["--bf16"] if a.bf16 else []
                 proc = subprocess.run(cmd, capture_output=True, text=True)
                 line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
@@ -132,11 +187,23 @@ def main() -> None:
                 r = json.loads(line[0][7:])
                 rows.append(r)
                 for part in ("encode", "decode", "e2e", "train"):
-                    if part in r:
-                        cpu, wall = r[part]
+                    for m, res in ((mode, r), ("off", r.get("off", {})), ("on", r.get("on", {}))):
+                        if part not in res:
+                            continue
+                        cpu, wall = res[part]
                         ref = REFERENCE_WALL_S.get((backbone, part)) if a.img_size == 1024 else None
-                        print(f"{backbone:<20}{part:<8}{mode:<6}{cpu:>8.3f}{wall:>8.3f}{r['peak_gb']:>9.2f}"
-                              f"{ref if ref is not None else '-':>11}")
+                        print(
+                            f"{backbone:<20}{part:<8}{m:<6}{cpu:>8.3f}{wall:>8.3f}{r['peak_gb']:>9.2f}"
+                            f"{ref if ref is not None else '-':>11}"
+                        )
+                if "bf16_max_abs_diff" in r:
+                    print(
+                        "  bf16 vs float32, max |diff| (max |float32|): "
+                        + ", ".join(
+                            f"{k} {d:.3g} ({r['fp32_max_abs'][k]:.3g})"
+                            for k, d in r["bf16_max_abs_diff"].items()
+                        )
+                    )
     if a.json:
         from graspsam.utils.io import write_json
 

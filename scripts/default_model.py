@@ -83,14 +83,22 @@ def _eval_config() -> dict[str, Any]:
     return yaml.safe_load((CONFIGS / "eval.yaml").read_text())
 
 
+ROWS = {
+    "graspsam": "GraspSAM (ours, bundled)",
+    "ggcnn": "GG-CNN (two-stage)",
+    "grconvnet": "GR-ConvNet (two-stage)",
+    "oracle": "oracle (ground truth)",
+}
+
+
 def _models(cfg: dict[str, Any]) -> dict[str, tuple[str, dict[str, Any]]]:
-    """Table row -> (detector spec, build kwargs). The baselines segment with the stage-1 SAM."""
+    """Model key -> (detector spec, build kwargs). The baselines segment with the stage-1 SAM."""
     sam = {"sam_backbone": cfg["sam_backbone"], "sam_checkpoint": cfg["sam_checkpoint"]}
     return {
-        "GraspSAM (ours, bundled)": (cfg["graspsam"], {}),
-        "GG-CNN (two-stage)": (cfg["ggcnn"], sam),
-        "GR-ConvNet (two-stage)": (cfg["grconvnet"], sam),
-        "oracle (ground truth)": ("oracle", {}),
+        "graspsam": (cfg["graspsam"], {}),
+        "ggcnn": (cfg["ggcnn"], sam),
+        "grconvnet": (cfg["grconvnet"], sam),
+        "oracle": ("oracle", {}),
     }
 
 
@@ -114,6 +122,8 @@ def _test_splits(spec: dict[str, Any]) -> dict[str, Any]:
 
 
 def stage_eval(args: argparse.Namespace) -> None:
+    """Per model: grasp success on the test sets and the sim-eval report, each saved as JSON under
+    ``runs/default_model/eval``; then the table of every model that has both (``results.md``)."""
     from graspsam.evaluation.engine import evaluate, format_table
     from graspsam.inference.detector import build_detector
     from graspsam.utils.io import write_json
@@ -122,47 +132,46 @@ def stage_eval(args: argparse.Namespace) -> None:
     out = RUNS / "eval"
     out.mkdir(parents=True, exist_ok=True)
     models = _models(cfg)
-    grasp_results: dict[str, dict[str, Any]] = {}
-    printable = []
-    for row, (spec, kwargs) in models.items():
-        det = build_detector(spec, **kwargs)
-        for set_name, set_spec in cfg["test_sets"].items():
-            res = evaluate(det, _test_splits(set_spec), prompt=cfg["prompt"], seed=cfg["seed"],
-                           top_k=(1,), dataset_name=set_name)
-            res.model = row
-            printable.append(res)
-            grasp_results.setdefault(row, {})[set_name] = res.to_dict()
-            print(f"{row} / {set_name}: base {res.base} new {res.new} h {res.h()}", flush=True)
-    table = format_table(printable)
-    print(table)
+    selected = args.models.split(",") if args.models else list(models)
+    unknown = sorted(set(selected) - set(models))
+    if unknown:
+        raise SystemExit(f"--models: unknown {unknown}; choose from {sorted(models)}")
+    for key in selected:
+        spec, kwargs = models[key]
+        grasp_file = out / f"grasp_{key}.json"
+        if not (args.reuse and grasp_file.is_file()):
+            det = build_detector(spec, **kwargs)
+            fresh, per_set = [], {}
+            for set_name, set_spec in cfg["test_sets"].items():
+                res = evaluate(det, _test_splits(set_spec), prompt=cfg["prompt"], seed=cfg["seed"],
+                               top_k=(1,), dataset_name=set_name)
+                res.model = key
+                fresh.append(res)
+                per_set[set_name] = res.to_dict()
+            print(format_table(fresh), flush=True)
+            write_json(per_set, str(grasp_file))
+        sim_file = out / f"sim_eval_{key}.json"
+        if args.skip_sim or (args.reuse and sim_file.is_file()):
+            continue
+        cmd = [*_graspsam_cli(), "sim-eval", "--predictor", spec, "--scenes", str(cfg["sim_scenes"]),
+               "--seed", str(cfg["seed"]), "--image-size", str(cfg["sim_image_size"]), "--quiet",
+               "--json", str(sim_file)]
+        for name, value in kwargs.items():
+            cmd += ["--predictor-arg", f"{name}={value}"]
+        _run(cmd, args.dry_run)
 
-    sim_results: dict[str, Any] = {}
-    if not args.skip_sim:
-        for row, (spec, kwargs) in models.items():
-            report = out / f"sim_eval_{_slug(spec)}.json"
-            if args.reuse_sim and report.is_file():
-                # Deterministic for a seed: a finished report of the same predictor is the same run.
-                print(f"reusing {report}", flush=True)
-                sim_results[row] = json.loads(report.read_text())
-                continue
-            cmd = [*_graspsam_cli(), "sim-eval", "--predictor", spec, "--scenes", str(cfg["sim_scenes"]),
-                   "--seed", str(cfg["seed"]), "--image-size", str(cfg["sim_image_size"]), "--quiet",
-                   "--json", str(report)]
-            for key, value in kwargs.items():
-                cmd += ["--predictor-arg", f"{key}={value}"]
-            _run(cmd, args.dry_run)
-            if not args.dry_run:
-                sim_results[row] = json.loads(report.read_text())
+    grasp_results, sim_results = {}, {}
+    for key in models:
+        if (out / f"grasp_{key}.json").is_file():
+            grasp_results[ROWS[key]] = json.loads((out / f"grasp_{key}.json").read_text())
+        if (out / f"sim_eval_{key}.json").is_file():
+            sim_results[ROWS[key]] = json.loads((out / f"sim_eval_{key}.json").read_text())
     summary = {"prompt": cfg["prompt"], "seed": cfg["seed"], "grasp_success": grasp_results,
                "sim_eval": {row: {k: r.get(k) for k in ("success_rate", "attempts", "base", "new")}
                             for row, r in sim_results.items()}}
     write_json(summary, str(out / "results.json"))
     (out / "results.md").write_text(_markdown(grasp_results, sim_results, cfg) + "\n")
     print((out / "results.md").read_text())
-
-
-def _slug(spec: str) -> str:
-    return spec.replace("/", "_").removesuffix(".safetensors")
 
 
 def _pct(x: Any) -> str:
@@ -319,7 +328,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dry-run", action="store_true", help="print the commands only")
     parser.add_argument("--workers", type=int, default=None, help="data: parallel simulation workers")
     parser.add_argument("--skip-sim", action="store_true", help="eval: grasp success only, no sim-eval")
-    parser.add_argument("--reuse-sim", action="store_true", help="eval: keep finished sim-eval reports")
+    parser.add_argument("--models", default=None, help="eval: comma-separated subset of " + ",".join(ROWS))
+    parser.add_argument("--reuse", action="store_true",
+                        help="eval: keep finished reports (deterministic for a seed) instead of rerunning")
     args = parser.parse_args(argv)
     STAGES[args.stage](args)
     return 0

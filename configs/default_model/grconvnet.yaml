@@ -10,7 +10,7 @@ data:
 loss: {mask_weight: 0.0, fg_weight: 1.0, bg_weight: 1.0}
 optim: {lr: 1.0e-3, weight_decay: 0.0}
 trainer:
-  epochs: 4
+  epochs: 3
   batch_size: 8
   accelerator: cpu
   seed: 0

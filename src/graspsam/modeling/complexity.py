@@ -38,6 +38,7 @@ import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
+from .fast_paths import fast_paths
 from .graspsam import GraspSAM, build_graspsam, get_graspsam_config, list_graspsam_models
 
 __all__ = [
@@ -106,7 +107,10 @@ def count_flops(model: GraspSAM, num_points: int = 10) -> dict[str, int]:
     meta.eval().requires_grad_(False)
     coords, labels = benchmark_prompt(s, num_points)
     try:
-        with torch.no_grad():
+        # Count the model's arithmetic on the plain reference code: the fast paths compute the same
+        # function, but their kernels (fused attention, Rein's zero sink row) would be counted
+        # differently, and the convention must not depend on an implementation switch.
+        with torch.no_grad(), fast_paths(False):
             with FlopCounterMode(display=False) as counter:
                 feats = meta.encode_image(torch.zeros(1, 3, s, s, device="meta"))
             encode = counter.get_total_flops()

@@ -431,6 +431,10 @@ class TinyViT(nn.Module):
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
         if x.ndim != 4 or x.shape[1:] != (3, self.img_size, self.img_size):
             raise ValueError(f"expected input [B, 3, {self.img_size}, {self.img_size}], got {list(x.shape)}")
+        if fast_paths_enabled():
+            # The convolutional stem and stage 0 run channels-last: oneDNN takes NHWC directly (NCHW
+            # 1x1 convs fall back to im2col + GEMM), and the merge's hand-over to tokens is a view.
+            x = x.contiguous(memory_format=torch.channels_last)
         x = self.patch_embed(x)
         x = self.layers[0](x)
         interm: list[torch.Tensor] = []

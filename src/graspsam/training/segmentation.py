@@ -277,6 +277,19 @@ def recalibrate_batchnorm(sam: Sam, dataset: Any, batch_size: int = 8, max_batch
     return seen
 
 
+def pretrain_datasets(config: PretrainConfig, img_size: int) -> tuple[Any, Any]:
+    """The training and (capped) validation :class:`SegmentationSamples` of ``config``."""
+    from graspsam.training.datamodule import build_datasets
+
+    train_set = SegmentationSamples(build_datasets(config.datasets, config.train_split), img_size)
+    val_set: Any = SegmentationSamples(build_datasets(config.datasets, config.val_split), img_size)
+    if config.max_val_samples is not None and len(val_set) > config.max_val_samples:
+        # An evenly spaced subset: every dataset of a concatenation keeps its share.
+        step = len(val_set) / config.max_val_samples
+        val_set = torch.utils.data.Subset(val_set, [int(i * step) for i in range(config.max_val_samples)])
+    return train_set, val_set
+
+
 def pretrain(config: PretrainConfig) -> dict[str, Any]:
     """Run stage 1: train a fresh ``config.backbone`` SAM on the datasets' promptable masks.
 
@@ -286,7 +299,6 @@ def pretrain(config: PretrainConfig) -> dict[str, Any]:
     import time
 
     from graspsam.modeling.backbones import build_sam
-    from graspsam.training.datamodule import build_datasets
 
     if config.num_threads:
         torch.set_num_threads(config.num_threads)
@@ -294,12 +306,7 @@ def pretrain(config: PretrainConfig) -> dict[str, Any]:
     out = Path(config.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     sam = build_sam(config.backbone, seed=config.seed)
-    train_set = SegmentationSamples(build_datasets(config.datasets, config.train_split), sam.img_size)
-    val_set = SegmentationSamples(build_datasets(config.datasets, config.val_split), sam.img_size)
-    if config.max_val_samples is not None and len(val_set) > config.max_val_samples:
-        # An evenly spaced subset: every dataset of a concatenation keeps its share.
-        step = len(val_set) / config.max_val_samples
-        val_set = torch.utils.data.Subset(val_set, [int(i * step) for i in range(config.max_val_samples)])
+    train_set, val_set = pretrain_datasets(config, sam.img_size)
     module = SamSegmentationModule(sam, config.lr, config.weight_decay, config.epochs, config.seed)
     trainer = L.Trainer(
         max_epochs=config.epochs,

@@ -1,0 +1,227 @@
+"""The fast paths of the model code compute what the plain reference code computes.
+
+Conv+BN folding (TinyViT), fused attention (EfficientSAM ViT, two-way transformer), the fused Rein
+update and channels-last hand-overs are checked against ``fast_paths(False)`` in one process:
+outputs and the gradients of the trainable parameters, plus the folded-weight cache's invalidation.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+
+from graspsam.modeling import efficient_vit, transformer
+from graspsam.modeling.fast_paths import fast_paths, fast_paths_enabled
+from graspsam.modeling.graspsam import GraspSAM, build_graspsam
+from graspsam.modeling.tiny_vit import Conv2dBN
+
+FIELDS = ("mask", "quality", "angle_cos", "angle_sin", "width")
+RTOL = 1e-5
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _rel(a: torch.Tensor, b: torch.Tensor) -> float:
+    return ((a - b).abs().max() / b.abs().max().clamp_min(1e-12)).item()
+
+
+def _randomise_bn(module: torch.nn.Module, seed: int = 0) -> None:
+    """Non-trivial BatchNorm statistics and affine terms (fresh ones fold to almost the identity)."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for m in module.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                n = m.num_features
+                m.running_mean.copy_(torch.randn(n, generator=g) * 0.5)
+                m.running_var.copy_(torch.rand(n, generator=g) + 0.2)
+                m.weight.copy_(torch.rand(n, generator=g) + 0.5)
+                m.bias.copy_(torch.randn(n, generator=g) * 0.1)
+
+
+def _frozen_conv_bn(seed: int = 0) -> Conv2dBN:
+    torch.manual_seed(seed)
+    m = Conv2dBN(8, 8, 3, 1, 1, groups=2)
+    _randomise_bn(m, seed)
+    return m.requires_grad_(False).eval()
+
+
+def _plain(m: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
+    with fast_paths(False):
+        return m(x)
+
+
+def test_switch_restores_state():
+    before = fast_paths_enabled()
+    with fast_paths(not before):
+        assert fast_paths_enabled() is (not before)
+    assert fast_paths_enabled() is before
+
+
+def test_conv_bn_folding_equals_conv_then_bn():
+    m = _frozen_conv_bn()
+    x = torch.randn(2, 8, 9, 9, generator=torch.Generator().manual_seed(1))
+    ref = m.bn(m.c(x))
+    out = m(x)
+    assert m._folded is not None, "frozen eval-mode Conv2dBN did not take the folded path"
+    assert _rel(out, ref) < RTOL
+    assert _rel(_plain(m, x), ref) == 0.0
+    # State-dict keys stay the official ones: the cache is not a buffer.
+    assert sorted(m.state_dict()) == sorted(
+        ["c.weight", "bn.weight", "bn.bias", "bn.running_mean", "bn.running_var", "bn.num_batches_tracked"]
+    )
+
+
+def test_folded_cache_is_invalidated():
+    m = _frozen_conv_bn()
+    x = torch.randn(1, 8, 7, 7, generator=torch.Generator().manual_seed(2))
+    first = m(x)
+    # Loading other weights (in-place copies) must recompute the folded weights.
+    other = _frozen_conv_bn(seed=5)
+    m.load_state_dict(other.state_dict())
+    assert _rel(m(x), other.bn(other.c(x))) < RTOL
+    assert _rel(m(x), first) > 1e-3
+    # An in-place edit of a BN statistic.
+    with torch.no_grad():
+        m.bn.running_var.mul_(4.0)
+    assert _rel(m(x), m.bn(m.c(x))) < RTOL
+    # A deep copy edited afterwards does not reuse the original's cache (and vice versa).
+    c = copy.deepcopy(m)
+    with torch.no_grad():
+        c.c.weight.neg_()
+    assert _rel(c(x), c.bn(c.c(x))) < RTOL
+    assert _rel(m(x), m.bn(m.c(x))) < RTOL
+
+
+def test_unfrozen_or_training_bn_takes_the_plain_path():
+    m = _frozen_conv_bn()
+    x = torch.randn(4, 8, 5, 5, generator=torch.Generator().manual_seed(3))
+    m.train()  # batch statistics: folding running statistics would be wrong
+    assert torch.equal(m(x), _plain(m, x))
+    m.eval().requires_grad_(True)
+    out = m(x)
+    out.sum().backward()
+    assert m.c.weight.grad is not None and m.bn.weight.grad is not None
+
+
+def test_folded_weights_made_under_inference_mode_can_train_later():
+    m = _frozen_conv_bn()
+    x = torch.randn(1, 8, 6, 6, generator=torch.Generator().manual_seed(4))
+    with torch.inference_mode():
+        m(x)  # fills the cache
+    xg = x.clone().requires_grad_(True)
+    m(xg).square().sum().backward()  # would fail if the cached weight were an inference tensor
+    xr = x.clone().requires_grad_(True)
+    m.bn(m.c(xr)).square().sum().backward()
+    assert _rel(xg.grad, xr.grad) < RTOL
+
+
+@pytest.mark.parametrize("heads", [1, 3])
+def test_vit_attention_fused_equals_plain(heads):
+    torch.manual_seed(0)
+    attn = efficient_vit.Attention(24, heads)
+    x = torch.randn(2, 50, 24)
+    assert _rel(attn(x), _plain(attn, x)) < RTOL
+
+
+def test_two_way_attention_fused_equals_plain():
+    torch.manual_seed(0)
+    attn = transformer.Attention(32, 4, downsample_rate=2)
+    q, k = torch.randn(3, 7, 32), torch.randn(3, 64, 32)
+    assert _rel(attn(q, k, k), _plain_call(attn, q, k, k)) < RTOL
+
+
+def _plain_call(m: torch.nn.Module, *args: torch.Tensor) -> torch.Tensor:
+    with fast_paths(False):
+        return m(*args)
+
+
+_MODELS: dict[tuple[str, str], GraspSAM] = {}
+
+
+def _model(backbone: str, adapter: str) -> GraspSAM:
+    if (backbone, adapter) not in _MODELS:
+        model = build_graspsam(f"graspsam_tiny_{adapter}", backbone=backbone, seed=0)
+        _randomise_bn(model)
+        if model.adapter is not None:
+            # Non-zero adapter updates (LoRA starts at B = 0, Rein at scale 1e-3) so they count.
+            with torch.no_grad():
+                for name, p in model.adapter.named_parameters():
+                    if name.endswith("lora_b.weight"):
+                        p.normal_(0, 0.05, generator=torch.Generator().manual_seed(1))
+                    elif name.endswith("scale"):
+                        p.fill_(0.5)
+        _MODELS[(backbone, adapter)] = model
+    return _MODELS[(backbone, adapter)]
+
+
+def _inputs(model: GraspSAM, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    s = model.img_size
+    images = torch.randn(2, 3, s, s, generator=g)
+    coords = torch.rand(2, 2, 3, 2, generator=g) * s
+    labels = torch.tensor([1, 0, 1]).expand(2, 2, 3).clone()
+    return images, coords, labels
+
+
+@pytest.mark.parametrize("backbone", ["mobile_sam_tiny", "efficient_sam_tiny"])
+@pytest.mark.parametrize("adapter", ["rein", "lora", "none"])
+def test_model_outputs_fast_equal_plain(backbone, adapter):
+    model = _model(backbone, adapter).eval()
+    images, coords, labels = _inputs(model)
+    with torch.inference_mode():
+        fast = model(images, coords, labels)
+        with fast_paths(False):
+            plain = model(images, coords, labels)
+    for f in FIELDS:
+        assert _rel(getattr(fast, f), getattr(plain, f)) < RTOL, f
+
+
+def _grads(model: GraspSAM, fast: bool) -> dict[str, torch.Tensor]:
+    images, coords, labels = _inputs(model, seed=1)
+    model.train()
+    model.zero_grad(set_to_none=True)
+    with fast_paths(fast):
+        out = model(images, coords, labels)
+        loss = sum((getattr(out, f) * (i + 1)).square().mean() for i, f in enumerate(FIELDS))
+        loss.backward()
+    return {n: p.grad.clone() for n, p in model.named_parameters() if p.requires_grad}
+
+
+@pytest.mark.parametrize("backbone", ["mobile_sam_tiny", "efficient_sam_tiny"])
+@pytest.mark.parametrize("adapter", ["rein", "lora"])
+def test_trainable_gradients_fast_equal_plain(backbone, adapter):
+    model = _model(backbone, adapter)
+    fast, plain = _grads(model, True), _grads(model, False)
+    assert fast.keys() == plain.keys() and any(n.startswith("adapter.") for n in fast)
+    for name in plain:
+        assert plain[name].abs().max() > 0, f"{name} got no gradient: the comparison would be vacuous"
+        assert _rel(fast[name], plain[name]) < 1e-4, name
+    assert all(p.grad is None for p in model.sam.parameters()), "frozen SAM parameters got gradients"
+
+
+@pytest.mark.parametrize("backbone", ["mobile_sam_tiny", "efficient_sam_tiny"])
+def test_frozen_prefix_builds_no_graph(backbone):
+    """Before the first adapter the encoder is frozen and its input needs no gradient, so autograd
+    records nothing there (no saved activations): TinyViT's stem + stage 0, EfficientSAM's patch
+    embedding + block 0 (whose output is the early feature, taken before block 0's Rein)."""
+    model = _model(backbone, "rein").train()
+    enc = model.sam.image_encoder
+    prefix = enc.layers[0] if backbone.startswith("mobile") else enc.blocks[0]
+    seen: list[torch.Tensor] = []
+    handle = prefix.register_forward_hook(lambda m, i, o: seen.append(o), prepend=True)
+    try:
+        images, coords, labels = _inputs(model)
+        out = model(images, coords, labels)
+    finally:
+        handle.remove()
+    assert len(seen) == 1
+    assert seen[0].grad_fn is None and not seen[0].requires_grad
+    assert out.quality.requires_grad  # while the adapted rest of the model does train
