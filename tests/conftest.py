@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 import torch
 
-# Two cores on CI: more threads than cores only adds contention.
-torch.set_num_threads(min(2, os.cpu_count() or 1))
+# The tests run tiny tensors, where OpenMP synchronisation costs more than a second thread gains
+# (measured ~30x slower steps with two threads on a loaded 2-core machine).
+torch.set_num_threads(1)
 
 _SHARED = Path(os.environ.get("GRASPSAM_SHARED", Path(__file__).resolve().parents[2] / "shared"))
 

@@ -19,16 +19,6 @@ from graspsam.modeling.complexity import (
 from graspsam.modeling.graspsam import build_graspsam
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny tensors: one thread avoids OpenMP synchronisation, which under CPU contention made these
-    tests ~30x slower with two threads."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def rein_rows() -> dict[str, object]:
     return {b: model_complexity(f"graspsam_{b}_rein") for b in PAPER_COMPLEXITY}

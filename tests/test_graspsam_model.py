@@ -17,17 +17,6 @@ from graspsam.modeling.graspsam import (
     list_graspsam_models,
 )
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny tensors: one thread avoids OpenMP synchronisation, which under CPU contention made these
-    tests ~30x slower with two threads."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 BACKBONES = ("mobile_sam_tiny", "efficient_sam_tiny")
 ADAPTERS = ("rein", "lora", "none")
 FIELDS = ("mask", "quality", "angle_cos", "angle_sin", "width")

@@ -8,20 +8,9 @@ from __future__ import annotations
 
 import math
 
-import pytest
 import torch
 
 from graspsam.modeling.graspsam import GraspOutput, GraspSAM, build_graspsam
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny tensors: one thread avoids OpenMP synchronisation, which under CPU contention made these
-    tests ~30x slower with two threads."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def synthetic_sample(

@@ -19,16 +19,6 @@ from graspsam.modeling.serialization import (
 )
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny tensors: one thread avoids OpenMP synchronisation, which under CPU contention made these
-    tests ~30x slower with two threads."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def perturbed(model: GraspSAM, seed: int) -> GraspSAM:
     """Move every trainable parameter off its initial value, as training would."""
     g = torch.Generator().manual_seed(seed)
