@@ -247,6 +247,12 @@ def stage_card(args: argparse.Namespace) -> None:
         f"{_pct(r.get('new'))} |"
         for row, r in results["sim_eval"].items()
     )
+    fit_samples = pre.get("train_samples_during_fit", pre["train_samples"])
+    wrong = "; ".join(
+        f"{row}: {sum(r['wrong_object'].values())} of {sum(r['samples'].values())} {t} samples"
+        for row, per_set in results["grasp_success"].items() if "oracle" not in row
+        for t, r in per_set.items()
+    )
     sim_attempts = next(iter(results["sim_eval"].values()), {}).get("attempts", "?")
     miou = ", ".join(f"{k} {v:.3f}" for k, v in pre["val_miou"].items())
     text = f"""# Model card: graspsam_default
@@ -273,11 +279,12 @@ rectangles from simulated parallel-jaw trials (`graspsam sim generate`).
 
 ## Training (seed 0)
 
-* Stage 1 (SAM segmentation): {pre['train_samples']} training samples, {pre['epochs_completed']} epochs
-  ({pre['global_step']} steps, {pre['minutes']} min, capped by wall time), validation mIoU of the
-  low-res mask ({pre['val_samples']} samples): {miou}.
-* Stage 2 (GraspSAM, SAM frozen): last logged epoch {stage2.get('epoch', '?')}, step
-  {stage2.get('step', '?')}, val/loss {stage2.get('val/loss', '?')}.
+* Stage 1 (SAM segmentation): {fit_samples} training samples, {pre['global_step']} optimiser steps of
+  batch 8 (~{pre['global_step'] / -(-fit_samples // 8):.1f} epochs; stopped by the wall-clock cap
+  after {pre['minutes']} min), then BatchNorm recalibration; validation mIoU of the low-res mask
+  ({pre['val_samples']} samples): {miou}.
+* Stage 2 (GraspSAM, SAM frozen): {int(stage2['epoch']) + 1} epochs, {int(stage2['step']) + 1}
+  optimiser steps of batch 8, final val/loss {float(stage2['val/loss']):.4f}.
 
 ## Results (held-out simulated scenes, seed 0)
 
@@ -293,12 +300,21 @@ the same epochs, segmenting with the stage-1 SAM. n = samples.
 |---|---|---|---|---|
 {sim_rows}
 
+A prediction whose mask overlaps the target's by IoU < 0.5 counts as a wrong object (a failure):
+{wrong}. sim-eval renders at {_eval_config()['sim_image_size']} px, the training resolution.
+
+**The issue's goals are not reached** where the table says so (GraspSAM ahead of every baseline on H;
+physical success >= 86 %, the paper's robot result): these are the figures of this small CPU run.
+
 ## Limitations
 
 * Trained on simulation only, on a CPU budget of tens of minutes: small data, few epochs, a small SAM
   that was never trained on real images. Expect poor results on real photographs. For real images,
   train on Jacquard / Grasp-Anything from the official SAM checkpoints with `graspsam train`
   (`configs/graspsam_paper.yaml`).
+* Out of its training domain it degrades further: on the package's drawn example scene
+  (`graspsam demo`) box prompts give grasps inside each box, but single-click prompts give
+  nearly the same grasp for every object.
 * Deviations from the paper: our own SAM instead of SA-1B weights; no Rein adapter; lr 1e-3; few
   epochs (see `docs/default_model.md`).
 * The test sets are small (tens of samples; sim-eval {sim_attempts} attempts per model): the figures
