@@ -217,3 +217,20 @@ def test_frozen_prefix_builds_no_graph(backbone):
     assert len(seen) == 1
     assert seen[0].grad_fn is None and not seen[0].requires_grad
     assert out.quality.requires_grad  # while the adapted rest of the model does train
+
+
+def test_fused_layernorm2d_matches_the_reference_arithmetic():
+    from graspsam.modeling.common import LayerNorm2d
+
+    torch.manual_seed(0)
+    ln = LayerNorm2d(8)
+    with torch.no_grad():
+        ln.weight.uniform_(0.5, 1.5)
+        ln.bias.uniform_(-1, 1)
+    x = torch.randn(2, 8, 5, 7) * 3 + 1
+    with fast_paths(False):
+        ref = ln(x)
+    with fast_paths(True):
+        fast = ln(x)
+    assert fast.shape == ref.shape
+    assert _rel(fast, ref) < 1e-6
