@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+import graspsam
 from graspsam.apps.cli import main
 
 
@@ -150,8 +151,10 @@ def test_demo(tmp_path: Path, capsys) -> None:
         == 0
     )
     report = json.loads((tmp_path / "d.json").read_text())
-    assert len(report["results"]) == 8  # 4 objects x (point, box)
-    assert {r["object"] for r in report["results"]} == {"blue box", "red mug", "green bar", "yellow lemon"}
+    example = json.loads((Path(graspsam.__file__).parent / "assets" / "example_scene.json").read_text())
+    names = [o["name"] for o in example["objects"]]
+    assert len(report["results"]) == 2 * len(names)  # each object: a point and a box prompt
+    assert sorted(r["object"] for r in report["results"]) == sorted(names * 2)
     for name in ("demo_points.png", "demo_boxes.png", "demo.json"):
         assert (tmp_path / "d" / name).is_file()
 
