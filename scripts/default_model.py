@@ -312,9 +312,10 @@ physical success >= 86 %, the paper's robot result): these are the figures of th
   that was never trained on real images. Expect poor results on real photographs. For real images,
   train on Jacquard / Grasp-Anything from the official SAM checkpoints with `graspsam train`
   (`configs/graspsam_paper.yaml`).
-* Out of its training domain it degrades further: on the package's drawn example scene
-  (`graspsam demo`) box prompts give grasps inside each box, but single-click prompts give
-  nearly the same grasp for every object.
+* It barely follows the prompt: on the package's example scene (`graspsam demo`, rendered in the
+  simulated world with New objects) every point and box prompt returns nearly the same grasp, on one
+  object, and the refined mask is empty (mask area 0 in `demo.json`). Undertraining (99 stage-2
+  steps) and the paper's MSE mask loss on small objects are the likely causes.
 * Deviations from the paper: our own SAM instead of SA-1B weights; no Rein adapter; lr 1e-3; few
   epochs (see `docs/default_model.md`).
 * The test sets are small (tens of samples; sim-eval {sim_attempts} attempts per model): the figures
