@@ -54,6 +54,26 @@ class _MaskDecoderBase(nn.Module):
     num_mask_tokens: int
     output_upscaling: nn.Module
 
+    def _init_tokens(
+        self,
+        transformer_dim: int,
+        transformer: TwoWayTransformer | None,
+        num_multimask_outputs: int,
+        activation: type[nn.Module],
+        style: str,
+    ) -> None:
+        # Registration order is the official state-dict key order: transformer, iou_token, mask_tokens.
+        self.transformer_dim = transformer_dim
+        self.transformer = (
+            transformer
+            if transformer is not None
+            else TwoWayTransformer(embedding_dim=transformer_dim, activation=activation, style=style)
+        )
+        self.num_multimask_outputs = num_multimask_outputs
+        self.iou_token = nn.Embedding(1, transformer_dim)
+        self.num_mask_tokens = num_multimask_outputs + 1
+        self.mask_tokens = nn.Embedding(self.num_mask_tokens, transformer_dim)
+
     def _prepare(
         self,
         image_embeddings: torch.Tensor,
@@ -132,16 +152,7 @@ class SamMaskDecoder(_MaskDecoderBase):
         iou_head_hidden_dim: int = 256,
     ) -> None:
         super().__init__()
-        self.transformer_dim = transformer_dim
-        self.transformer = (
-            transformer
-            if transformer is not None
-            else TwoWayTransformer(embedding_dim=transformer_dim, activation=nn.ReLU, style="sam")
-        )
-        self.num_multimask_outputs = num_multimask_outputs
-        self.iou_token = nn.Embedding(1, transformer_dim)
-        self.num_mask_tokens = num_multimask_outputs + 1
-        self.mask_tokens = nn.Embedding(self.num_mask_tokens, transformer_dim)
+        self._init_tokens(transformer_dim, transformer, num_multimask_outputs, nn.ReLU, "sam")
         self.output_upscaling = nn.Sequential(
             nn.ConvTranspose2d(transformer_dim, transformer_dim // 4, kernel_size=2, stride=2),
             LayerNorm2d(transformer_dim // 4),
@@ -178,16 +189,7 @@ class EfficientSamMaskDecoder(_MaskDecoderBase):
         upscaling_layer_dims: tuple[int, ...] = (64, 32),
     ) -> None:
         super().__init__()
-        self.transformer_dim = transformer_dim
-        self.transformer = (
-            transformer
-            if transformer is not None
-            else TwoWayTransformer(embedding_dim=transformer_dim, activation=nn.GELU, style="efficient_sam")
-        )
-        self.num_multimask_outputs = num_multimask_outputs
-        self.iou_token = nn.Embedding(1, transformer_dim)
-        self.num_mask_tokens = num_multimask_outputs + 1
-        self.mask_tokens = nn.Embedding(self.num_mask_tokens, transformer_dim)
+        self._init_tokens(transformer_dim, transformer, num_multimask_outputs, nn.GELU, "efficient_sam")
         stages = []
         dim = transformer_dim
         for i, out in enumerate(upscaling_layer_dims):
