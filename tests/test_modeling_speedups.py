@@ -234,3 +234,24 @@ def test_fused_layernorm2d_matches_the_reference_arithmetic():
         fast = ln(x)
     assert fast.shape == ref.shape
     assert _rel(fast, ref) < 1e-6
+
+
+@pytest.mark.parametrize("tokens", [1, 4])
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_folded_refinement_equals_conv_then_projection(tokens: int, channels_last: bool) -> None:
+    from graspsam.modeling.grasp_decoder import _refine, project_refined
+
+    torch.manual_seed(tokens)
+    refine = _refine()
+    torch.nn.init.normal_(refine[3].bias)  # a non-zero bias, so its term is checked too
+    x = torch.randn(3, 32, 20, 24)
+    vectors = torch.randn(3, tokens, 32)
+    if channels_last:
+        refine = refine.to(memory_format=torch.channels_last)
+        x = x.contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        expected = (vectors @ refine(x).flatten(2)).view(3, tokens, 20, 24)
+        got = project_refined(refine, x, vectors)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-4)
+    # The borders are where a wrong shift direction shows first.
+    torch.testing.assert_close(got[..., 0, :], expected[..., 0, :], rtol=1e-5, atol=1e-4)

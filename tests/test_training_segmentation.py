@@ -150,3 +150,45 @@ def test_batchnorm_recalibration_gives_the_data_statistics():
         expected = conv(torch.stack([d["image"] for d in data])).mean((0, 2, 3))
     torch.testing.assert_close(bn.running_mean, expected, rtol=1e-4, atol=1e-4)
     assert not sam.training and bn.momentum == 0.1
+
+
+def test_augmented_samples_keep_image_and_mask_aligned_and_are_reproducible(tmp_path):
+    from graspsam.data import build_dataset
+
+    _write_jacquard(tmp_path)
+    data = build_dataset("jacquard", tmp_path, split="all")
+    a = SegmentationSamples(data, 64, augment=True, seed=3, cache=True)
+    b = SegmentationSamples(data, 64, augment=True, seed=3)
+    plain = SegmentationSamples(data, 64)[0]
+    seen = set()
+    for _ in range(12):
+        x, y = a[0], b[0]
+        assert torch.equal(x["image"], y["image"]) and torch.equal(x["mask"], y["mask"])
+        # The object is the only bright red region: the mask must cover exactly those pixels.
+        red = x["image"][0] > x["image"][1] + 1.0
+        assert torch.equal(red, x["mask"].bool())
+        assert x["mask"].sum() == plain["mask"].sum()
+        seen.add(tuple(x["mask"].nonzero()[0].tolist()))
+    assert len(seen) > 2  # the orientation changes from one access to the next
+
+
+def test_loss_compares_upsampled_logits_with_a_full_resolution_target():
+    target = _square_masks(1, 64)[:, None]
+    low = torch.nn.functional.avg_pool2d(target, 4)
+    good, parts = segmentation_loss((low * 2 - 1) * 20, torch.ones(1, 1), target)
+    bad, _ = segmentation_loss(-(low * 2 - 1) * 20, torch.ones(1, 1), target)
+    assert parts["iou"] > 0.9 and good < bad
+
+
+def test_pretrain_max_steps_sets_the_run_length_and_the_schedule(tmp_path):
+    _write_jacquard(tmp_path / "data", n=6)
+    config = PretrainConfig(
+        datasets=[f"jacquard:{tmp_path / 'data'}"], backbone="mobile_sam_tiny", batch_size=2, epochs=1,
+        max_steps=5, warmup_steps=2, output_dir=str(tmp_path / "run"), lr=1e-3,
+    )
+    metrics = pretrain(config)
+    assert metrics["global_step"] == 5  # more than one epoch of 2 steps: max_steps wins over epochs
+    with pytest.raises(ValueError, match="warmup"):
+        from graspsam.training.segmentation import SamSegmentationModule
+
+        SamSegmentationModule(build_sam("mobile_sam_tiny"), total_steps=4, warmup_steps=4)

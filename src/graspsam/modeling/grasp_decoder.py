@@ -31,6 +31,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from .common import LayerNorm2d, SamMLP
+from .fast_paths import fast_paths_enabled
 
 NUM_GRASP_TOKENS = 4
 GRASP_CHANNELS = ("quality", "width", "angle_cos", "angle_sin")
@@ -54,6 +55,34 @@ def _refine(dim: int = 32, mid_dim: int = 64) -> nn.Sequential:
         nn.GELU(),
         nn.Conv2d(mid_dim, dim, 3, padding=1),
     )
+
+
+def project_refined(refine: nn.Sequential, features: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
+    """``vectors . refine(features)``: ``[K, T, C]`` token vectors, ``[K, C, H, W]`` maps -> ``[K, T, H, W]``.
+
+    The same function as ``vectors @ refine(features).flatten(2)``, with the last (linear) conv folded
+    into the token vectors: ``v . conv(x) = sum_taps shift((W_tap^T v) . x) + v . b``. The per-prompt
+    cost of that conv drops from ``C_mid * C * 9`` to ``C_mid * T * 9`` multiply-adds per pixel (32x for
+    the mask token, 8x for the 4 grasp tokens), which is most of the per-prompt decode time at S/4.
+    """
+    conv1, norm, act, conv2 = refine
+    if conv2.stride != (1, 1) or conv2.dilation != (1, 1) or conv2.groups != 1:
+        raise ValueError("project_refined needs a stride-1, undilated, ungrouped last conv")
+    x = act(norm(conv1(features)))  # [K, Cm, H, W]
+    k, _, h, w = x.shape
+    t = vectors.shape[1]
+    kh, kw = conv2.kernel_size
+    # conv(x)[p] = sum_tap W_tap x[p + off(tap)], so v . conv(x)[p] = sum_tap z_tap[p + off(tap)] with
+    # z_tap = (W_tap^T v) . x. col2im (F.fold) sums cols_tap[p - off(tap)]: feeding it the kernel
+    # rotated by 180 degrees turns that into the shifts the convolution needs, in one pass.
+    weight = conv2.weight.flip(-1, -2).to(vectors.dtype)  # [C, Cm, kh, kw]
+    folded = torch.einsum("ktc,cmij->ktijm", vectors, weight).reshape(k, t * kh * kw, -1)
+    cols = folded.to(x.dtype) @ x.flatten(2)  # [K, T*kh*kw, H*W]
+    out = F.fold(cols.view(k * t, kh * kw, h * w), (h, w), (kh, kw), padding=conv2.padding)
+    out = out.view(k, t, h, w)
+    if conv2.bias is not None:
+        out = out + (vectors @ conv2.bias.to(vectors.dtype)).to(out.dtype)[..., None, None]
+    return out
 
 
 class GraspHeader(nn.Module):
@@ -159,18 +188,32 @@ class GraspDecoder(nn.Module):
         upscaled = sam_decoder.output_upscaling(src_out.transpose(1, 2).reshape(k, c, h, w))
         hq_index = sam_tokens.shape[0]
 
-        # Broadcast the once-per-image features over that image's prompts instead of copying them.
         out_hw = upscaled.shape[-2:]
-        mask_feat = self.embedding_maskfeature(upscaled).unflatten(0, (b, k // b)) + mask_features[:, None]
-        grasp_feat = self.embedding_graspfeature(upscaled).unflatten(0, (b, k // b)) + grasp_features[:, None]
-        mask_feat, grasp_feat = mask_feat.flatten(0, 1).flatten(2), grasp_feat.flatten(0, 1).flatten(2)
-
         h_mask = self.hf_mlp(hs[:, hq_index]).unsqueeze(1)  # [K, 1, 32]
         h_grasp = torch.stack(
             [mlp(hs[:, hq_index + 1 + i]) for i, mlp in enumerate(self.grasp_mlp)], dim=1
         )  # [K, 4, 32]
-        mask = (h_mask @ mask_feat).view(k, 1, *out_hw)
-        grasp = (h_grasp @ grasp_feat).view(k, NUM_GRASP_TOKENS, *out_hw)
+        if fast_paths_enabled():
+            # h . (refine(U) + F) = h . refine(U) + h . F; the image term is one matmul per image
+            # over all of its prompts' vectors.
+            def image_term(vectors: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
+                t = vectors.shape[1]
+                v = vectors.reshape(b, (k // b) * t, -1).to(feats.dtype)
+                return (v @ feats.flatten(2)).view(k, t, *out_hw)
+
+            mask = project_refined(self.embedding_maskfeature, upscaled, h_mask)
+            mask = mask + image_term(h_mask, mask_features)
+            grasp = project_refined(self.embedding_graspfeature, upscaled, h_grasp)
+            grasp = grasp + image_term(h_grasp, grasp_features)
+        else:
+            # Broadcast the once-per-image features over that image's prompts instead of copying them.
+            mask_feat = (self.embedding_maskfeature(upscaled).unflatten(0, (b, k // b))
+                         + mask_features[:, None])
+            grasp_feat = (self.embedding_graspfeature(upscaled).unflatten(0, (b, k // b))
+                          + grasp_features[:, None])
+            mask_feat, grasp_feat = mask_feat.flatten(0, 1).flatten(2), grasp_feat.flatten(0, 1).flatten(2)
+            mask = (h_mask @ mask_feat).view(k, 1, *out_hw)
+            grasp = (h_grasp @ grasp_feat).view(k, NUM_GRASP_TOKENS, *out_hw)
         out = self.grasp_header(grasp)
         out["mask"] = mask
         return out

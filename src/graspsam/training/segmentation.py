@@ -6,9 +6,11 @@ encoder, mask decoder) learns to segment the prompted object from points and box
 freezes it and trains GraspSAM's adapter and grasp decoder on top, exactly as with official weights.
 
 Prompts are drawn inside the training step (seeded): each batch picks 1, 3, 5 or 10 foreground points
-or the box, so one model serves every prompt type. The loss is BCE + Dice on the low-resolution mask
-logits plus an MSE on SAM's IoU head against the measured IoU, as SAM's own recipe combines a mask
-loss with an IoU-prediction loss.
+or the box, so one model serves every prompt type. The loss is BCE + Dice on the mask logits, upsampled
+to the input resolution as SAM's own recipe does (thin objects vanish on the S/4 grid), plus an MSE on
+SAM's IoU head against the measured IoU. Training images get a seeded random dihedral transform
+(rotation by a multiple of 90 degrees, optional mirror): exact for masks, and a top-down table scene
+stays a plausible scene under it.
 """
 
 from __future__ import annotations
@@ -65,8 +67,14 @@ def sample_prompts(
 def segmentation_loss(
     logits: torch.Tensor, iou_pred: torch.Tensor, target: torch.Tensor
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """BCE + Dice on ``[B, 1, h, w]`` logits, MSE of the IoU head against the achieved IoU."""
+    """BCE + Dice on ``[B, 1, h, w]`` logits, MSE of the IoU head against the achieved IoU.
+
+    A ``target`` of another resolution than ``logits`` (the full-resolution mask) is compared with the
+    bilinearly upsampled logits.
+    """
     target = target.unsqueeze(1) if target.ndim == 3 else target
+    if target.shape[-2:] != logits.shape[-2:]:
+        logits = F.interpolate(logits, size=target.shape[-2:], mode="bilinear", align_corners=False)
     bce = F.binary_cross_entropy_with_logits(logits, target)
     prob = logits.sigmoid().flatten(1)
     t = target.flatten(1)
@@ -91,11 +99,16 @@ class SamSegmentationModule(L.LightningModule):
     """Trains every parameter of a :class:`Sam` for promptable segmentation."""
 
     def __init__(
-        self, sam: Sam, lr: float = 3e-4, weight_decay: float = 0.01, epochs: int = 10, seed: int = 0
+        self, sam: Sam, lr: float = 3e-4, weight_decay: float = 0.01, total_steps: int = 1000,
+        warmup_steps: int = 0, seed: int = 0,
     ) -> None:
         super().__init__()
+        if total_steps < 1 or not 0 <= warmup_steps < total_steps:
+            raise ValueError(f"need total_steps >= 1 and 0 <= warmup_steps < total_steps, got "
+                             f"{total_steps}, {warmup_steps}")
         self.sam = sam
-        self.lr, self.weight_decay, self.epochs, self.seed = lr, weight_decay, epochs, seed
+        self.lr, self.weight_decay, self.seed = lr, weight_decay, seed
+        self.total_steps, self.warmup_steps = int(total_steps), int(warmup_steps)
         self._generator = torch.Generator().manual_seed(seed)
 
     def _step(self, batch: dict[str, Any], generator: torch.Generator) -> tuple[torch.Tensor, dict]:
@@ -107,7 +120,7 @@ class SamSegmentationModule(L.LightningModule):
         if boxes is not None:
             boxes = boxes.to(self.device)
         logits, iou = self.sam(batch["image"], points=points, boxes=boxes, multimask_output=False)
-        return segmentation_loss(logits, iou, batch["mask_lowres"].to(logits.dtype))
+        return segmentation_loss(logits, iou, masks.to(logits.device, logits.dtype))
 
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
         loss, parts = self._step(batch, self._generator)
@@ -123,11 +136,21 @@ class SamSegmentationModule(L.LightningModule):
         self.log("val/iou", parts["iou"], prog_bar=True, batch_size=len(batch["image"]))
 
     def configure_optimizers(self) -> Any:
+        import math
+
         opt = torch.optim.AdamW(self.sam.parameters(), lr=self.lr, weight_decay=self.weight_decay)
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(
-            opt, T_max=max(1, self.epochs), eta_min=self.lr / 100
-        )
-        return {"optimizer": opt, "lr_scheduler": sched}
+        warmup, total = self.warmup_steps, self.total_steps
+
+        def factor(step: int) -> float:
+            # Linear warm-up (a ViT trained from scratch diverges at full lr on step 1), then cosine
+            # down to 1/100 of the peak at the last step.
+            if step < warmup:
+                return (step + 1) / warmup
+            t = min(1.0, (step - warmup) / max(1, total - warmup))
+            return 0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t))
+
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
 
 
 def save_sam(sam: Sam, path: str | Path) -> Path:
@@ -146,28 +169,58 @@ class SegmentationSamples(torch.utils.data.Dataset):
     Items: ``image [3, S, S]`` (SAM-normalised, MobileSAM's longest-side resize + pad), ``mask [S, S]``
     and ``mask_lowres [S/4, S/4]`` (the decoder's output grid; a low-res cell is foreground when at least
     half of its pixels are).
+
+    ``augment``: each access applies one of the 8 dihedral transforms, drawn from
+    ``rng([seed, index, n])`` where ``n`` counts the accesses of that index, so a run is reproducible
+    and every epoch sees another orientation. ``cache`` keeps the resized uint8 image and mask in
+    memory after the first access (the source files are decoded once per run, not once per epoch).
     """
 
-    def __init__(self, dataset: Any, img_size: int) -> None:
+    def __init__(self, dataset: Any, img_size: int, augment: bool = False, seed: int = 0,
+                 cache: bool = False) -> None:
         if img_size % 4:
             raise ValueError(f"img_size must be a multiple of 4, got {img_size}")
         self.dataset = dataset
         self.img_size = int(img_size)
+        self.augment, self.seed, self.cache = bool(augment), int(seed), bool(cache)
+        self._cached: dict[int, tuple[Any, Any]] = {}
+        self._draws: dict[int, int] = {}
 
     def __len__(self) -> int:
         return len(self.dataset)
 
+    def _load(self, index: int) -> tuple[Any, Any]:
+        import numpy as np
+
+        from graspsam.data.transforms import resize_sample
+
+        if index in self._cached:
+            return self._cached[index]
+        s, _ = resize_sample(self.dataset[index], self.img_size, "longest")
+        pair = (np.ascontiguousarray(s["image"]), np.asarray(s["mask"]) > 0.5)
+        if self.cache:
+            self._cached[index] = pair
+        return pair
+
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         import numpy as np
 
-        from graspsam.data.transforms import normalize_image, resize_sample
+        from graspsam.data.transforms import normalize_image
 
-        s, _ = resize_sample(self.dataset[index], self.img_size, "longest")
-        mask = np.asarray(s["mask"], dtype=np.float32)
+        image, mask = self._load(index)
+        if self.augment:
+            n = self._draws.get(index, 0)
+            self._draws[index] = n + 1
+            k, flip = np.random.default_rng([self.seed, index, n]).integers(0, [4, 2])
+            image, mask = np.rot90(image, k, axes=(0, 1)), np.rot90(mask, k, axes=(0, 1))
+            if flip:
+                image, mask = image[:, ::-1], mask[:, ::-1]
+            image, mask = np.ascontiguousarray(image), np.ascontiguousarray(mask)
+        mask = mask.astype(np.float32)
         low = self.img_size // 4
         mask_low = (mask.reshape(low, 4, low, 4).mean(axis=(1, 3)) >= 0.5).astype(np.float32)
         return {
-            "image": normalize_image(s["image"]),
+            "image": normalize_image(image),
             "mask": torch.from_numpy(mask),
             "mask_lowres": torch.from_numpy(mask_low),
         }
@@ -183,6 +236,9 @@ class PretrainConfig:
     val_split: str = "val"
     batch_size: int = 8
     epochs: int = 10
+    max_steps: int | None = None  # when set, training stops after this many steps (the schedule's length)
+    warmup_steps: int = 0
+    augment: bool = True  # seeded dihedral transforms of the training images
     lr: float = 3e-4
     weight_decay: float = 0.01
     seed: int = 0
@@ -232,7 +288,7 @@ def evaluate_segmentation(
     sam: Sam, dataset: Any, modes: tuple[str, ...] = ("1point", "10point", "box"), seed: int = 0,
     batch_size: int = 8,
 ) -> dict[str, float]:
-    """Mean IoU of the low-res mask per prompt mode on ``dataset`` (:class:`SegmentationSamples`)."""
+    """Mean IoU of the upsampled mask at input resolution per prompt mode on ``dataset``."""
     sam.eval()
     out = {}
     for m, mode in enumerate(modes):
@@ -241,7 +297,7 @@ def evaluate_segmentation(
         for batch in _loader(dataset, batch_size, False, seed):
             points, boxes = sample_prompts(batch["mask"], generator, mode)
             logits, iou_pred = sam(batch["image"], points=points, boxes=boxes, multimask_output=False)
-            _, parts = segmentation_loss(logits, iou_pred, batch["mask_lowres"])
+            _, parts = segmentation_loss(logits, iou_pred, batch["mask"])
             ious.append(parts["iou"] * len(batch["image"]))
         out[mode] = float(torch.stack(ious).sum() / len(dataset)) if ious else float("nan")
     return out
@@ -281,8 +337,10 @@ def pretrain_datasets(config: PretrainConfig, img_size: int) -> tuple[Any, Any]:
     """The training and (capped) validation :class:`SegmentationSamples` of ``config``."""
     from graspsam.training.datamodule import build_datasets
 
-    train_set = SegmentationSamples(build_datasets(config.datasets, config.train_split), img_size)
-    val_set: Any = SegmentationSamples(build_datasets(config.datasets, config.val_split), img_size)
+    train_set = SegmentationSamples(build_datasets(config.datasets, config.train_split), img_size,
+                                    augment=config.augment, seed=config.seed, cache=True)
+    val_set: Any = SegmentationSamples(build_datasets(config.datasets, config.val_split), img_size,
+                                       cache=True)
     if config.max_val_samples is not None and len(val_set) > config.max_val_samples:
         # An evenly spaced subset: every dataset of a concatenation keeps its share.
         step = len(val_set) / config.max_val_samples
@@ -307,9 +365,13 @@ def pretrain(config: PretrainConfig) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     sam = build_sam(config.backbone, seed=config.seed)
     train_set, val_set = pretrain_datasets(config, sam.img_size)
-    module = SamSegmentationModule(sam, config.lr, config.weight_decay, config.epochs, config.seed)
+    train_loader = _loader(train_set, config.batch_size, True, config.seed)
+    total = config.max_steps or config.epochs * len(train_loader)
+    module = SamSegmentationModule(sam, config.lr, config.weight_decay, total,
+                                   min(config.warmup_steps, total - 1), config.seed)
     trainer = L.Trainer(
-        max_epochs=config.epochs,
+        max_epochs=config.epochs if not config.max_steps else -1,
+        max_steps=config.max_steps or -1,
         max_time={"minutes": config.max_minutes} if config.max_minutes else None,
         accelerator="cpu" if not torch.cuda.is_available() else "auto",
         devices=1,
@@ -322,7 +384,7 @@ def pretrain(config: PretrainConfig) -> dict[str, Any]:
     start = time.time()
     trainer.fit(
         module,
-        train_dataloaders=_loader(train_set, config.batch_size, True, config.seed),
+        train_dataloaders=train_loader,
         val_dataloaders=_loader(val_set, config.batch_size, False, config.seed),
     )
     info = {
