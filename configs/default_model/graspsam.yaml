@@ -16,7 +16,7 @@ prompt: {train: mixed, val: 10points}
 loss: {mask_weight: 2.0, grasp_weight: 1.0, fg_weight: 1.0, bg_weight: 0.01, mask_loss: mse}
 optim: {lr: 1.0e-3, weight_decay: 0.01, scheduler: cosine, min_lr: 1.0e-5}
 trainer:
-  epochs: 3
+  epochs: 12
   batch_size: 8
   accelerator: cpu
   seed: 0

@@ -10,7 +10,7 @@ data:
 loss: {mask_weight: 0.0, fg_weight: 1.0, bg_weight: 1.0}
 optim: {lr: 1.0e-3, weight_decay: 0.0}
 trainer:
-  epochs: 3
+  epochs: 12
   batch_size: 8
   accelerator: cpu
   seed: 0

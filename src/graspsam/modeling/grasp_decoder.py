@@ -77,8 +77,12 @@ def project_refined(refine: nn.Sequential, features: torch.Tensor, vectors: torc
     # rotated by 180 degrees turns that into the shifts the convolution needs, in one pass.
     weight = conv2.weight.flip(-1, -2).to(vectors.dtype)  # [C, Cm, kh, kw]
     folded = torch.einsum("ktc,cmij->ktijm", vectors, weight).reshape(k, t * kh * kw, -1)
-    cols = folded.to(x.dtype) @ x.flatten(2)  # [K, T*kh*kw, H*W]
-    out = F.fold(cols.view(k * t, kh * kw, h * w), (h, w), (kh, kw), padding=conv2.padding)
+    # Pixels-major product: with LayerNorm2d's channels-last output the operand is a view, and in the
+    # backward pass the gradient of ``x`` comes back channels-last like ``x`` itself (a mismatch sends
+    # GELU's backward to a strided kernel that costs ~3x more).
+    pixels = x.permute(0, 2, 3, 1).reshape(k, h * w, -1)  # [K, H*W, Cm]
+    cols = (pixels @ folded.to(x.dtype).transpose(1, 2)).transpose(1, 2)  # [K, T*kh*kw, H*W]
+    out = F.fold(cols.reshape(k * t, kh * kw, h * w), (h, w), (kh, kw), padding=conv2.padding)
     out = out.view(k, t, h, w)
     if conv2.bias is not None:
         out = out + (vectors @ conv2.bias.to(vectors.dtype)).to(out.dtype)[..., None, None]
