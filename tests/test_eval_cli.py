@@ -73,6 +73,8 @@ def test_eval_rejects_bad_arguments(jacquard):
     assert main(["eval", "--model", "oracle", "--data", str(jacquard)]) == 2
     assert main(["eval", "--model", "oracle", "--data", f"jacquard:{jacquard}", "--prompt", "7points"]) == 2
     assert main(["eval", "--model", "ggcnn", "--data", f"jacquard:{jacquard}"]) == 2  # no weights
+    bad = ["eval", "--model", "oracle", "--data", f"jacquard:{jacquard}", "--mask-iou-threshold", "1.5"]
+    assert main(bad) == 2
 
 
 def test_train_cli_tiny_graspsam_then_export(jacquard, tmp_path, capsys):

@@ -67,9 +67,11 @@ def test_oracle_scores_one(prompt):
 
 def test_shifted_predictor_scores_zero_and_wrong_mask_fails():
     assert evaluate(Shifted(40.0), SPLITS, seed=0).to_dict()["h"] == 0.0
-    # Right grasps, wrong object: the paper counts it a failure.
-    res = evaluate(Shifted(0.0, mask="other"), SPLITS, seed=0)
+    # Right grasps, wrong object: a failure when the mask rule is asked for, reported either way.
+    res = evaluate(Shifted(0.0, mask="other"), SPLITS, seed=0, metric_kwargs={"mask_iou_threshold": 0.5})
     assert res.base == 0.0 and res.details["wrong_object"]["base"] == 6
+    res = evaluate(Shifted(0.0, mask="other"), SPLITS, seed=0)
+    assert res.base == 1.0 and res.details["wrong_object"]["base"] == 6
     # A small shift stays within the IoU threshold: the metric is not trivially 0.
     assert evaluate(Shifted(2.0), SPLITS, seed=0).base == 1.0
 

@@ -71,9 +71,12 @@ def test_wrong_object_mask_fails_even_a_matching_grasp():
     target[80:120, 60:140] = True
     other = np.zeros_like(target)
     other[0:40, 0:40] = True
-    assert evaluate_sample(gt, gt, pred_mask=target, gt_mask=target).success[1]
-    r = evaluate_sample(gt, gt, pred_mask=other, gt_mask=target)
+    assert evaluate_sample(gt, gt, pred_mask=target, gt_mask=target, mask_iou_threshold=0.5).success[1]
+    r = evaluate_sample(gt, gt, pred_mask=other, gt_mask=target, mask_iou_threshold=0.5)
     assert r.wrong_object and not r.success[1] and r.mask_iou == 0.0
+    # The papers' metric (the default) reports the wrong mask but scores the rectangles alone.
+    r = evaluate_sample(gt, gt, pred_mask=other, gt_mask=target)
+    assert r.wrong_object and r.success[1]
 
 
 def test_accumulator_base_new_and_h():

@@ -1,7 +1,9 @@
 # Stage 2 of the bundled graspsam_default: GraspSAM on top of the stage-1 SAM, which stays frozen.
-# Paper recipe (loss 2*MSE mask + 1*grasp, fg 1 / bg 0.01, AdamW, cosine) with the changes a CPU budget
+# Paper recipe (loss 2 * mask + 1 * grasp, fg 1 / bg 0.01, AdamW, cosine) with the changes a CPU budget
 # forces: adapter none (the frozen encoder's outputs are cached after epoch 1), lr 1e-3 for a decoder
-# trained from scratch, few epochs, mixed prompts (box or 10 points) so both prompt kinds work.
+# trained from scratch, 12 epochs, mixed prompts (box or 10 points) so both prompt kinds work.
+# Mask loss: the official code's Dice + BCE instead of the paper's MSE. The simulated objects cover
+# ~2-3 % of the image (0.4-6 %), and with MSE the refined mask collapsed to empty in our earlier runs.
 # Run: python scripts/default_model.py train
 model:
   arch: graspsam
@@ -13,7 +15,7 @@ data:
   train_split: train
   val_split: val
 prompt: {train: mixed, val: 10points}
-loss: {mask_weight: 2.0, grasp_weight: 1.0, fg_weight: 1.0, bg_weight: 0.01, mask_loss: mse}
+loss: {mask_weight: 2.0, grasp_weight: 1.0, fg_weight: 1.0, bg_weight: 0.01, mask_loss: dice_bce}
 optim: {lr: 1.0e-3, weight_decay: 0.01, scheduler: cosine, min_lr: 1.0e-5}
 trainer:
   epochs: 12

@@ -14,10 +14,11 @@ The rules (defaults reproduce the GG-CNN lineage's ``calculate_iou_match``, whic
 * **Top-k.** A sample succeeds at k when any of its k best predictions succeeds. No prediction (no
   peak above the decoding threshold) is a failure.
 * **Wrong object.** When the detector also returns a mask and the ground-truth mask is known, a
-  prediction whose mask has IoU **below 0.5** with the prompted object's mask is a failure whatever
-  its grasps, and is counted as ``wrong_object``: a grasp that overlaps the target's rectangles but was
-  produced for another object (e.g. an occluder) would not pick the prompted object. Without a
-  predicted mask the rule is not applied (and ``mask_checked`` stays 0).
+  prediction whose mask has IoU **below 0.5** with the prompted object's mask is counted as
+  ``wrong_object`` (a diagnostic: its grasp was likely produced for another object, e.g. an occluder).
+  The papers' metric does not look at masks, so by default this does not change success; pass
+  ``mask_iou_threshold=0.5`` (``graspsam eval --mask-iou-threshold 0.5``) to fail such predictions
+  whatever their grasps. Without a predicted mask nothing is checked (``mask_checked`` stays 0).
 * **Base/New/H.** Success rates are percentages per split; ``H = 2 B N / (B + N)``, the harmonic
   mean of the Base and New success rates (0 when either is 0).
 """
@@ -124,9 +125,13 @@ def evaluate_sample(
     iou: str = "raster",
     iou_threshold: float = IOU_THRESHOLD,
     angle_threshold_deg: float = ANGLE_THRESHOLD_DEG,
-    mask_iou_threshold: float = MASK_IOU_THRESHOLD,
+    mask_iou_threshold: float | None = None,
 ) -> SampleResult:
-    """Score one sample. ``pred`` must be ranked best first (``Grasps.sorted()``)."""
+    """Score one sample. ``pred`` must be ranked best first (``Grasps.sorted()``).
+
+    ``mask_iou_threshold``: when set, a predicted mask with IoU below it fails the sample; ``None``
+    (the papers' metric) only reports ``wrong_object`` (mask IoU below ``MASK_IOU_THRESHOLD``).
+    """
     kmax = max(top_k)
     head = pred[np.arange(min(kmax, len(pred)))]
     m = grasp_iou_matrix(head, gt, iou=iou, angle_threshold_deg=angle_threshold_deg)
@@ -137,8 +142,9 @@ def evaluate_sample(
     wrong = False
     if pred_mask is not None and gt_mask is not None:
         m_iou = mask_iou(pred_mask, gt_mask)
-        wrong = m_iou < mask_iou_threshold
-    success = {k: bool(ok[:k].any()) and not wrong for k in top_k}
+        wrong = m_iou < (MASK_IOU_THRESHOLD if mask_iou_threshold is None else mask_iou_threshold)
+    gate = wrong and mask_iou_threshold is not None
+    success = {k: bool(ok[:k].any()) and not gate for k in top_k}
     return SampleResult(success, best, len(pred), wrong, m_iou)
 
 
@@ -167,7 +173,7 @@ class GraspSuccessMetric:
         iou: str = "raster",
         iou_threshold: float = IOU_THRESHOLD,
         angle_threshold_deg: float = ANGLE_THRESHOLD_DEG,
-        mask_iou_threshold: float = MASK_IOU_THRESHOLD,
+        mask_iou_threshold: float | None = None,
     ) -> None:
         if not top_k or any(int(k) < 1 for k in top_k):
             raise ValueError(f"top_k must be positive integers, got {top_k!r}")

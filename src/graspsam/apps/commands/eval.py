@@ -35,6 +35,13 @@ def register(subparsers: Any) -> None:
         default=None,
         help="backbone of --sam-checkpoint (default efficient_sam_vitt, as the paper)",
     )
+    p.add_argument(
+        "--mask-iou-threshold",
+        type=float,
+        default=None,
+        help="also fail a prediction whose mask has IoU below this with the prompted object's mask "
+        "(off by default, as in the papers' metric; wrong_object is reported either way)",
+    )
     p.add_argument("--json", default=None, metavar="OUT", help="write the results as JSON ('-' = stdout)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
@@ -60,6 +67,8 @@ def run(args: argparse.Namespace) -> int:
     if bad or not prompts:
         raise UsageError(f"--prompt {args.prompt!r}: choose from {', '.join(PROMPTS)}")
     top_k = _parse_ints(args.top_k, "--top-k")
+    if args.mask_iou_threshold is not None and not 0.0 <= args.mask_iou_threshold <= 1.0:
+        raise UsageError(f"--mask-iou-threshold must be in [0, 1], got {args.mask_iou_threshold}")
     splits = [s.strip() for s in args.splits.split(",") if s.strip()]
     for spec in args.data:
         if ":" not in spec:
@@ -118,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
                         max_samples=args.max_samples,
                         progress=not args.no_progress,
                         text_prompts=text_prompts,
+                        metric_kwargs={"mask_iou_threshold": args.mask_iou_threshold},
                     )
                 except LanguageModelUnavailable as exc:
                     raise UsageError(f"--prompt text: {exc}") from None
