@@ -248,10 +248,29 @@ def stage_card(args: argparse.Namespace) -> None:
         for row, r in results["sim_eval"].items()
     )
     fit_samples = pre.get("train_samples_during_fit", pre["train_samples"])
+    pre_cfg = yaml.safe_load((CONFIGS / "pretrain.yaml").read_text())
+    stopped = ("stopped by the wall-clock cap" if pre_cfg.get("max_steps")
+               and pre["global_step"] < pre_cfg["max_steps"] else "the full schedule")
     wrong = "; ".join(
         f"{row}: {sum(r['wrong_object'].values())} of {sum(r['samples'].values())} {t} samples"
         for row, per_set in results["grasp_success"].items() if "oracle" not in row
         for t, r in per_set.items()
+    )
+    mask_iou = "; ".join(
+        f"{row} {t}: " + ", ".join(f"{split} {v:.2f}" for split, v in r["mean_mask_iou"].items()
+                                   if v is not None)
+        for row, per_set in results["grasp_success"].items() if "oracle" not in row
+        for t, r in per_set.items() if any(v is not None for v in r.get("mean_mask_iou", {}).values())
+    ) or "not measured"
+    rows = results["grasp_success"]
+    ours = rows.get(ROWS["graspsam"], {})
+    others = [r for name, r in rows.items() if name not in (ROWS["graspsam"], ROWS["oracle"])]
+    ahead = {t: all(ours[t]["h"] > o[t]["h"] for o in others) for t in ours}
+    phys = results["sim_eval"].get(ROWS["graspsam"], {}).get("success_rate") or 0.0
+    goals = "; ".join(
+        [f"ahead of every baseline on {t} H: {'yes' if ok else 'no'}" for t, ok in ahead.items()]
+        + [f"physical success >= 86 % (the paper's robot): {'yes' if phys >= 0.86 else 'no'} "
+           f"({100 * phys:.1f} %)"]
     )
     sim_attempts = next(iter(results["sim_eval"].values()), {}).get("attempts", "?")
     miou = ", ".join(f"{k} {v:.3f}" for k, v in pre["val_miou"].items())
@@ -280,9 +299,9 @@ rectangles from simulated parallel-jaw trials (`graspsam sim generate`).
 ## Training (seed 0)
 
 * Stage 1 (SAM segmentation): {fit_samples} training samples, {pre['global_step']} optimiser steps of
-  batch 8 (~{pre['global_step'] / -(-fit_samples // 8):.1f} epochs; stopped by the wall-clock cap
-  after {pre['minutes']} min), then BatchNorm recalibration; validation mIoU of the low-res mask
-  ({pre['val_samples']} samples): {miou}.
+  batch 8 (~{pre['global_step'] / -(-fit_samples // 8):.1f} epochs; {stopped}, {pre['minutes']} min),
+  then BatchNorm recalibration; validation mIoU of the mask at input resolution
+  ({pre['val_samples']} samples, per prompt): {miou}.
 * Stage 2 (GraspSAM, SAM frozen): {int(stage2['epoch']) + 1} epochs, {int(stage2['step']) + 1}
   optimiser steps of batch 8, final val/loss {float(stage2['val/loss']):.4f}.
 
@@ -300,24 +319,22 @@ the same epochs, segmenting with the stage-1 SAM. n = samples.
 |---|---|---|---|---|
 {sim_rows}
 
-A prediction whose mask overlaps the target's by IoU < 0.5 counts as a wrong object (a failure):
-{wrong}. sim-eval renders at {_eval_config()['sim_image_size']} px, the training resolution.
+Masks (diagnostic; the rectangle metric does not use them): mean mask IoU with the prompted object
+{mask_iou}; predictions whose mask has IoU < 0.5 with it ("wrong object"): {wrong}. sim-eval renders
+at {_eval_config()['sim_image_size']} px, the training resolution.
 
-**The issue's goals are not reached** where the table says so (GraspSAM ahead of every baseline on H;
-physical success >= 86 %, the paper's robot result): these are the figures of this small CPU run.
+Issue 8's goals: {goals}.
 
 ## Limitations
 
-* Trained on simulation only, on a CPU budget of tens of minutes: small data, few epochs, a small SAM
-  that was never trained on real images. Expect poor results on real photographs. For real images,
-  train on Jacquard / Grasp-Anything from the official SAM checkpoints with `graspsam train`
-  (`configs/graspsam_paper.yaml`).
-* It barely follows the prompt: on the package's example scene (`graspsam demo`, rendered in the
-  simulated world with New objects) every point and box prompt returns nearly the same grasp, on one
-  object, and the refined mask is empty (mask area 0 in `demo.json`). Undertraining (99 stage-2
-  steps) and the paper's MSE mask loss on small objects are the likely causes.
-* Deviations from the paper: our own SAM instead of SA-1B weights; no Rein adapter; lr 1e-3; few
-  epochs (see `docs/default_model.md`).
+* Trained on simulation only, on a CPU budget of about an hour per stage on 2 cores: small data, a
+  small SAM at 256 px that was never trained on real images. Expect poor results on real
+  photographs. For real images, train on Jacquard / Grasp-Anything from the official SAM
+  checkpoints with `graspsam train` (`configs/graspsam_paper.yaml`).
+* Objects are small at 256 px (2-3 % of the image) and the grasp maps are 64 x 64: thin objects and
+  parts narrower than ~8 px are where masks and grasps fail first.
+* Deviations from the paper: our own SAM instead of SA-1B weights; no Rein adapter; lr 1e-3; the
+  official code's Dice + BCE mask loss instead of MSE; few epochs (see `docs/default_model.md`).
 * The test sets are small (tens of samples; sim-eval {sim_attempts} attempts per model): the figures
   have wide confidence intervals.
 """

@@ -212,6 +212,7 @@ def evaluate(
         "skipped": skipped,
         "text_not_grounded": no_text_box,
         "wrong_object": {s: computed[s]["wrong_object"] for s in rates},
+        "mean_mask_iou": {s: computed[s]["mean_mask_iou"] for s in rates},
         "no_prediction": {s: computed[s]["no_prediction"] for s in rates},
         "metric": computed["settings"],
     }
