@@ -85,6 +85,7 @@ def _eval_config() -> dict[str, Any]:
 
 ROWS = {
     "graspsam": "GraspSAM (ours, bundled)",
+    "graspsam_gated": "GraspSAM + mask gate (grasps inside its mask)",
     "ggcnn": "GG-CNN (two-stage)",
     "grconvnet": "GR-ConvNet (two-stage)",
     "oracle": "oracle (ground truth)",
@@ -96,6 +97,9 @@ def _models(cfg: dict[str, Any]) -> dict[str, tuple[str, dict[str, Any]]]:
     sam = {"sam_backbone": cfg["sam_backbone"], "sam_checkpoint": cfg["sam_checkpoint"]}
     return {
         "graspsam": (cfg["graspsam"], {}),
+        # Same weights; the predictor keeps only grasp peaks inside the predicted mask (an inference
+        # option: the paper's and the official code's decoding ignore the mask).
+        "graspsam_gated": (cfg["graspsam"], {"mask_gate": True}),
         "ggcnn": (cfg["ggcnn"], sam),
         "grconvnet": (cfg["grconvnet"], sam),
         "oracle": ("oracle", {}),
@@ -157,7 +161,7 @@ def stage_eval(args: argparse.Namespace) -> None:
                "--seed", str(cfg["seed"]), "--image-size", str(cfg["sim_image_size"]), "--quiet",
                "--json", str(sim_file)]
         for name, value in kwargs.items():
-            cmd += ["--predictor-arg", f"{name}={value}"]
+            cmd += ["--predictor-arg", f"{name}={json.dumps(value)}"]
         _run(cmd, args.dry_run)
 
     grasp_results, sim_results = {}, {}
@@ -264,7 +268,8 @@ def stage_card(args: argparse.Namespace) -> None:
     ) or "not measured"
     rows = results["grasp_success"]
     ours = rows.get(ROWS["graspsam"], {})
-    others = [r for name, r in rows.items() if name not in (ROWS["graspsam"], ROWS["oracle"])]
+    others = [r for name, r in rows.items()
+              if name not in (ROWS["graspsam"], ROWS["graspsam_gated"], ROWS["oracle"])]
     ahead = {t: all(ours[t]["h"] > o[t]["h"] for o in others) for t in ours}
     phys = results["sim_eval"].get(ROWS["graspsam"], {}).get("success_rate") or 0.0
     goals = "; ".join(

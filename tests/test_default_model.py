@@ -91,3 +91,27 @@ def test_gives_grasps_on_the_bundled_example(model, offline):
         assert (g.center[:, 1] >= 0).all() and (g.center[:, 1] < h).all()
         again = predictor.predict(box=obj["box"], top_k=3)
         np.testing.assert_allclose(again.grasps.center, g.center)
+
+
+def test_follows_the_prompt_on_the_bundled_example(model, offline):
+    """Each object's click and box give a grasp on that object: a prompt-blind model fails this."""
+    from graspsam.inference.predictor import GraspPredictor
+
+    scene = json.loads((ASSETS / "example_scene.json").read_text())
+    image = np.asarray(Image.open(ASSETS / scene["image"]).convert("RGB"))
+    predictor = GraspPredictor(model)
+    predictor.set_image(image)
+    centres = []
+    for obj in scene["objects"]:
+        x0, y0, x1, y1 = obj["box"]
+        for res in (predictor.predict(box=obj["box"]),
+                    predictor.predict(point_coords=[obj["point"]], point_labels=[1])):
+            assert len(res.grasps) >= 1, obj["name"]
+            cx, cy = res.grasps.center[0]
+            assert x0 <= cx <= x1 and y0 <= cy <= y1, (obj["name"], res.prompt.kind, (cx, cy))
+            ys, xs = np.nonzero(res.mask)
+            assert len(xs) > 0, obj["name"]
+            # Most of the mask lies inside the object's box (the boxes of touching objects overlap).
+            assert np.mean((xs >= x0) & (xs <= x1) & (ys >= y0) & (ys <= y1)) > 0.7, obj["name"]
+            centres.append((cx, cy))
+    assert len({(round(x), round(y)) for x, y in centres}) >= len(scene["objects"])

@@ -72,6 +72,7 @@ def test_shifted_predictor_scores_zero_and_wrong_mask_fails():
     assert res.base == 0.0 and res.details["wrong_object"]["base"] == 6
     res = evaluate(Shifted(0.0, mask="other"), SPLITS, seed=0)
     assert res.base == 1.0 and res.details["wrong_object"]["base"] == 6
+    assert res.details["mean_mask_iou"]["base"] < 0.5
     # A small shift stays within the IoU threshold: the metric is not trivially 0.
     assert evaluate(Shifted(2.0), SPLITS, seed=0).base == 1.0
 

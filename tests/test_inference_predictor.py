@@ -63,7 +63,7 @@ def test_bgr_is_converted() -> None:
 
 
 def test_batch_is_one_decoder_call_and_matches_single(tiny_model: torch.nn.Module) -> None:
-    pred = GraspPredictor(tiny_model)
+    pred = GraspPredictor(tiny_model, decoder_batch_size=None)
     pred.set_image(_image(120, 160))
     prompts = [
         Prompt(point_coords=[[50, 60], [10, 10]], point_labels=[1, 0]),
@@ -81,7 +81,7 @@ def test_batch_is_one_decoder_call_and_matches_single(tiny_model: torch.nn.Modul
 
 def test_decoder_calls_are_grouped_by_box() -> None:
     model = StandInGraspSAM()
-    pred = GraspPredictor(model)
+    pred = GraspPredictor(model, decoder_batch_size=None)
     pred.set_image(_image())
     pred.predict_batch(
         [
@@ -103,6 +103,18 @@ def test_decoder_calls_are_grouped_by_box() -> None:
     res = chunked.predict_batch([{"point_coords": [[10 + 10 * i, 20]]} for i in range(10)])
     assert model.decode_calls == [4, 4, 2]
     assert [round(r.prompt.point_coords[0, 0]) for r in res] == [10 + 10 * i for i in range(10)]
+    # The default on a CPU: chunks of CPU_DECODER_BATCH_SIZE prompts.
+    from graspsam.inference.predictor import CPU_DECODER_BATCH_SIZE
+
+    model.decode_calls.clear()
+    auto = GraspPredictor(model)
+    assert auto.decoder_batch_size == CPU_DECODER_BATCH_SIZE
+    auto.set_image(_image())
+    auto.predict_batch([{"point_coords": [[10 + i, 20]]} for i in range(3)])
+    assert sum(model.decode_calls) == 3 and max(model.decode_calls) == CPU_DECODER_BATCH_SIZE
+    for bad in (0, "all", True):
+        with pytest.raises(ValueError, match="decoder_batch_size"):
+            GraspPredictor(model, decoder_batch_size=bad)
 
 
 def test_encode_runs_once_per_image(tiny_model: torch.nn.Module) -> None:

@@ -1,6 +1,9 @@
-# Two-stage grconvnet baseline for the bundled model's table: same simulated training data and the same
-# number of epochs and batch size as configs/default_model/graspsam.yaml; trained on ground-truth-masked
-# RGB; at test time the stage-1 SAM (runs/default_model/pretrain/sam.safetensors) segments the object.
+# Two-stage grconvnet baseline for the bundled model's table: same simulated training data and batch size
+# as configs/default_model/graspsam.yaml; trained on ground-truth-masked RGB; at test time the stage-1
+# SAM (runs/default_model/pretrain/sam.safetensors) segments the object.
+# Budget: 2 epochs (390 steps) instead of GraspSAM's 12. At 300 px (GG-CNN) / 224 px (GR-ConvNet)
+# these full-resolution CNNs cost 2-6 s per batch of 8 on one CPU core, against ~0.2 s for GraspSAM's
+# cached-feature decoder; both baselines were trained side by side, one core each, for ~40 min.
 # Run: python scripts/default_model.py baselines
 model: {arch: grconvnet, baseline_modality: rgb, baseline_input_size: 224, baseline_channels: 32, baseline_dropout: 0.1}
 data:
@@ -10,7 +13,7 @@ data:
 loss: {mask_weight: 0.0, fg_weight: 1.0, bg_weight: 1.0}
 optim: {lr: 1.0e-3, weight_decay: 0.0}
 trainer:
-  epochs: 12
+  epochs: 2
   batch_size: 8
   accelerator: cpu
   seed: 0

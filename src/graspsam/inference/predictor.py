@@ -42,6 +42,8 @@ from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt, PromptError
 
 PRECISIONS = ("float32", "bfloat16")
+# Prompts per decoder call on a CPU under decoder_batch_size="auto" (measured, docs/inference.md).
+CPU_DECODER_BATCH_SIZE = 1
 
 
 class NoImageError(RuntimeError):
@@ -145,10 +147,10 @@ class GraspPredictor:
             few ulps), faster oneDNN convolutions on CPU (measured here: encoder 1.2x in float32,
             2x under bfloat16 autocast). Converts the given model in place.
         decoder_batch_size: at most this many prompts per decoder call (None: all prompts of one
-            shape in one call). The decoder's per-prompt work does not shrink with batching; on a
-            CPU, 10 MobileSAM prompts cost 25% less CPU time one at a time than in one batch of 10
-            (cache effects of the 10 x 32 x 256 x 256 activations; measured single-threaded), on a
-            GPU batching wins.
+            shape in one call; ``"auto"``, the default: ``CPU_DECODER_BATCH_SIZE`` on a CPU, all on
+            other devices). The decoder's per-prompt work does not shrink with batching; on a CPU
+            the 64 x 256 x 256 activations of a batch of 10 prompts overflow the caches, so small
+            chunks are faster (docs/inference.md has the measurements); on a GPU batching wins.
     """
 
     def __init__(
@@ -162,7 +164,7 @@ class GraspPredictor:
         mask_gate: bool = False,
         precision: str = "float32",
         channels_last: bool = True,
-        decoder_batch_size: int | None = None,
+        decoder_batch_size: int | str | None = "auto",
     ) -> None:
         for attr in ("preprocess", "encode_image", "decode"):
             if not callable(getattr(model, attr, None)):
@@ -180,8 +182,12 @@ class GraspPredictor:
         self.mask_gate = mask_gate
         self.precision = precision
         self.channels_last = channels_last
-        if decoder_batch_size is not None and decoder_batch_size < 1:
-            raise ValueError(f"decoder_batch_size must be >= 1 or None, got {decoder_batch_size}")
+        if decoder_batch_size == "auto":
+            decoder_batch_size = CPU_DECODER_BATCH_SIZE if self.device.type == "cpu" else None
+        elif decoder_batch_size is not None and (
+            isinstance(decoder_batch_size, (str, bool)) or decoder_batch_size < 1
+        ):
+            raise ValueError(f"decoder_batch_size must be >= 1, None or 'auto', got {decoder_batch_size!r}")
         self.decoder_batch_size = decoder_batch_size
         if channels_last:
             self.model.to(memory_format=torch.channels_last)
