@@ -255,17 +255,23 @@ def stage_card(args: argparse.Namespace) -> None:
     pre_cfg = yaml.safe_load((CONFIGS / "pretrain.yaml").read_text())
     stopped = ("stopped by the wall-clock cap" if pre_cfg.get("max_steps")
                and pre["global_step"] < pre_cfg["max_steps"] else "the full schedule")
-    wrong = "; ".join(
-        f"{row}: {sum(r['wrong_object'].values())} of {sum(r['samples'].values())} {t} samples"
+    def _mask_cell(r: dict[str, Any]) -> str:
+        ious = [f"{v:.2f}" for v in r.get("mean_mask_iou", {}).values() if v is not None]
+        return " / ".join(ious) or "-"
+
+    mask_rows = "\n".join(
+        f"| {row} | " + " | ".join(f"{_mask_cell(r)} | {sum(r['wrong_object'].values())} of "
+                                    f"{sum(r['samples'].values())}" for r in per_set.values()) + " |"
         for row, per_set in results["grasp_success"].items() if "oracle" not in row
-        for t, r in per_set.items()
     )
-    mask_iou = "; ".join(
-        f"{row} {t}: " + ", ".join(f"{split} {v:.2f}" for split, v in r["mean_mask_iou"].items()
-                                   if v is not None)
-        for row, per_set in results["grasp_success"].items() if "oracle" not in row
-        for t, r in per_set.items() if any(v is not None for v in r.get("mean_mask_iou", {}).values())
-    ) or "not measured"
+    set_names = list(_eval_config()["test_sets"])
+    mask_head = ("| model | " + " | ".join(f"{t} mask IoU (Base / New) | {t} wrong object" for t in set_names)
+                 + " |\n|" + "---|" * (1 + 2 * len(set_names)))
+    sim_file = RUNS / "eval" / "sim_eval_graspsam.json"
+    reasons = json.loads(sim_file.read_text()).get("reasons", {}) if sim_file.is_file() else {}
+    failures = ", ".join(f"{k} {v}" for k, v in sorted(reasons.items()) if k != "lifted") or "none"
+    epochs = {name: yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())["trainer"]["epochs"]
+              for name in ("graspsam", *BASELINES)}
     rows = results["grasp_success"]
     ours = rows.get(ROWS["graspsam"], {})
     others = [r for name, r in rows.items()
@@ -315,8 +321,10 @@ rectangles from simulated parallel-jaw trials (`graspsam sim generate`).
 Grasp success rate, top-1, 10 positive clicks on the ground-truth mask (IoU > 0.25 and angle < 30 deg
 against any ground-truth rectangle), through the `graspsam eval` engine; physical success through
 `graspsam sim-eval` (6 cluttered objects from a 20-object set, 10 clicks, top grasp executed, lift
-20 cm, wrong object = failure). Baselines: two-stage GG-CNN / GR-ConvNet trained on the same data for
-the same epochs, segmenting with the stage-1 SAM. n = samples.
+20 cm, wrong object = failure). Baselines: two-stage GG-CNN / GR-ConvNet trained on the same data and
+batch size ({epochs['ggcnn']} and {epochs['grconvnet']} epochs against GraspSAM's {epochs['graspsam']}: their
+full-resolution CNNs are 10-40x slower per step on the CPU, see `docs/default_model.md`), segmenting
+with the stage-1 SAM. n = samples.
 
 {table}
 
@@ -324,9 +332,13 @@ the same epochs, segmenting with the stage-1 SAM. n = samples.
 |---|---|---|---|---|
 {sim_rows}
 
-Masks (diagnostic; the rectangle metric does not use them): mean mask IoU with the prompted object
-{mask_iou}; predictions whose mask has IoU < 0.5 with it ("wrong object"): {wrong}. sim-eval renders
-at {_eval_config()['sim_image_size']} px, the training resolution.
+Masks (a diagnostic; the rectangle metric does not use them): mean IoU of the predicted mask with the
+prompted object's, and the predictions whose mask has IoU < 0.5 with it ("wrong object"). The
+two-stage baselines' masks are the stage-1 SAM's. sim-eval renders at
+{_eval_config()['sim_image_size']} px, the training resolution.
+
+{mask_head}
+{mask_rows}
 
 Issue 8's goals: {goals}.
 
@@ -338,6 +350,12 @@ Issue 8's goals: {goals}.
   checkpoints with `graspsam train` (`configs/graspsam_paper.yaml`).
 * Objects are small at 256 px (2-3 % of the image) and the grasp maps are 64 x 64: thin objects and
   parts narrower than ~8 px are where masks and grasps fail first.
+* Physical success in clutter (sim-eval) is far below the grasp-rectangle success. GraspSAM's
+  sim-eval failures by reason: {failures} ("not_lifted": a grasp on the clicked object that did not
+  hold it). The angle head leans towards near-horizontal grasps (measured once on these weights: on
+  `test_clutter`, 55 % of the top-1 angles lie within 30 deg of horizontal, against 35 % of the
+  ground-truth rectangles). Denser grasp labels (more simulated trials per object) and longer
+  training are the next steps.
 * Deviations from the paper: our own SAM instead of SA-1B weights; no Rein adapter; lr 1e-3; the
   official code's Dice + BCE mask loss instead of MSE; few epochs (see `docs/default_model.md`).
 * The test sets are small (tens of samples; sim-eval {sim_attempts} attempts per model): the figures
