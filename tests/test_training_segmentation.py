@@ -123,6 +123,8 @@ def test_pretrain_config_names_bad_keys():
         PretrainConfig.from_dict({"datasets": ["jacquard:x"], "lerning_rate": 1})
     with pytest.raises(ValueError, match="datasets"):
         PretrainConfig.from_dict({})
+    with pytest.raises(ValueError, match="max_steps"):
+        PretrainConfig.from_dict({"datasets": ["jacquard:x"], "max_steps": 0})
 
 
 def test_pretrain_runs_end_to_end_and_writes_a_loadable_sam(tmp_path):

@@ -258,6 +258,8 @@ class PretrainConfig:
             raise ValueError("pretrain config: 'datasets' is empty; give FORMAT:ROOT specs")
         if config.batch_size < 1 or config.epochs < 1:
             raise ValueError("pretrain config: batch_size and epochs must be >= 1")
+        if config.max_steps is not None and config.max_steps < 1:
+            raise ValueError(f"pretrain config: max_steps must be >= 1 or null, got {config.max_steps}")
         return config
 
     @classmethod
