@@ -34,6 +34,25 @@ def test_later_rectangles_overwrite_and_width_is_clipped():
     assert m.width.max() == 1.0
 
 
+def test_narrowest_overlap_keeps_the_narrowest_grasp_at_each_pixel():
+    # A short-axis grasp (90 deg, 24 px) then a long-axis one (0 deg, 60 px), same centre: file order
+    # lets the wide one win at the centre; "narrowest" keeps the narrow one there, and the wide one's
+    # cells that the narrow one does not cover keep the wide grasp.
+    g = Grasps([[30, 30], [30, 30]], [np.pi / 2, 0.0], [24, 60], [12, 12], 1)
+    last = draw_grasp_maps(g, (60, 60), width_scale=100)
+    narrow = draw_grasp_maps(g, (60, 60), width_scale=100, overlap="narrowest")
+    assert np.isclose(last.width[30, 30], 0.6) and np.isclose(last.angle_cos[30, 30], 1.0)
+    assert np.isclose(narrow.width[30, 30], 0.24) and np.isclose(narrow.angle_cos[30, 30], -1.0)
+    assert np.isclose(narrow.width[30, 39], 0.6)  # 9 px along x: inside the wide grasp's third only
+    assert (narrow.quality == last.quality).all()
+    # Reversing the file order changes nothing for "narrowest".
+    flipped = Grasps(g.center[::-1], g.angle[::-1], g.width[::-1], g.jaw[::-1], 1)
+    again = draw_grasp_maps(flipped, (60, 60), width_scale=100, overlap="narrowest")
+    assert np.array_equal(again.stacked(), narrow.stacked())
+    with pytest.raises(ValueError, match="overlap"):
+        draw_grasp_maps(g, (60, 60), width_scale=100, overlap="first")
+
+
 def test_stride_maps_sample_input_pixel_centres():
     g = Grasps([[401.5, 201.5]], 0.0, width=120, jaw=40, quality=1)
     m = draw_grasp_maps(g, (128, 128), width_scale=512, stride=4)
@@ -180,3 +199,42 @@ def test_decode_matches_blur_then_peak_local_max_reference(seed):
     got = decode_grasp_maps(q, ones, 0 * ones, 0.5 * ones, width_scale=100, top_k=6)[0]
     assert [(int(y), int(x)) for x, y in got.center] == expected
     np.testing.assert_allclose(got.quality, np.clip([ref_q[p] for p in expected], 0, 1), atol=1e-5)
+
+
+@pytest.mark.parametrize("d", range(8))
+def test_dihedral_sample_moves_image_mask_and_grasps_together(d):
+    from graspsam.data.transforms import dihedral_sample
+
+    h, w = 40, 56  # not square: the turns swap the axes
+    g = Grasps([[12, 9], [40, 30]], [0.3, -1.1], [18, 24], [6, 8], 1)
+    image = np.random.default_rng(0).integers(0, 255, (h, w, 3), dtype=np.uint8)
+    mask = np.zeros((h, w), bool)
+    mask[5:20, 3:30] = True
+    sample = {"image": image, "mask": mask, "depth": None, "grasps": g, "key": "k"}
+    out = dihedral_sample(sample, d)
+    k, mirror = d % 4, d >= 4
+
+    def move(a):
+        a = np.rot90(a, k, axes=(0, 1))
+        return a[:, ::-1] if mirror else a
+
+    assert np.array_equal(out["image"], move(image)) and np.array_equal(out["mask"], move(mask))
+    assert out["depth"] is None and out["key"] == "k"
+    before = draw_grasp_maps(g, (h, w), width_scale=50)
+    after = draw_grasp_maps(out["grasps"], out["mask"].shape, width_scale=50)
+    # The drawn targets of the moved grasps are the moved targets: same pixels, same openings, and the
+    # angle turned by k * 90 deg (cos 2θ, sin 2θ flip sign per odd turn; the mirror negates sin 2θ).
+    on = move(before.quality) > 0
+    assert np.array_equal(after.quality, move(before.quality))
+    assert np.allclose(after.width, move(before.width))
+    sign = -1.0 if k % 2 else 1.0
+    assert np.allclose(after.angle_cos[on], sign * move(before.angle_cos)[on], atol=1e-5)
+    mirror_sign = -1.0 if mirror else 1.0
+    assert np.allclose(after.angle_sin[on], sign * mirror_sign * move(before.angle_sin)[on], atol=1e-5)
+
+
+def test_dihedral_index_out_of_range_is_an_error():
+    from graspsam.data.transforms import dihedral_sample
+
+    with pytest.raises(ValueError, match="dihedral index"):
+        dihedral_sample({"image": np.zeros((4, 4, 3)), "grasps": Grasps.empty()}, 8)

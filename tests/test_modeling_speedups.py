@@ -255,3 +255,79 @@ def test_folded_refinement_equals_conv_then_projection(tokens: int, channels_las
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-4)
     # The borders are where a wrong shift direction shows first.
     torch.testing.assert_close(got[..., 0, :], expected[..., 0, :], rtol=1e-5, atol=1e-4)
+
+
+fused_ops = pytest.importorskip("graspsam.modeling.fused_ops")
+needs_onednn = pytest.mark.skipif(not fused_ops._AVAILABLE, reason="this torch build has no oneDNN kernels")
+
+
+@needs_onednn
+@pytest.mark.parametrize("stride, groups, channels_last", [(1, 1, True), (2, 1, False), (1, 6, True)])
+def test_fused_conv_gelu_equals_conv_then_gelu(stride, groups, channels_last):
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 6, 11, 11, generator=g)
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    w, b = torch.randn(12, 6 // groups, 3, 3, generator=g), torch.randn(12, generator=g)
+    ref = torch.nn.functional.gelu(torch.nn.functional.conv2d(x, w, b, stride, 1, 1, groups))
+    out = fused_ops.conv2d_gelu(x, w, b, (stride, stride), (1, 1), (1, 1), groups)
+    assert out.shape == ref.shape and _rel(out, ref) < RTOL
+
+
+@needs_onednn
+def test_fused_linear_gelu_equals_linear_then_gelu():
+    g = torch.Generator().manual_seed(0)
+    w, b = torch.randn(20, 8, generator=g), torch.randn(20, generator=g)
+    for x in (torch.randn(5, 8, generator=g), torch.randn(2, 7, 8, generator=g),
+              torch.randn(2, 8, 7, generator=g).transpose(1, 2)):  # a non-contiguous view
+        ref = torch.nn.functional.gelu(torch.nn.functional.linear(x, w, b))
+        assert _rel(fused_ops.linear_gelu(x, w, b), ref) < RTOL
+
+
+@needs_onednn
+def test_fusion_only_where_no_gradient_is_needed():
+    gelu, x = torch.nn.GELU(), torch.randn(2, 3)
+    w = torch.randn(3, 3)
+    assert fused_ops.fusable(x, gelu, w)
+    assert not fused_ops.fusable(x.requires_grad_(True), gelu, w)
+    with torch.no_grad():
+        assert fused_ops.fusable(x, gelu, w)
+    x = x.detach()
+    assert not fused_ops.fusable(x, gelu, w.requires_grad_(True))
+    w = w.detach()
+    assert not fused_ops.fusable(x, torch.nn.GELU(approximate="tanh"), w)
+    assert not fused_ops.fusable(x, torch.nn.ReLU(), w)
+    assert not fused_ops.fusable(x.double(), gelu, w)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert not fused_ops.fusable(x, gelu, w)
+    with fast_paths(False):
+        assert not fused_ops.fusable(x, gelu, w)
+
+
+@needs_onednn
+def test_tiny_vit_uses_the_fused_kernels_at_inference_and_not_when_training(monkeypatch):
+    from graspsam.modeling import tiny_vit
+
+    calls = {"conv": 0, "linear": 0}
+
+    def counting(name, fn):
+        def wrapped(*args, **kwargs):
+            calls[name] += 1
+            return fn(*args, **kwargs)
+        return wrapped
+
+    monkeypatch.setattr(tiny_vit, "conv2d_gelu", counting("conv", fused_ops.conv2d_gelu))
+    monkeypatch.setattr(tiny_vit, "linear_gelu", counting("linear", fused_ops.linear_gelu))
+    model = _model("mobile_sam_tiny", "rein").eval()
+    images, coords, labels = _inputs(model)
+    with torch.inference_mode():
+        model(images, coords, labels)
+    inference = dict(calls)
+    assert inference["conv"] > 0 and inference["linear"] > 0
+    # Training with Rein: the blocks after the first adapter need gradients, so their MLPs must not
+    # take the autograd-less kernel (only the first block, before any adapter, may); the stem and
+    # stage 0 still do. The gradients themselves are compared with the plain code's in
+    # test_trainable_gradients_fast_equal_plain.
+    calls.update(conv=0, linear=0)
+    _grads(model, True)
+    assert calls["linear"] <= 1 < inference["linear"] and 0 < calls["conv"] < inference["conv"]

@@ -101,6 +101,35 @@ def test_grasp_loss_weights_foreground_and_background():
     assert bg.item() == pytest.approx(4 * 0.01)
 
 
+def test_geometry_region_grasp_supervises_angle_and_width_only_on_grasp_pixels():
+    from graspsam.training.config import LossConfig
+
+    mask = torch.zeros(1, 1, 4, 4)
+    mask[..., :2, :] = 1  # the object: rows 0-1
+    q = torch.zeros(1, 1, 4, 4)
+    q[..., 0, :2] = 1  # a grasp fills two of its pixels, angle target 0.5 rad there
+    target = {"mask": mask, "quality": q, "angle_cos": torch.where(q > 0, 0.54, 1.0),
+              "angle_sin": torch.where(q > 0, 0.84, 0.0), "width": q * 0.3}
+    # Right on the grasp pixels, wrong (value 0.5) on the rest of the object and the background.
+    cos = torch.where(q > 0, 0.54, 0.5)
+    sin = torch.where(q > 0, 0.84, 0.5)
+    width = torch.where(q > 0, 0.3, 0.5)
+    pred = Out(q, cos, sin, width)
+    on_grasp = GraspLoss(LossConfig(geometry_region="grasp"))(pred, target).terms
+    on_object = GraspLoss(LossConfig())(pred, target).terms
+    for key in ("grasp_angle_cos", "grasp_angle_sin", "grasp_width"):
+        assert on_grasp[key].item() == pytest.approx(0.0, abs=1e-7)
+        assert on_object[key].item() > 0.01
+    assert on_grasp["grasp_quality"].item() == on_object["grasp_quality"].item() == 0.0
+    # No grasp pixel at all (an object without a positive trial): geometry terms are 0, not NaN.
+    empty = GraspLoss(LossConfig(geometry_region="grasp"))(pred, {**target, "quality": q * 0}).terms
+    assert empty["grasp_angle_cos"].item() == 0.0 and torch.isfinite(empty["total"])
+    with pytest.raises(ValueError, match="geometry_region"):
+        GraspLoss(LossConfig(geometry_region="mask"))
+    with pytest.raises(ValueError, match=r"loss\.geometry_region"):
+        load_config(None, ["loss.geometry_region=everywhere"])
+
+
 def test_losses_never_nan_on_empty_or_full_masks():
     for mask in (torch.zeros(2, 1, 4, 4), torch.ones(2, 1, 4, 4)):
         p = torch.rand(2, 1, 4, 4, requires_grad=True)

@@ -228,3 +228,33 @@ def test_real_tiny_graspsam_trains_on_real_transform(adapter, tmp_path):
         assert cache is not None and cache.misses == 8 + 2 and cache.hits == 2 * (8 + 2)
     else:  # Rein changes the encoder: nothing may be cached
         assert cache is None
+
+
+def test_dihedral_augmentation_keys_the_feature_cache_by_symmetry(tmp_path):
+    from graspsam.training.datamodule import PromptedView
+    from graspsam.training.module import build_model
+
+    cfg = _config(tmp_path / "run", "backbone=tiny", "adapter=none", "epochs=3", "data.augment=dihedral",
+                  "trainer.checkpoint_every_n_steps=0")
+    torch.manual_seed(0)
+    model = build_model(cfg.model)
+    holder = []
+
+    class Grab(L.pytorch.callbacks.Callback):
+        def on_fit_end(self, trainer, pl_module):
+            holder.append(pl_module)
+
+    data = _image_samples(8, 0)
+    train(cfg, model=model, datamodule=GraspDataModule(cfg, data, _image_samples(2, 1), model=model),
+          callbacks=[Grab()])
+    cache = holder[0].cache
+    train_keys = [k for k in cache._memory if k.startswith("train_")]
+    val_keys = sorted(k for k in cache._memory if k.startswith("val_"))
+    # Every training image is cached under its symmetry; validation is never augmented.
+    assert train_keys and all("_d" in k for k in train_keys) and val_keys == ["val_0", "val_1"]
+    assert len({k.rsplit("_d", 1)[1] for k in train_keys}) > 1
+    assert cache.misses == len(train_keys) + 2 and cache.hits + cache.misses == 3 * (8 + 2)
+    # The symmetry is seeded by (seed, epoch, index): the same view gives the same sample.
+    view = PromptedView(data, None, seed=0, prompt="10points", augment="dihedral")
+    a, b = view[(1, 3, 0)], view[(1, 3, 0)]
+    assert a["dihedral"] == b["dihedral"] and np.array_equal(a["image"], b["image"])

@@ -134,6 +134,33 @@ def resize_sample(
     return out, Geometry((h0, w0), tuple(int(v) for v in box), (sx, sy), size, (nh, nw))
 
 
+DIHEDRAL = 8  # the symmetries of the square: 4 quarter turns, each with or without a mirror
+
+
+def dihedral_sample(sample: dict[str, Any], d: int) -> dict[str, Any]:
+    """The sample under symmetry ``d`` in ``[0, 8)``: ``d % 4`` quarter turns counter-clockwise
+    (``np.rot90``), then a left-right mirror when ``d >= 4``. Image, mask, depth and grasps move
+    together; a grasp's angle turns with the image (the maps' cos 2θ / sin 2θ follow from it)."""
+    if not 0 <= int(d) < DIHEDRAL:
+        raise ValueError(f"dihedral index must be in [0, {DIHEDRAL}), got {d}")
+    k, mirror = int(d) % 4, int(d) >= 4
+    out = dict(sample)
+    h, w = np.asarray(sample["image"]).shape[:2]
+    for key in ("image", "mask", "depth"):
+        arr = sample.get(key)
+        if arr is None:
+            continue
+        arr = np.rot90(np.asarray(arr), k, axes=(0, 1))
+        if mirror:
+            arr = arr[:, ::-1]
+        out[key] = np.ascontiguousarray(arr)
+    grasps = sample["grasps"].rotated90(k, (h, w))
+    if mirror:
+        grasps = grasps.flipped_lr(w if k % 2 == 0 else h)
+    out["grasps"] = grasps
+    return out
+
+
 def normalize_image(image: np.ndarray) -> torch.Tensor:
     """HWC uint8 RGB -> (3, H, W) float32 with SAM's mean/std."""
     x = (image.astype(np.float32) - PIXEL_MEAN) / PIXEL_STD
@@ -170,6 +197,7 @@ class GraspSampleTransform:
         use_depth: bool = False,
         crop: str | None = None,
         mask_targets: bool = False,
+        map_overlap: str = "last",
     ) -> None:
         if size % stride:
             raise ValueError(f"input size {size} must be a multiple of the output stride {stride}")
@@ -183,6 +211,7 @@ class GraspSampleTransform:
         self.use_depth = use_depth
         self.crop = crop
         self.mask_targets = mask_targets
+        self.map_overlap = map_overlap
 
     def __call__(self, sample: dict[str, Any], index: int) -> dict[str, Any]:
         h, w = sample["image"].shape[:2]
@@ -196,6 +225,7 @@ class GraspSampleTransform:
             width_scale=self.width_scale,
             stride=self.stride,
             mask=mask_low if self.mask_targets else None,
+            overlap=self.map_overlap,
         )
         out: dict[str, Any] = {"image": normalize_image(s["image"])}
         if self.use_depth:

@@ -16,6 +16,7 @@ from torch import nn
 
 from graspsam.modeling.common import LayerNorm2d
 from graspsam.modeling.fast_paths import fast_paths_enabled
+from graspsam.modeling.fused_ops import fusable, linear_gelu
 
 __all__ = ["EfficientViT", "resize_abs_pos"]
 
@@ -64,6 +65,8 @@ class Mlp(nn.Module):
         self.fc2 = nn.Linear(hidden, dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if fusable(x, self.act, self.fc1.weight, self.fc1.bias):
+            return self.fc2(linear_gelu(x, self.fc1.weight, self.fc1.bias))
         return self.fc2(self.act(self.fc1(x)))
 
 

@@ -27,6 +27,7 @@ from torch import nn
 
 from graspsam.modeling.common import LayerNorm2d
 from graspsam.modeling.fast_paths import fast_paths_enabled
+from graspsam.modeling.fused_ops import conv2d_gelu, fusable, linear_gelu
 
 __all__ = ["TinyViT"]
 
@@ -79,19 +80,30 @@ class Conv2dBN(nn.Sequential):
             self._folded_key = key
         return self._folded
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def _foldable(self) -> bool:
         # Folding is exact algebra for a BN in eval mode; only frozen layers use it, so gradients of
         # trainable Conv/BN parameters (if anyone unfreezes them) still flow the ordinary way.
-        if (
+        return (
             fast_paths_enabled()
             and not self.bn.training
             and self.bn.track_running_stats
             and not any(t.requires_grad for t in self._sources())
-        ):
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self._foldable():
             w, b = self.folded()
             c = self.c
             return F.conv2d(x, w, b, c.stride, c.padding, c.dilation, c.groups)
         return self.bn(self.c(x))
+
+    def forward_act(self, x: torch.Tensor, act: nn.Module) -> torch.Tensor:
+        """``act(self(x))``; a frozen layer followed by GELU runs as one fused kernel on CPU."""
+        if self._foldable() and fusable(x, act):
+            w, b = self.folded()
+            c = self.c
+            return conv2d_gelu(x, w, b, c.stride, c.padding, c.dilation, c.groups)
+        return act(self(x))
 
 
 class PatchEmbed(nn.Module):
@@ -106,7 +118,8 @@ class PatchEmbed(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.seq(x)
+        conv1, act, conv2 = self.seq
+        return conv2(conv1.forward_act(x, act))
 
 
 class MBConv(nn.Module):
@@ -124,8 +137,8 @@ class MBConv(nn.Module):
         self.act3 = nn.GELU()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.act1(self.conv1(x))
-        y = self.act2(self.conv2(y))
+        y = self.conv1.forward_act(x, self.act1)
+        y = self.conv2.forward_act(y, self.act2)
         y = self.conv3(y)
         return self.act3(y + x)
 
@@ -148,8 +161,8 @@ class PatchMerging(nn.Module):
         if x.ndim == 3:
             r = self.input_resolution
             x = x.view(x.shape[0], r, r, -1).permute(0, 3, 1, 2)
-        x = self.act(self.conv1(x))
-        x = self.act(self.conv2(x))
+        x = self.conv1.forward_act(x, self.act)
+        x = self.conv2.forward_act(x, self.act)
         x = self.conv3(x)
         return x.flatten(2).transpose(1, 2)
 
@@ -243,7 +256,10 @@ class Mlp(nn.Module):
         self.act = nn.GELU()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.fc2(self.act(self.fc1(self.norm(x))))
+        x = self.norm(x)
+        if fusable(x, self.act, self.fc1.weight, self.fc1.bias):
+            return self.fc2(linear_gelu(x, self.fc1.weight, self.fc1.bias))
+        return self.fc2(self.act(self.fc1(x)))
 
 
 class TinyViTBlock(nn.Module):

@@ -8,6 +8,12 @@ filled with quality 1, the rectangle's angle and its full opening. Outside, qual
 1)`` with the opening measured in *input* pixels, so a map at stride 4 stores the same numbers as
 one at stride 1 (``width_scale`` is stored with the model config, 512 for a 1024 input).
 
+Where rectangles overlap, ``overlap="last"`` (GG-CNN's) keeps the last one in file order;
+``overlap="narrowest"`` draws them widest first, so each pixel keeps the narrowest grasp covering it.
+An object usually has positives across its short axis *and* wide ones along its long axis; file order
+mixes the two at random, and a regression trained on that mix predicts their average: an angle and
+opening that neither positive had.
+
 **Decoding** (:func:`decode_grasp_maps`) follows the field's post-processing (GG-CNN's
 ``post_process_output`` + ``detect_grasps``, used by GraspSAM's ``eval.py``), in torch and batched:
 Gaussian smoothing (σ 2 on quality, 2 on the angle, 1 on the width; ``scipy.ndimage`` 'nearest'
@@ -42,6 +48,7 @@ import torch
 from graspsam.structures.grasps import Grasps
 
 MAP_NAMES = ("quality", "angle_cos", "angle_sin", "width")
+MAP_OVERLAPS = ("last", "narrowest")
 
 
 @dataclass
@@ -70,18 +77,22 @@ def draw_grasp_maps(
     stride: float = 1.0,
     mask: np.ndarray | None = None,
     fraction: float = 1.0 / 3.0,
+    overlap: str = "last",
 ) -> GraspMaps:
     """Training targets at ``shape`` = (H, W) map pixels from grasps in input pixels.
 
     ``stride`` is input pixels per map pixel (4 for GraspSAM's S/4 outputs). ``mask`` (H, W) bool, in
     map pixels, zeroes the targets outside the object as GraspSAM's ``grasp_map_split`` does.
-    ``fraction`` is the filled part of the opening (the field's centre third).
+    ``fraction`` is the filled part of the opening (the field's centre third). ``overlap``: which
+    rectangle a pixel covered by several keeps (module docstring).
     """
     h, w = int(shape[0]), int(shape[1])
     if h <= 0 or w <= 0:
         raise ValueError(f"map shape must be positive, got {shape}")
     if width_scale <= 0:
         raise ValueError(f"width_scale must be positive, got {width_scale}")
+    if overlap not in MAP_OVERLAPS:
+        raise ValueError(f"overlap must be one of {MAP_OVERLAPS}, got {overlap!r}")
     q = np.zeros((h, w), np.float32)
     ang = np.zeros((h, w), np.float32)
     wid = np.zeros((h, w), np.float32)
@@ -90,7 +101,9 @@ def draw_grasp_maps(
     half_len = grasps.width * fraction / 2 / stride
     half_jaw = grasps.jaw / 2 / stride
     axes = grasps.axis
-    for k in range(len(grasps)):
+    # Stable, so equal openings keep their file order.
+    order = np.argsort(-grasps.width, kind="stable") if overlap == "narrowest" else range(len(grasps))
+    for k in order:
         cx, cy = centers[k]
         ax, ay = axes[k]
         hl, hj = half_len[k], half_jaw[k]

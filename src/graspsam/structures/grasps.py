@@ -179,6 +179,25 @@ class Grasps:
     def translated(self, dx: float, dy: float) -> Grasps:
         return Grasps(self.center + np.array([dx, dy]), self.angle, self.width, self.jaw, self.quality)
 
+    # Pixel centres sit at integer coordinates here (pixel j is x = j), as the grasp maps sample them
+    # (graspsam.structures.grasp_maps), so a transformed image and its transformed grasps draw maps
+    # that are exactly the transformed maps.
+    def rotated90(self, k: int, shape: tuple[int, int]) -> Grasps:
+        """The grasps of ``np.rot90(image, k)``: ``k`` quarter turns counter-clockwise on screen of an
+        image of ``shape`` (H, W). Each turn maps (x, y) to (y, W - 1 - x) and adds pi/2 to the angle."""
+        h, w = int(shape[0]), int(shape[1])
+        center, angle = self.center.copy(), self.angle.copy()
+        for _ in range(int(k) % 4):
+            center = np.stack([center[:, 1], (w - 1) - center[:, 0]], axis=1)
+            angle = angle + np.pi / 2
+            h, w = w, h
+        return Grasps(center, angle, self.width, self.jaw, self.quality)
+
+    def flipped_lr(self, image_width: int) -> Grasps:
+        """The grasps of ``image[:, ::-1]`` (mirrored left-right): x -> W - 1 - x, angle -> -angle."""
+        center = np.stack([(image_width - 1) - self.center[:, 0], self.center[:, 1]], axis=1)
+        return Grasps(center, -self.angle, self.width, self.jaw, self.quality)
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready list of grasps (pixels, radians and degrees)."""
         return {

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
+from graspsam.structures.grasp_maps import MAP_OVERLAPS
+
 PROMPT_TYPES = ("1point", "3points", "5points", "10points", "box", "mixed")
 PRECISIONS = ("32", "32-true", "bf16-mixed", "bf16-true", "16-mixed")
 ARCHS = ("graspsam", "ggcnn", "grconvnet")
@@ -49,12 +51,22 @@ class DataConfig:
     num_workers: int = 0
     max_train_samples: int | None = None  # cap, for smoke runs
     max_val_samples: int | None = None
+    # Grasp-map targets where ground-truth rectangles overlap: "last" (GG-CNN, file order) or
+    # "narrowest" (graspsam.structures.grasp_maps explains why).
+    map_overlap: str = "last"
+    # Training images only: "none" (the paper) or "dihedral" (a seeded one of the 8 quarter-turn /
+    # mirror symmetries per sample and epoch; cached encoder features are kept per symmetry).
+    augment: str = "none"
 
 
 @dataclass
 class PromptConfig:
     train: str = "10points"  # what the paper trained with
     val: str = "10points"
+
+
+GEOMETRY_REGIONS = ("object", "grasp")
+AUGMENTS = ("none", "dihedral")
 
 
 @dataclass
@@ -68,6 +80,11 @@ class LossConfig:
     cos_weight: float = 1.0
     sin_weight: float = 1.0
     width_weight: float = 1.0
+    # Which pixels supervise cos 2θ, sin 2θ and width. "object" is Eq. 2: the object mask (fg) and the
+    # rest (bg), as quality. "grasp": only the pixels a ground-truth grasp fills (quality target >= 0.5).
+    # The maps hold angle 0 / width 0 on every other pixel, so with "object" most object pixels teach
+    # "horizontal, closed" and the predicted angles and openings shrink towards those values.
+    geometry_region: str = "object"
 
 
 @dataclass
@@ -131,6 +148,13 @@ class TrainConfig:
                 raise ValueError(f"prompt.{key} must be one of {PROMPT_TYPES}, got {value!r}")
         if self.loss.mask_loss not in ("mse", "dice_bce"):
             raise ValueError(f"loss.mask_loss must be mse or dice_bce, got {self.loss.mask_loss!r}")
+        if self.data.augment not in AUGMENTS:
+            raise ValueError(f"data.augment must be one of {AUGMENTS}, got {self.data.augment!r}")
+        if self.data.map_overlap not in MAP_OVERLAPS:
+            raise ValueError(f"data.map_overlap must be one of {MAP_OVERLAPS}, got {self.data.map_overlap!r}")
+        if self.loss.geometry_region not in GEOMETRY_REGIONS:
+            raise ValueError(f"loss.geometry_region must be one of {GEOMETRY_REGIONS}, "
+                             f"got {self.loss.geometry_region!r}")
         if self.optim.scheduler not in ("cosine", "constant"):
             raise ValueError(f"optim.scheduler must be cosine or constant, got {self.optim.scheduler!r}")
         if str(t.precision) not in PRECISIONS:

@@ -8,7 +8,9 @@ prompts each (P = 1 in the paper's recipe) at input size S and map size h = S/4:
 * ``point_coords`` ``[B, P, N, 2]`` / ``point_labels`` ``[B, P, N]`` and/or ``box`` ``[B, P, 4]``, in
   model-input pixels (absent for box-only / points-only batches);
 * ``mask``, ``quality``, ``angle_cos``, ``angle_sin``, ``width`` ``[B, P, h, w]`` targets;
-* ``index`` ``[B]`` the sample's index in its dataset (the feature-cache key).
+* ``index`` ``[B]`` the sample's index in its dataset (the feature-cache key);
+* ``dihedral`` ``[B]`` with ``data.augment=dihedral`` (training only): the symmetry applied
+  (:func:`graspsam.data.transforms.dihedral_sample`), part of the cache key.
 
 The transform that makes one such item from a dataset sample is called as
 ``transform(sample, rng=np.random.Generator, prompt=kind)``: every random choice (the prompt points)
@@ -123,8 +125,10 @@ class PromptedView(Dataset):
         seed: int,
         prompt: str,
         fixed: bool = False,
+        augment: str = "none",
     ) -> None:
         self.dataset = dataset
+        self.augment = augment
         self.fixed = fixed  # validation: the same prompts every epoch
         self.transform = transform
         self.seed = seed
@@ -145,12 +149,21 @@ class PromptedView(Dataset):
             )
             prompt = PROMPT_CHOICES_MIXED[int(choice)]
         sample = self.dataset[index]
+        dihedral = None
+        if self.augment == "dihedral":
+            from graspsam.data.transforms import DIHEDRAL, dihedral_sample
+
+            # Its own stream: the transform's draws (the prompt) keep theirs.
+            dihedral = int(np.random.default_rng([self.seed, epoch, index, 3]).integers(DIHEDRAL))
+            sample = dihedral_sample(sample, dihedral)
         if self.transform is not None:
             sample = self.transform(
                 sample, rng=np.random.default_rng([self.seed, epoch, index]), prompt=prompt
             )
         sample = dict(sample)
         sample["index"] = index
+        if dihedral is not None:
+            sample["dihedral"] = dihedral
         return sample
 
 
@@ -241,7 +254,8 @@ class GraspDataModule(L.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         t, d = self.config.trainer, self.config.data
         data = _limit(self._train, d.max_train_samples)
-        view = PromptedView(data, self._transform, t.seed, self.config.prompt.train)
+        view = PromptedView(data, self._transform, t.seed, self.config.prompt.train,
+                            augment=self.config.data.augment)
         rank, world = self._rank()
         self.train_sampler = ResumableSampler(len(view), t.batch_size, t.seed, True, rank, world)
         return ResumableDataLoader(
@@ -283,7 +297,8 @@ def default_transform(config: TrainConfig, model: Any = None) -> Callable[..., d
         return baseline_transform(config)
     if model is None:
         raise ValueError("the GraspSAM transform needs the model (input size, family, width_scale)")
-    return graspsam_transform(int(model.img_size), str(model.family), float(model.width_scale))
+    return graspsam_transform(int(model.img_size), str(model.family), float(model.width_scale),
+                              map_overlap=config.data.map_overlap)
 
 
 _SAMPLER_MODES = {
@@ -295,14 +310,16 @@ _SAMPLER_MODES = {
 }
 
 
-def graspsam_transform(img_size: int, family: str, width_scale: float) -> Callable[..., dict[str, Any]]:
+def graspsam_transform(img_size: int, family: str, width_scale: float,
+                       map_overlap: str = "last") -> Callable[..., dict[str, Any]]:
     from graspsam.data.prompts import PromptSampler
     from graspsam.data.transforms import GraspSampleTransform
 
     mode = "longest" if family == "mobile_sam" else "stretch"
     per_kind = {
         kind: GraspSampleTransform(
-            img_size, mode=mode, stride=4, width_scale=width_scale, prompt=PromptSampler(sampler_mode, seed=0)
+            img_size, mode=mode, stride=4, width_scale=width_scale,
+            prompt=PromptSampler(sampler_mode, seed=0), map_overlap=map_overlap,
         )
         for kind, sampler_mode in _SAMPLER_MODES.items()
     }

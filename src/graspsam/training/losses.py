@@ -4,6 +4,9 @@
 k in (quality, cos 2θ, sin 2θ, width): ``L_k = lambda_3 * MSE_fg + lambda_4 * MSE_bg`` where fg/bg is
 the ground-truth object mask, lambda_3 = 1, lambda_4 = 0.01.
 
+``loss.geometry_region="grasp"`` (not the paper's) supervises cos, sin and width only on the pixels a
+ground-truth grasp fills (quality target >= 0.5), weighted lambda_3; quality keeps the mask weighting.
+
 Deviations from the official code, on purpose: the weights follow the paper (the code put 2 on the grasp
 term and 1 on the mask term); ``L_mask`` is MSE between sigmoid(logits) and the mask as the paper says,
 with the code's Dice + BCE selectable; a mean over an empty selection counts 0 instead of NaN.
@@ -16,7 +19,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from graspsam.training.config import LossConfig
+from graspsam.training.config import GEOMETRY_REGIONS, LossConfig
 
 GRASP_KEYS = ("quality", "angle_cos", "angle_sin", "width")
 
@@ -69,6 +72,9 @@ class GraspLoss(torch.nn.Module):
         self.config = config or LossConfig()
         if self.config.mask_loss not in ("mse", "dice_bce"):
             raise ValueError(f"loss.mask_loss must be mse or dice_bce, got {self.config.mask_loss!r}")
+        if self.config.geometry_region not in GEOMETRY_REGIONS:
+            raise ValueError(f"loss.geometry_region must be one of {GEOMETRY_REGIONS}, "
+                             f"got {self.config.geometry_region!r}")
 
     def forward(self, pred: object, target: dict[str, torch.Tensor]) -> LossOutput:
         cfg = self.config
@@ -92,12 +98,20 @@ class GraspLoss(torch.nn.Module):
             "width": cfg.width_weight,
         }
         grasp = quality.new_zeros(())
+        on_grasp = None
+        if cfg.geometry_region == "grasp":
+            # >= 0.5: where targets come resized, edge pixels blend a grasp's angle with the fill value
+            # (angle 0, width 0); only pixels mostly inside a grasp teach its geometry.
+            on_grasp = (flat(target["quality"], "bilinear").float() >= 0.5).float()
         for key in GRASP_KEYS:
             p = getattr(pred, key).reshape(-1, *size).float()
             t = flat(target[key], "bilinear").float()
-            per_item = cfg.fg_weight * masked_mse(p, t, fg.float()) + cfg.bg_weight * masked_mse(
-                p, t, bg.float()
-            )
+            if key != "quality" and on_grasp is not None:
+                per_item = cfg.fg_weight * masked_mse(p, t, on_grasp)
+            else:
+                per_item = cfg.fg_weight * masked_mse(p, t, fg.float()) + cfg.bg_weight * masked_mse(
+                    p, t, bg.float()
+                )
             term = per_item.mean()
             terms[f"grasp_{key}"] = term.detach()
             grasp = grasp + weights[key] * term

@@ -115,7 +115,8 @@ class FeatureCache:
     """Frozen-encoder outputs per sample, so that without an adapter only the first epoch pays for the
     image encoder. In memory by default; with ``directory``, one safetensors file per sample.
 
-    Valid only because training uses no augmentation: the same index always gives the same image.
+    Keyed by sample index and, with ``data.augment=dihedral``, by the symmetry applied: a key always
+    names the same input image.
     """
 
     def __init__(self, directory: str | None = None) -> None:
@@ -281,6 +282,8 @@ class GraspModule(L.LightningModule):
         if self.cache is not None and "index" in batch:
             stage = "train" if self.training else "val"
             keys = [f"{stage}_{int(i)}" for i in batch["index"]]
+            if "dihedral" in batch:
+                keys = [f"{k}_d{int(d)}" for k, d in zip(keys, batch["dihedral"])]
         features = self._encode(images, keys)
         return self.model.decode(features, coords, labels, boxes)
 

@@ -80,7 +80,8 @@ def baseline_transform(config: Any):
         h, w = mask.shape
         x = baseline_input(image, mask, sample.get("depth"), size, m.baseline_modality)
         grasps = sample["grasps"].scaled(size / w, size / h)
-        maps = draw_grasp_maps(grasps, (size, size), width_scale=size / 2, stride=1.0)
+        maps = draw_grasp_maps(grasps, (size, size), width_scale=size / 2, stride=1.0,
+                               overlap=config.data.map_overlap)
         small_mask = _resize(mask.astype(np.uint8) * 255, size, Image.NEAREST) > 127
         out = {"image": torch.from_numpy(x), "mask": torch.from_numpy(small_mask[None].astype(np.float32))}
         for k, v in maps.as_tensors().items():
