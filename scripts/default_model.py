@@ -221,6 +221,17 @@ def stage_bundle(args: argparse.Namespace) -> None:
     print(f"bundled {BUNDLE_NAME}: {size / 1e6:.1f} MB in {WEIGHTS}")
 
 
+def _near_horizontal(sim_file: Path) -> str:
+    """Share of a sim-eval report's executed grasps within 30 deg of horizontal, as text."""
+    if not sim_file.is_file():
+        return "n/a"
+    angles = [abs(a["grasp"]["angle_deg"]) for a in json.loads(sim_file.read_text())["attempt_log"]
+              if a.get("grasp")]
+    if not angles:
+        return "n/a"
+    return f"{100 * sum(x < 30 for x in angles) / len(angles):.0f} % (of {len(angles)})"
+
+
 def _last_metrics(csv_path: Path) -> dict[str, str]:
     """The last logged value of every column of a Lightning CSV log."""
     import csv
@@ -270,6 +281,9 @@ def stage_card(args: argparse.Namespace) -> None:
     sim_file = RUNS / "eval" / "sim_eval_graspsam.json"
     reasons = json.loads(sim_file.read_text()).get("reasons", {}) if sim_file.is_file() else {}
     failures = ", ".join(f"{k} {v}" for k, v in sorted(reasons.items()) if k != "lifted") or "none"
+    lean = {key: _near_horizontal(RUNS / "eval" / f"sim_eval_{key}.json") for key in ("graspsam", "oracle")}
+    lean_text = (f"{lean['graspsam']} of GraspSAM's executed sim-eval grasps lie within 30 deg of "
+                 f"horizontal, against {lean['oracle']} of the oracle's (trial-verified) ones")
     epochs = {name: yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())["trainer"]["epochs"]
               for name in ("graspsam", *BASELINES)}
     rows = results["grasp_success"]
@@ -321,10 +335,11 @@ rectangles from simulated parallel-jaw trials (`graspsam sim generate`).
 Grasp success rate, top-1, 10 positive clicks on the ground-truth mask (IoU > 0.25 and angle < 30 deg
 against any ground-truth rectangle), through the `graspsam eval` engine; physical success through
 `graspsam sim-eval` (6 cluttered objects from a 20-object set, 10 clicks, top grasp executed, lift
-20 cm, wrong object = failure). Baselines: two-stage GG-CNN / GR-ConvNet trained on the same data and
-batch size ({epochs['ggcnn']} and {epochs['grconvnet']} epochs against GraspSAM's {epochs['graspsam']}: their
-full-resolution CNNs are 10-40x slower per step on the CPU, see `docs/default_model.md`), segmenting
-with the stage-1 SAM. n = samples.
+20 cm, wrong object = failure). Baselines: two-stage GG-CNN / GR-ConvNet trained on the same data,
+batch size, targets and augmentation ({epochs['ggcnn']} and {epochs['grconvnet']} epochs against
+GraspSAM's {epochs['graspsam']}: their full-resolution CNNs took about 7x (GG-CNN) and 20x
+(GR-ConvNet) longer per step on the CPU, see `docs/default_model.md`), segmenting with the stage-1
+SAM. n = samples.
 
 {table}
 
@@ -350,14 +365,15 @@ Issue 8's goals: {goals}.
   checkpoints with `graspsam train` (`configs/graspsam_paper.yaml`).
 * Objects are small at 256 px (2-3 % of the image) and the grasp maps are 64 x 64: thin objects and
   parts narrower than ~8 px are where masks and grasps fail first.
-* Physical success in clutter (sim-eval) is far below the grasp-rectangle success. GraspSAM's
-  sim-eval failures by reason: {failures} ("not_lifted": a grasp on the clicked object that did not
-  hold it). The angle head leans towards near-horizontal grasps (measured once on these weights: on
-  `test_clutter`, 55 % of the top-1 angles lie within 30 deg of horizontal, against 35 % of the
-  ground-truth rectangles). Denser grasp labels (more simulated trials per object) and longer
-  training are the next steps.
+* Physical success in clutter (sim-eval, {100 * phys:.0f} %) is below the paper's robot (86 %).
+  GraspSAM's sim-eval failures by reason: {failures} ("not_lifted": a grasp on the clicked object
+  that did not hold it; "wrong_object": another object rose too). Angles: {lean_text}. The grasp
+  features come from a 16 x 16 SAM embedding at this resolution; denser grasp labels (more simulated
+  trials per object), a larger input and longer training are the next steps.
 * Deviations from the paper: our own SAM instead of SA-1B weights; no Rein adapter; lr 1e-3; the
-  official code's Dice + BCE mask loss instead of MSE; few epochs (see `docs/default_model.md`).
+  official code's Dice + BCE mask loss instead of MSE; few epochs; angle and width supervised on the
+  ground-truth grasp pixels only, the narrowest grasp kept where rectangles overlap, and seeded
+  dihedral augmentation (see `docs/default_model.md`).
 * The test sets are small (tens of samples; sim-eval {sim_attempts} attempts per model): the figures
   have wide confidence intervals.
 """

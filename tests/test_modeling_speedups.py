@@ -298,10 +298,26 @@ def test_fusion_only_where_no_gradient_is_needed():
     assert not fused_ops.fusable(x, torch.nn.GELU(approximate="tanh"), w)
     assert not fused_ops.fusable(x, torch.nn.ReLU(), w)
     assert not fused_ops.fusable(x.double(), gelu, w)
-    with torch.autocast("cpu", dtype=torch.bfloat16):
+    with torch.autocast("cpu", dtype=torch.float16):
         assert not fused_ops.fusable(x, gelu, w)
     with fast_paths(False):
         assert not fused_ops.fusable(x, gelu, w)
+
+
+@needs_onednn
+def test_fused_kernels_under_bfloat16_autocast_match_autocast():
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(1, 16, 12, 12, generator=g).contiguous(memory_format=torch.channels_last)
+    w, b = torch.randn(32, 16, 1, 1, generator=g) * 0.2, torch.randn(32, generator=g)
+    tokens, wl = torch.randn(2, 9, 16, generator=g), torch.randn(24, 16, generator=g) * 0.2
+    F = torch.nn.functional
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert fused_ops.fusable(x, torch.nn.GELU(), w)
+        pairs = [(fused_ops.conv2d_gelu(x, w, b, (1, 1), (0, 0), (1, 1), 1), F.gelu(F.conv2d(x, w, b))),
+                 (fused_ops.linear_gelu(tokens, wl, b[:24]), F.gelu(F.linear(tokens, wl, b[:24])))]
+    for out, ref in pairs:
+        assert out.dtype == ref.dtype == torch.bfloat16
+        assert _rel(out.float(), ref.float()) < 2e-2  # bfloat16 rounding, ~3 significant digits
 
 
 @needs_onednn

@@ -12,5 +12,5 @@ sam_checkpoint: runs/default_model/pretrain/sam.safetensors
 test_sets:
   single: {format: jacquard, base: data_sim/test_single_base, new: data_sim/test_single_new}
   clutter: {format: grasp-anything, root: data_sim/test_clutter}
-sim_scenes: 30
+sim_scenes: 100  # the paper: 100 scenarios (5 attempts per object of the 20)
 sim_image_size: 256

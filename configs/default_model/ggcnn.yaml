@@ -10,7 +10,9 @@ data:
   datasets: [jacquard:data_sim/train_single, grasp-anything:data_sim/train_clutter]
   train_split: train
   val_split: val
-loss: {mask_weight: 0.0, fg_weight: 1.0, bg_weight: 1.0}
+  map_overlap: narrowest  # the same targets and augmentation as GraspSAM's (graspsam.yaml)
+  augment: dihedral
+loss: {mask_weight: 0.0, fg_weight: 1.0, bg_weight: 1.0, geometry_region: grasp}
 optim: {lr: 1.0e-3, weight_decay: 0.0}
 trainer:
   epochs: 6

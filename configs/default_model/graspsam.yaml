@@ -4,6 +4,9 @@
 # trained from scratch, 12 epochs, mixed prompts (box or 10 points) so both prompt kinds work.
 # Mask loss: the official code's Dice + BCE instead of the paper's MSE. The simulated objects cover
 # ~2-3 % of the image (0.4-6 %), and with MSE the refined mask collapsed to empty in our earlier runs.
+# Grasp targets (not the paper's; docs/training.md): angle and width supervised on the ground-truth grasp
+# pixels only, the narrowest grasp kept where rectangles overlap, seeded dihedral augmentation (the
+# frozen encoder's outputs are then cached per symmetry).
 # Run: python scripts/default_model.py train
 model:
   arch: graspsam
@@ -14,8 +17,10 @@ data:
   datasets: [jacquard:data_sim/train_single, grasp-anything:data_sim/train_clutter]
   train_split: train
   val_split: val
+  map_overlap: narrowest
+  augment: dihedral
 prompt: {train: mixed, val: 10points}
-loss: {mask_weight: 2.0, grasp_weight: 1.0, fg_weight: 1.0, bg_weight: 0.01, mask_loss: dice_bce}
+loss: {mask_weight: 2.0, grasp_weight: 1.0, fg_weight: 1.0, bg_weight: 0.01, mask_loss: dice_bce, geometry_region: grasp}
 optim: {lr: 1.0e-3, weight_decay: 0.01, scheduler: cosine, min_lr: 1.0e-5}
 trainer:
   epochs: 12

@@ -7,9 +7,10 @@ Inductor emits on CPU), so the activation costs no extra pass over memory. In Ti
 ``F.gelu(F.conv2d(...))`` to float32 rounding (~1e-6; ``tests/test_modeling_speedups.py``).
 
 These kernels have no autograd formula, so they are used only where nothing needs a gradient:
-with the fast paths on (:mod:`graspsam.modeling.fast_paths`), float32 on CPU outside autocast, and
-with gradients off or neither the input nor the weights requiring them. Everything else takes the
-plain ``act(layer(x))``.
+with the fast paths on (:mod:`graspsam.modeling.fast_paths`), float32 tensors on CPU (under bfloat16
+autocast they are cast to bfloat16 first, as autocast casts a conv or linear), and with gradients
+off or neither the input nor the weights requiring them. Everything else takes the plain
+``act(layer(x))``.
 """
 
 from __future__ import annotations
@@ -35,21 +36,39 @@ def _kernels_available() -> bool:
 _AVAILABLE = _kernels_available()
 
 
+def _autocast_dtype(x: torch.Tensor) -> torch.dtype | None:
+    """The dtype CPU autocast would run a conv / linear in, or None outside autocast."""
+    if x.device.type == "cpu" and torch.is_autocast_enabled("cpu"):
+        return torch.get_autocast_dtype("cpu")
+    return None
+
+
 def fusable(x: torch.Tensor, act: nn.Module, *params: torch.Tensor | None) -> bool:
     """Whether ``act(layer(x))`` may run as one fused kernel (see the module docstring)."""
     if not (_AVAILABLE and fast_paths_enabled()):
         return False
     if type(act) is not nn.GELU or act.approximate != "none":
         return False
-    if x.device.type != "cpu" or x.dtype != torch.float32 or torch.is_autocast_enabled("cpu"):
+    if x.device.type != "cpu" or x.dtype != torch.float32:
+        return False
+    if _autocast_dtype(x) not in (None, torch.bfloat16):
         return False
     needs_grad = x.requires_grad or any(p is not None and p.requires_grad for p in params)
     return not (torch.is_grad_enabled() and needs_grad)
 
 
+def _as_autocast(*tensors: torch.Tensor | None) -> list[torch.Tensor | None]:
+    # Under bfloat16 autocast, conv2d and linear run in bfloat16: cast as autocast would have.
+    dtype = _autocast_dtype(tensors[0])
+    if dtype is None:
+        return list(tensors)
+    return [None if t is None else t.to(dtype) for t in tensors]
+
+
 def conv2d_gelu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: tuple[int, ...],
                 padding: tuple[int, ...], dilation: tuple[int, ...], groups: int) -> torch.Tensor:
     """``F.gelu(F.conv2d(x, weight, bias, stride, padding, dilation, groups))`` in one kernel."""
+    x, weight, bias = _as_autocast(x, weight, bias)
     return torch.ops.mkldnn._convolution_pointwise(
         x, weight, bias, list(padding), list(stride), list(dilation), groups, "gelu", [None], "none"
     )
@@ -57,4 +76,5 @@ def conv2d_gelu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None
 
 def linear_gelu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
     """``F.gelu(F.linear(x, weight, bias))`` in one kernel."""
+    x, weight, bias = _as_autocast(x, weight, bias)
     return torch.ops.mkldnn._linear_pointwise(x, weight, bias, "gelu", [None], "none")
