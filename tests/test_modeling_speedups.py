@@ -311,9 +311,12 @@ def test_fused_kernels_under_bfloat16_autocast_match_autocast():
     w, b = torch.randn(32, 16, 1, 1, generator=g) * 0.2, torch.randn(32, generator=g)
     tokens, wl = torch.randn(2, 9, 16, generator=g), torch.randn(24, 16, generator=g) * 0.2
     F = torch.nn.functional
+    xb = x.to(torch.bfloat16)  # what the layer after an autocast conv receives
+    assert not fused_ops.fusable(xb, torch.nn.GELU(), w)  # bfloat16 outside autocast: plain path
     with torch.autocast("cpu", dtype=torch.bfloat16):
-        assert fused_ops.fusable(x, torch.nn.GELU(), w)
+        assert fused_ops.fusable(x, torch.nn.GELU(), w) and fused_ops.fusable(xb, torch.nn.GELU(), w)
         pairs = [(fused_ops.conv2d_gelu(x, w, b, (1, 1), (0, 0), (1, 1), 1), F.gelu(F.conv2d(x, w, b))),
+                 (fused_ops.conv2d_gelu(xb, w, b, (1, 1), (0, 0), (1, 1), 1), F.gelu(F.conv2d(xb, w, b))),
                  (fused_ops.linear_gelu(tokens, wl, b[:24]), F.gelu(F.linear(tokens, wl, b[:24])))]
     for out, ref in pairs:
         assert out.dtype == ref.dtype == torch.bfloat16

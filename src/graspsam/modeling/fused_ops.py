@@ -7,10 +7,10 @@ Inductor emits on CPU), so the activation costs no extra pass over memory. In Ti
 ``F.gelu(F.conv2d(...))`` to float32 rounding (~1e-6; ``tests/test_modeling_speedups.py``).
 
 These kernels have no autograd formula, so they are used only where nothing needs a gradient:
-with the fast paths on (:mod:`graspsam.modeling.fast_paths`), float32 tensors on CPU (under bfloat16
-autocast they are cast to bfloat16 first, as autocast casts a conv or linear), and with gradients
-off or neither the input nor the weights requiring them. Everything else takes the plain
-``act(layer(x))``.
+with the fast paths on (:mod:`graspsam.modeling.fast_paths`), on CPU, for float32 tensors (under
+bfloat16 autocast also bfloat16 ones; both are cast to bfloat16 first, as autocast casts a conv or
+linear), and with gradients off or neither the input nor the weights requiring them. Everything
+else takes the plain ``act(layer(x))``.
 """
 
 from __future__ import annotations
@@ -49,9 +49,13 @@ def fusable(x: torch.Tensor, act: nn.Module, *params: torch.Tensor | None) -> bo
         return False
     if type(act) is not nn.GELU or act.approximate != "none":
         return False
-    if x.device.type != "cpu" or x.dtype != torch.float32:
+    if x.device.type != "cpu":
         return False
-    if _autocast_dtype(x) not in (None, torch.bfloat16):
+    autocast = _autocast_dtype(x)
+    if autocast not in (None, torch.bfloat16):
+        return False
+    # Under bfloat16 autocast the previous layer's output is already bfloat16.
+    if x.dtype != torch.float32 and not (autocast is torch.bfloat16 and x.dtype == torch.bfloat16):
         return False
     needs_grad = x.requires_grad or any(p is not None and p.requires_grad for p in params)
     return not (torch.is_grad_enabled() and needs_grad)
