@@ -238,3 +238,25 @@ def test_dihedral_index_out_of_range_is_an_error():
 
     with pytest.raises(ValueError, match="dihedral index"):
         dihedral_sample({"image": np.zeros((4, 4, 3)), "grasps": Grasps.empty()}, 8)
+
+
+def test_object_crop_box_and_zoom_sample():
+    from graspsam.data.transforms import object_crop_box, zoom_sample
+
+    mask = np.zeros((100, 120), bool)
+    mask[40:50, 100:120] = True  # a 20 x 10 object at the right edge
+    # Twice the longer side (40), centred on the box, shifted (not shrunk) to stay inside.
+    assert object_crop_box(mask, 2.0, min_side=8) == (80, 25, 120, 65)
+    assert object_crop_box(mask, 2.0, min_side=64) == (56, 13, 120, 77)
+    assert object_crop_box(mask, 10.0) == (20, 0, 120, 100)  # capped at the shorter side
+    # Points that must stay inside (the prompt) widen the box.
+    x0, _, x1, _ = object_crop_box(mask, 1.0, min_side=1, include=np.array([[60.0, 45.0]]))
+    assert x0 <= 60 < x1 and (x1 - x0) == 60
+    with pytest.raises(ValueError, match="empty mask"):
+        object_crop_box(np.zeros((8, 8), bool), 2.0)
+    g = Grasps([[110, 45], [5, 5]], [0.2, 0.0], [18, 10], [6, 4], 1)
+    image = np.random.default_rng(0).integers(0, 255, (100, 120, 3), dtype=np.uint8)
+    out = zoom_sample({"image": image, "mask": mask, "depth": None, "grasps": g}, 2.0, 8)
+    assert np.array_equal(out["image"], image[25:65, 80:120]) and out["mask"].sum() == mask.sum()
+    # The grasp moves with the crop; the one outside it is dropped and counted.
+    assert np.allclose(out["grasps"].center, [[30, 20]]) and out["meta"]["cropped_out"] == 1

@@ -268,3 +268,51 @@ def test_postprocess_at_input_resolution_agrees() -> None:
     assert a.grasps.angle[0] == pytest.approx(b.grasps.angle[0], abs=1e-3)
     with pytest.raises(ValueError, match="resolution"):
         PostprocessConfig(resolution="full")
+
+
+def test_object_zoom_refines_on_a_crop_around_the_first_mask() -> None:
+    from graspsam.inference.results import GraspResult
+
+    img = _image(100, 200)
+    plain = GraspPredictor(StandInGraspSAM())
+    zoomed = GraspPredictor(StandInGraspSAM(), zoom=2.0)
+    for pred in (plain, zoomed):
+        pred.set_image(img)
+    x, y = 120.0, 40.0
+    a = plain.predict(point_coords=[[x, y]], top_k=1)
+    b = zoomed.predict(point_coords=[[x, y]], top_k=1)
+    assert a.zoom_box is None and "zoom" not in a.timings
+    # First pass: a disc of radius 8 model px = 25 original px; the crop is a square twice its box
+    # (~100 px, under the image's 100-px short side), containing the prompt.
+    x0, y0, x1, y1 = b.zoom_box
+    side = x1 - x0
+    assert y1 - y0 == side and 90 <= side <= 100 and x0 <= x < x1 and y0 <= y < y1
+    per_px = side / 64  # original px per model px on the crop, against 200 / 64 on the whole image
+    assert np.abs(b.grasps.center[0] - [x, y]).max() <= 4 * per_px
+    # The stand-in's opening is 12 model px: 37.5 original px on the whole image, 12 * per_px here.
+    assert a.grasps.width[0] == pytest.approx(12 / plain.image_state.scale[0], rel=1e-5)
+    assert b.grasps.width[0] == pytest.approx(12 * per_px, rel=1e-5)
+    assert b.mask.shape == (100, 200) and b.mask[int(y), int(x)] and not b.mask[:, :x0].any()
+    assert b.timings["zoom"] > 0
+    q = b.map_at_image_size("quality")
+    assert q.shape == (100, 200) and q[int(y), int(x)] > 0.5 and not q[:, :x0].any()
+    back = GraspResult.from_json(b.to_json(include_maps=True))
+    assert back.zoom_box == b.zoom_box and np.array_equal(back.map_at_image_size("quality"), q)
+    # zoom=0 switches it off for a model trained with it; a crop that is the whole image is skipped.
+    assert GraspPredictor(StandInGraspSAM(), zoom=0).zoom == 0
+    whole = GraspPredictor(StandInGraspSAM(), zoom=50.0)
+    whole.set_image(_image(100, 100))
+    assert whole.predict(point_coords=[[50, 40]]).zoom_box is None
+    with pytest.raises(ValueError, match="zoom"):
+        GraspPredictor(StandInGraspSAM(), zoom=0.5)
+
+
+def test_zoom_is_read_from_the_model_config() -> None:
+    from graspsam.modeling.graspsam import build_graspsam
+
+    model = build_graspsam("graspsam_tiny_none", zoom=2.5, zoom_min_side=32)
+    pred = GraspPredictor(model)
+    assert (pred.zoom, pred.zoom_min_side) == (2.5, 32)
+    assert GraspPredictor(build_graspsam("graspsam_tiny_none")).zoom == 0
+    with pytest.raises(ValueError, match="zoom"):
+        build_graspsam("graspsam_tiny_none", zoom=0.5)

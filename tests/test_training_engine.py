@@ -258,3 +258,44 @@ def test_dihedral_augmentation_keys_the_feature_cache_by_symmetry(tmp_path):
     view = PromptedView(data, None, seed=0, prompt="10points", augment="dihedral")
     a, b = view[(1, 3, 0)], view[(1, 3, 0)]
     assert a["dihedral"] == b["dihedral"] and np.array_equal(a["image"], b["image"])
+
+
+def test_object_zoom_trains_on_crops_keys_the_cache_and_reaches_the_export(tmp_path):
+    import json
+
+    from graspsam.training.datamodule import PromptedView
+    from graspsam.training.module import build_model
+
+    cfg = _config(tmp_path / "run", "backbone=tiny", "adapter=none", "epochs=2", "data.zoom=2.0",
+                  "data.zoom_min_side=16", "trainer.checkpoint_every_n_steps=0")
+    model = build_model(cfg.model, cfg.data.zoom, cfg.data.zoom_min_side)
+    assert (model.config.zoom, model.config.zoom_min_side) == (2.0, 16)
+    holder = []
+
+    class Grab(L.pytorch.callbacks.Callback):
+        def on_fit_end(self, trainer, pl_module):
+            holder.append(pl_module)
+
+    data = _image_samples(8, 0)
+    train(cfg, model=model, datamodule=GraspDataModule(cfg, data, _image_samples(2, 1), model=model),
+          callbacks=[Grab()])
+    keys = list(holder[0].cache._memory)
+    # Training sees whole and zoomed images (seeded per sample and epoch), validation only zoomed.
+    assert {k.rsplit("_z", 1)[1] for k in keys if k.startswith("train_")} == {"0", "1"}
+    assert sorted(k for k in keys if k.startswith("val_")) == ["val_0_z1", "val_1_z1"]
+    exported = json.loads((tmp_path / "run" / "export" / "config.json").read_text())
+    assert json.dumps(exported).count('"zoom": 2.0') == 1
+    # A zoomed sample is the 32-px object in a 64-px crop, resized up to the model's input.
+    view = PromptedView(data, None, seed=0, prompt="10points", zoom=2.0, zoom_min_side=16, fixed=True)
+    item = view[0]
+    assert item["zoomed"] == 1 and item["image"].shape == (64, 64, 3) and item["mask"].sum() == 32 * 32
+
+
+@pytest.mark.parametrize("override, message", [
+    (["data.zoom=0.5"], "data.zoom"),
+    (["data.zoom=2", "data.zoom_prob=2"], "zoom_prob"),
+    (["data.zoom=2", "model.arch=ggcnn"], "GraspSAM option"),
+])
+def test_zoom_config_errors(tmp_path, override, message):
+    with pytest.raises(ValueError, match=message):
+        _config(tmp_path, *override)

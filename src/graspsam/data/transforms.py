@@ -80,6 +80,42 @@ def crop_sample(sample: dict[str, Any], box: tuple[int, int, int, int]) -> dict[
     return out
 
 
+def object_crop_box(
+    mask: np.ndarray, scale: float, min_side: int = 64, include: np.ndarray | None = None
+) -> tuple[int, int, int, int]:
+    """The square that zooms in on one object: x0, y0, x1, y1 (exclusive), inside the image.
+
+    Centred on the bounding box of ``mask`` (and of the ``include`` points, (N, 2) xy, e.g. the prompt,
+    which must stay inside), side ``scale`` times the box's longer side, at least ``min_side`` and
+    at most the image's shorter side; shifted, never shrunk, to fit the image. Training crops from the
+    ground-truth mask and the predictor from its first-pass mask, so both zoom the same way.
+    """
+    mask = np.asarray(mask, dtype=bool)
+    if mask.ndim != 2:
+        raise ValueError(f"mask must be (H, W), got shape {mask.shape}")
+    if not scale > 0 or min_side < 1:
+        raise ValueError(f"zoom scale must be > 0 and min_side >= 1, got {scale}, {min_side}")
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        raise ValueError("cannot zoom on an empty mask")
+    lo = np.array([xs.min(), ys.min()], np.float64)
+    hi = np.array([xs.max(), ys.max()], np.float64) + 1
+    if include is not None and len(include):
+        pts = np.asarray(include, np.float64).reshape(-1, 2)
+        lo, hi = np.minimum(lo, np.floor(pts.min(0))), np.maximum(hi, np.floor(pts.max(0)) + 1)
+    h, w = mask.shape
+    side = int(min(max(round(scale * float((hi - lo).max())), min_side, int((hi - lo).max())), min(h, w)))
+    c = (lo + hi) / 2
+    x0 = int(np.clip(round(c[0] - side / 2), 0, w - side))
+    y0 = int(np.clip(round(c[1] - side / 2), 0, h - side))
+    return x0, y0, x0 + side, y0 + side
+
+
+def zoom_sample(sample: dict[str, Any], scale: float, min_side: int = 64) -> dict[str, Any]:
+    """The sample cropped to :func:`object_crop_box` of its mask (the model then resizes it up)."""
+    return crop_sample(sample, object_crop_box(sample["mask"], scale, min_side))
+
+
 def _resize_image(image: np.ndarray, size: tuple[int, int], nearest: bool) -> np.ndarray:
     from PIL import Image
 

@@ -151,6 +151,12 @@ class GraspPredictor:
             other devices). The decoder's per-prompt work does not shrink with batching; on a CPU
             the 64 x 256 x 256 activations of a batch of 10 prompts overflow the caches, so small
             chunks are faster (docs/inference.md has the measurements); on a GPU batching wins.
+        zoom: object zoom (None: the model's ``config.zoom``, which a model trained with
+            ``data.zoom`` carries; 0: off). Each prompt is first answered on the whole image; the image
+            is then cropped to a square ``zoom`` times the longer side of that mask's box (containing
+            the prompt, at least ``config.zoom_min_side`` pixels), and the crop, which the model
+            resizes to its input size, gives the returned grasps and mask. It costs one more encode
+            per prompt; the first-pass answer is kept when its mask is empty.
     """
 
     def __init__(
@@ -165,6 +171,7 @@ class GraspPredictor:
         precision: str = "float32",
         channels_last: bool = True,
         decoder_batch_size: int | str | None = "auto",
+        zoom: float | None = None,
     ) -> None:
         for attr in ("preprocess", "encode_image", "decode"):
             if not callable(getattr(model, attr, None)):
@@ -189,6 +196,11 @@ class GraspPredictor:
         ):
             raise ValueError(f"decoder_batch_size must be >= 1, None or 'auto', got {decoder_batch_size!r}")
         self.decoder_batch_size = decoder_batch_size
+        config = getattr(model, "config", None)
+        self.zoom = float(getattr(config, "zoom", 0.0) if zoom is None else zoom)
+        if self.zoom < 0 or (self.zoom and self.zoom < 1):
+            raise ValueError(f"zoom must be 0 (off) or >= 1, got {self.zoom}")
+        self.zoom_min_side = int(getattr(config, "zoom_min_side", 64))
         if channels_last:
             self.model.to(memory_format=torch.channels_last)
         self._state: ImageState | None = None
@@ -256,6 +268,10 @@ class GraspPredictor:
             if not (np.issubdtype(depth.dtype, np.floating) or np.issubdtype(depth.dtype, np.integer)):
                 raise ValueError(f"depth must be numeric, got dtype {depth.dtype}")
         self._state = None  # a failed encode must not leave the previous image looking current
+        self._state = self._encode(rgb, depth, t0)
+
+    def _encode(self, rgb: np.ndarray, depth: np.ndarray | None, t0: float) -> ImageState:
+        h, w = rgb.shape[:2]
         tensor, transform = self.model.preprocess(rgb)
         tensor = tensor.to(self.device)
         if self.channels_last:
@@ -265,7 +281,7 @@ class GraspPredictor:
             features = self.model.encode_image(tensor)
         _sync(self.device)
         t2 = time.perf_counter()
-        self._state = ImageState(
+        return ImageState(
             features=features,
             image=rgb,
             depth=depth,
@@ -404,9 +420,58 @@ class GraspPredictor:
             for i, res in zip(
                 idx, [r for c in chunks for r in self._run_group(state, [resolved[i] for i in c], top_k)]
             ):
+                if self.zoom:
+                    res = self._zoomed(state, res, top_k)
                 res.detection = detections[i]
                 results[i] = res
         return results  # type: ignore[return-value]
+
+    def _zoomed(self, state: ImageState, first: GraspResult, top_k: int) -> GraspResult:
+        """The prompt answered again on a crop around the first pass's mask (see ``zoom``)."""
+        from graspsam.data.transforms import object_crop_box
+
+        if not first.mask.any():
+            return first
+        p = first.prompt
+        include = [a for a in (p.box.reshape(2, 2) if p.box is not None else None,
+                               p.point_coords[p.point_labels == 1] if p.point_coords is not None else None)
+                   if a is not None and len(a)]
+        h, w = state.original_size
+        box = object_crop_box(first.mask, self.zoom, self.zoom_min_side,
+                              include=np.concatenate(include) if include else None)
+        x0, y0, x1, y1 = box
+        if (x1 - x0, y1 - y0) == (w, h):
+            return first
+        t0 = time.perf_counter()
+        depth = None if state.depth is None else np.ascontiguousarray(state.depth[y0:y1, x0:x1])
+        crop = self._encode(np.ascontiguousarray(state.image[y0:y1, x0:x1]), depth, t0)
+        # Background points outside the crop are passed on as they are: SAM's prompt encoder takes
+        # coordinates beyond the image edge.
+        shifted = Prompt(
+            point_coords=None if p.point_coords is None else p.point_coords - [x0, y0],
+            point_labels=p.point_labels,
+            box=None if p.box is None else p.box - [x0, y0, x0, y0],
+            meta=p.meta,
+        )
+        res = self._run_group(crop, [shifted], top_k)[0]
+        mask = np.zeros((h, w), bool)
+        mask[y0:y1, x0:x1] = res.mask
+        timings = dict(first.timings)
+        timings["zoom"] = (time.perf_counter() - t0) * 1e3
+        return GraspResult(
+            grasps=res.grasps.translated(x0, y0) if len(res.grasps) else res.grasps,
+            mask=mask,
+            image_size=(h, w),
+            mask_score=res.mask_score,
+            maps=res.maps,
+            maps_scale=res.maps_scale,
+            maps_origin=(x0, y0),
+            zoom_box=box,
+            prompt=p,
+            timings=timings,
+            image=state.image,
+            depth=state.depth,
+        )
 
     # --- core -----------------------------------------------------------------------------------
     def _run_group(self, state: ImageState, prompts: list[Prompt], top_k: int) -> list[GraspResult]:

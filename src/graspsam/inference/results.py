@@ -7,7 +7,9 @@ Maps are kept at the model's output resolution (1/4 of the model input), cropped
 covers the image; ``maps_scale`` = original pixels per map pixel in (x, y). ``quality`` is in [0, 1],
 ``angle`` in radians (package convention, measured in the model-input frame, which differs from the
 image's only when the model stretched a non-square image), ``width`` is the opening in original pixels
-along x. :meth:`GraspResult.map_at_image_size` resizes one to the image.
+along x. :meth:`GraspResult.map_at_image_size` resizes one to the image. A model with object zoom
+predicts on a crop (``zoom_box``, original pixels): its maps cover that crop, starting at
+``maps_origin``.
 """
 
 from __future__ import annotations
@@ -119,6 +121,8 @@ class GraspResult:
         mask_score: mean mask probability inside the mask (0 when the mask is empty).
         maps: ``quality`` / ``angle`` / ``width`` float32 maps at the model's output resolution.
         maps_scale: original pixels per map pixel, (sx, sy).
+        maps_origin: original pixel (x, y) where the maps start: (0, 0), or the zoom crop's corner.
+        zoom_box: with object zoom, the crop (x0, y0, x1, y1) the grasps and mask were predicted on.
         prompt: the prompt that produced this (for text prompts: the grounded box, text in ``meta``).
         timings: milliseconds: ``preprocess``, ``encode`` (shared by all prompts on the image),
             ``decode`` and ``postprocess`` (per prompt: a batched call's time divided by its size).
@@ -131,6 +135,8 @@ class GraspResult:
     mask_score: float = 0.0
     maps: dict[str, np.ndarray] = field(default_factory=dict)
     maps_scale: tuple[float, float] = (1.0, 1.0)
+    maps_origin: tuple[int, int] = (0, 0)
+    zoom_box: tuple[int, int, int, int] | None = None
     prompt: Prompt | None = None
     timings: dict[str, float] = field(default_factory=dict)
     detection: dict[str, Any] | None = None  # text prompts: grounded box, score, phrase
@@ -150,14 +156,18 @@ class GraspResult:
         return self.timings
 
     def map_at_image_size(self, name: str) -> np.ndarray:
-        """One of :data:`MAP_NAMES` resized (nearest) to the (H, W) image."""
+        """One of :data:`MAP_NAMES` resized (nearest) to the (H, W) image (0 outside a zoom crop)."""
         if name not in self.maps:
             raise KeyError(f"no map {name!r}; available: {sorted(self.maps)}")
         m = self.maps[name]
         h, w = self.image_size
-        rows = np.minimum((np.arange(h) + 0.5) / self.maps_scale[1], m.shape[0] - 1).astype(np.int64)
-        cols = np.minimum((np.arange(w) + 0.5) / self.maps_scale[0], m.shape[1] - 1).astype(np.int64)
-        return m[rows[:, None], cols[None, :]]
+        x0, y0 = self.maps_origin
+        x1, y1 = self.zoom_box[2:] if self.zoom_box is not None else (w, h)
+        out = np.zeros((h, w), m.dtype)
+        rows = np.minimum((np.arange(y1 - y0) + 0.5) / self.maps_scale[1], m.shape[0] - 1).astype(np.int64)
+        cols = np.minimum((np.arange(x1 - x0) + 0.5) / self.maps_scale[0], m.shape[1] - 1).astype(np.int64)
+        out[y0:y1, x0:x1] = m[rows[:, None], cols[None, :]]
+        return out
 
     # --- drawing ------------------------------------------------------------------------------
     def plot(
@@ -205,10 +215,13 @@ class GraspResult:
             "timings_ms": {k: float(v) for k, v in self.timings.items()},
             "detection": self.detection,
         }
+        if self.zoom_box is not None:
+            out["zoom_box"] = [int(v) for v in self.zoom_box]
         if include_mask:
             out["mask"] = mask_to_rle(self.mask)
         if include_maps and self.maps:
             out["maps_scale"] = [float(s) for s in self.maps_scale]
+            out["maps_origin"] = [int(v) for v in self.maps_origin]
             out["maps"] = {
                 k: {"shape": list(v.shape), "data": np.asarray(v, np.float32).reshape(-1).tolist()}
                 for k, v in self.maps.items()
@@ -243,6 +256,8 @@ class GraspResult:
             mask_score=float(data.get("mask_score", 0.0)),
             maps=maps,
             maps_scale=tuple(data.get("maps_scale", (1.0, 1.0))),
+            maps_origin=tuple(int(v) for v in data.get("maps_origin", (0, 0))),
+            zoom_box=tuple(int(v) for v in data["zoom_box"]) if data.get("zoom_box") else None,
             prompt=prompt,
             timings=dict(data.get("timings_ms", {})),
             detection=data.get("detection"),

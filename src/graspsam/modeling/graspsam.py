@@ -59,6 +59,9 @@ class GraspSAMConfig:
     build time means ``img_size / 2`` (512 at 1024, as in the official code). ``img_size`` is filled
     in from the backbone. ``fusion_dim`` is the middle width of the early-feature upsamplers.
     ``sam_overrides`` go to ``build_sam`` (used by the tiny test configurations).
+    ``zoom`` (0: off): the model was trained on crops around the prompted object (``data.zoom``), and
+    :class:`graspsam.inference.predictor.GraspPredictor` refines each prompt on such a crop, a square
+    ``zoom`` times the first-pass mask's longer side, at least ``zoom_min_side`` original pixels.
     """
 
     backbone: str = "efficient_sam_vitt"
@@ -73,12 +76,17 @@ class GraspSAMConfig:
     img_size: int | None = None
     sam_overrides: dict[str, Any] = field(default_factory=dict)
     name: str | None = None
+    zoom: float = 0.0
+    zoom_min_side: int = 64
 
     def __post_init__(self) -> None:
         if self.adapter not in ADAPTER_KINDS:
             raise ValueError(f"adapter must be one of {ADAPTER_KINDS}, got {self.adapter!r}")
         if self.width_scale is not None and not self.width_scale > 0:
             raise ValueError(f"width_scale must be > 0, got {self.width_scale}")
+        if self.zoom < 0 or (self.zoom and self.zoom < 1) or self.zoom_min_side < 1:
+            raise ValueError(f"zoom must be 0 (off) or >= 1 and zoom_min_side >= 1, got "
+                             f"{self.zoom}, {self.zoom_min_side}")
         for key in ("rein_rank", "rein_tokens", "lora_rank", "fusion_dim"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:

@@ -57,6 +57,14 @@ class DataConfig:
     # Training images only: "none" (the paper) or "dihedral" (a seeded one of the 8 quarter-turn /
     # mirror symmetries per sample and epoch; cached encoder features are kept per symmetry).
     augment: str = "none"
+    # Object zoom (0: off, the paper): train on crops around the prompted object as well as on whole
+    # images. A crop is a square ``zoom`` times the object's longer side (at least ``zoom_min_side``
+    # pixels), taken with probability ``zoom_prob`` per training sample and epoch and always for
+    # validation; the exported model's predictor then refines each prompt on such a crop
+    # (docs/training.md). Deterministic per sample, so cached encoder outputs stay valid.
+    zoom: float = 0.0
+    zoom_min_side: int = 64
+    zoom_prob: float = 0.5
 
 
 @dataclass
@@ -150,6 +158,12 @@ class TrainConfig:
             raise ValueError(f"loss.mask_loss must be mse or dice_bce, got {self.loss.mask_loss!r}")
         if self.data.augment not in AUGMENTS:
             raise ValueError(f"data.augment must be one of {AUGMENTS}, got {self.data.augment!r}")
+        if self.data.zoom < 0 or (self.data.zoom and self.data.zoom < 1):
+            raise ValueError(f"data.zoom must be 0 (off) or >= 1, got {self.data.zoom}")
+        if self.data.zoom_min_side < 1 or not 0 <= self.data.zoom_prob <= 1:
+            raise ValueError("data.zoom_min_side must be >= 1 and data.zoom_prob in [0, 1]")
+        if self.data.zoom and m.arch != "graspsam":
+            raise ValueError("data.zoom is a GraspSAM option (its predictor refines on the crop)")
         if self.data.map_overlap not in MAP_OVERLAPS:
             raise ValueError(f"data.map_overlap must be one of {MAP_OVERLAPS}, got {self.data.map_overlap!r}")
         if self.loss.geometry_region not in GEOMETRY_REGIONS:

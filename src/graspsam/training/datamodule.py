@@ -126,9 +126,13 @@ class PromptedView(Dataset):
         prompt: str,
         fixed: bool = False,
         augment: str = "none",
+        zoom: float = 0.0,
+        zoom_min_side: int = 64,
+        zoom_prob: float = 0.5,
     ) -> None:
         self.dataset = dataset
         self.augment = augment
+        self.zoom, self.zoom_min_side, self.zoom_prob = float(zoom), int(zoom_min_side), float(zoom_prob)
         self.fixed = fixed  # validation: the same prompts every epoch
         self.transform = transform
         self.seed = seed
@@ -156,6 +160,16 @@ class PromptedView(Dataset):
             # Its own stream: the transform's draws (the prompt) keep theirs.
             dihedral = int(np.random.default_rng([self.seed, epoch, index, 3]).integers(DIHEDRAL))
             sample = dihedral_sample(sample, dihedral)
+        zoomed = None
+        if self.zoom:
+            from graspsam.data.transforms import zoom_sample
+
+            # Validation always scores the zoomed pass: the one the predictor takes its grasps from.
+            zoomed = self.fixed or bool(
+                np.random.default_rng([self.seed, epoch, index, 5]).random() < self.zoom_prob
+            )
+            if zoomed:
+                sample = zoom_sample(sample, self.zoom, self.zoom_min_side)
         if self.transform is not None:
             sample = self.transform(
                 sample, rng=np.random.default_rng([self.seed, epoch, index]), prompt=prompt
@@ -164,6 +178,8 @@ class PromptedView(Dataset):
         sample["index"] = index
         if dihedral is not None:
             sample["dihedral"] = dihedral
+        if zoomed is not None:
+            sample["zoomed"] = int(zoomed)
         return sample
 
 
@@ -255,7 +271,8 @@ class GraspDataModule(L.LightningDataModule):
         t, d = self.config.trainer, self.config.data
         data = _limit(self._train, d.max_train_samples)
         view = PromptedView(data, self._transform, t.seed, self.config.prompt.train,
-                            augment=self.config.data.augment)
+                            augment=d.augment, zoom=d.zoom, zoom_min_side=d.zoom_min_side,
+                            zoom_prob=d.zoom_prob)
         rank, world = self._rank()
         self.train_sampler = ResumableSampler(len(view), t.batch_size, t.seed, True, rank, world)
         return ResumableDataLoader(
@@ -272,7 +289,8 @@ class GraspDataModule(L.LightningDataModule):
             return []
         t, d = self.config.trainer, self.config.data
         data = _limit(self._val, d.max_val_samples)
-        view = PromptedView(data, self._transform, t.seed + 1, self.config.prompt.val, fixed=True)
+        view = PromptedView(data, self._transform, t.seed + 1, self.config.prompt.val, fixed=True,
+                            zoom=d.zoom, zoom_min_side=d.zoom_min_side)
         rank, world = self._rank()
         # Fixed order and fixed prompts: the validation loss is comparable from epoch to epoch.
         sampler = ResumableSampler(len(view), t.batch_size, t.seed + 1, False, rank, world)

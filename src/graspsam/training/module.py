@@ -73,10 +73,14 @@ class BaselineGraspModel(nn.Module):
         return MapOutput(*maps)
 
 
-def build_model(config: ModelConfig) -> nn.Module:
-    """The network a :class:`ModelConfig` names: GraspSAM from the model registry, or a baseline."""
+def build_model(config: ModelConfig, zoom: float = 0.0, zoom_min_side: int = 64) -> nn.Module:
+    """The network a :class:`ModelConfig` names: GraspSAM from the model registry, or a baseline.
+
+    ``zoom`` / ``zoom_min_side`` (``data.zoom``) go into GraspSAM's config, so that its exported
+    checkpoint tells the predictor to refine on object crops as it was trained to."""
     if config.arch == "graspsam":
-        return build_graspsam_at(config.graspsam_name, config.img_size, config.sam_checkpoint)
+        extra = {"zoom": float(zoom), "zoom_min_side": int(zoom_min_side)} if zoom else {}
+        return build_graspsam_at(config.graspsam_name, config.img_size, config.sam_checkpoint, **extra)
     from graspsam.training.baselines.detectors import BASELINE_INPUT_SIZE, modality_channels
 
     size = config.baseline_input_size or BASELINE_INPUT_SIZE[config.arch]
@@ -98,7 +102,8 @@ def resolve_sam_checkpoint(backbone: str, checkpoint: str | None) -> str | None:
     return checkpoint if getattr(get_backbone(backbone), "url", None) else None
 
 
-def build_graspsam_at(name: str, img_size: int | None = None, sam_checkpoint: str | None = None) -> nn.Module:
+def build_graspsam_at(name: str, img_size: int | None = None, sam_checkpoint: str | None = None,
+                      **overrides: Any) -> nn.Module:
     """``build_graspsam`` at another input size than the backbone's native one (the SAM input size is a
     backbone override; positional embeddings are resized by the backbone builder)."""
     from graspsam.modeling.graspsam import build_graspsam, get_graspsam_config
@@ -106,17 +111,17 @@ def build_graspsam_at(name: str, img_size: int | None = None, sam_checkpoint: st
     base = get_graspsam_config(name)
     sam_checkpoint = resolve_sam_checkpoint(base.backbone, sam_checkpoint)
     if img_size is None:
-        return build_graspsam(name, sam_checkpoint=sam_checkpoint)
+        return build_graspsam(name, sam_checkpoint=sam_checkpoint, **overrides)
     sam_overrides = {**base.sam_overrides, "img_size": int(img_size)}
-    return build_graspsam(name, sam_checkpoint=sam_checkpoint, sam_overrides=sam_overrides)
+    return build_graspsam(name, sam_checkpoint=sam_checkpoint, sam_overrides=sam_overrides, **overrides)
 
 
 class FeatureCache:
     """Frozen-encoder outputs per sample, so that without an adapter only the first epoch pays for the
     image encoder. In memory by default; with ``directory``, one safetensors file per sample.
 
-    Keyed by sample index and, with ``data.augment=dihedral``, by the symmetry applied: a key always
-    names the same input image.
+    Keyed by sample index and, with ``data.augment=dihedral`` / ``data.zoom``, by the symmetry applied
+    and whether the sample was zoomed: a key always names the same input image.
     """
 
     def __init__(self, directory: str | None = None) -> None:
@@ -199,7 +204,9 @@ class GraspModule(L.LightningModule):
     def __init__(self, config: TrainConfig, model: nn.Module | None = None) -> None:
         super().__init__()
         self.config = config
-        self.model = model if model is not None else build_model(config.model)
+        if model is None:
+            model = build_model(config.model, config.data.zoom, config.data.zoom_min_side)
+        self.model = model
         self.criterion = GraspLoss(config.loss)
         # Checkpoints hold trainable weights only; on_load_checkpoint checks the keys itself.
         self.strict_loading = False
@@ -284,6 +291,8 @@ class GraspModule(L.LightningModule):
             keys = [f"{stage}_{int(i)}" for i in batch["index"]]
             if "dihedral" in batch:
                 keys = [f"{k}_d{int(d)}" for k, d in zip(keys, batch["dihedral"])]
+            if "zoomed" in batch:
+                keys = [f"{k}_z{int(z)}" for k, z in zip(keys, batch["zoomed"])]
         features = self._encode(images, keys)
         return self.model.decode(features, coords, labels, boxes)
 
