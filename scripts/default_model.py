@@ -154,27 +154,35 @@ def stage_eval(args: argparse.Namespace) -> None:
                 per_set[set_name] = res.to_dict()
             print(format_table(fresh), flush=True)
             write_json(per_set, str(grasp_file))
-        sim_file = out / f"sim_eval_{key}.json"
-        if args.skip_sim or (args.reuse and sim_file.is_file()):
-            continue
-        cmd = [*_graspsam_cli(), "sim-eval", "--predictor", spec, "--scenes", str(cfg["sim_scenes"]),
-               "--seed", str(cfg["seed"]), "--image-size", str(cfg["sim_image_size"]), "--quiet",
-               "--json", str(sim_file)]
-        for name, value in kwargs.items():
-            cmd += ["--predictor-arg", f"{name}={json.dumps(value)}"]
-        _run(cmd, args.dry_run)
+        for suffix, margin in _sim_runs(cfg):
+            sim_file = out / f"sim_eval_{key}{suffix}.json"
+            if args.skip_sim or (args.reuse and sim_file.is_file()):
+                continue
+            cmd = [*_graspsam_cli(), "sim-eval", "--predictor", spec, "--scenes", str(cfg["sim_scenes"]),
+                   "--seed", str(cfg["seed"]), "--image-size", str(cfg["sim_image_size"]), "--quiet",
+                   "--opening-margin", str(margin), "--json", str(sim_file)]
+            for name, value in kwargs.items():
+                cmd += ["--predictor-arg", f"{name}={json.dumps(value)}"]
+            _run(cmd, args.dry_run)
 
-    grasp_results, sim_results = {}, {}
+    grasp_results, sim_results, clearance_results = {}, {}, {}
     for key in models:
         if (out / f"grasp_{key}.json").is_file():
             grasp_results[ROWS[key]] = json.loads((out / f"grasp_{key}.json").read_text())
         if (out / f"sim_eval_{key}.json").is_file():
             sim_results[ROWS[key]] = json.loads((out / f"sim_eval_{key}.json").read_text())
+        if (out / f"sim_eval_{key}_clearance.json").is_file():
+            clearance_results[ROWS[key]] = json.loads((out / f"sim_eval_{key}_clearance.json").read_text())
+
+    def brief(results: dict[str, Any]) -> dict[str, Any]:
+        return {row: {k: r.get(k) for k in ("success_rate", "attempts", "base", "new")}
+                for row, r in results.items()}
+
     summary = {"prompt": cfg["prompt"], "seed": cfg["seed"], "grasp_success": grasp_results,
-               "sim_eval": {row: {k: r.get(k) for k in ("success_rate", "attempts", "base", "new")}
-                            for row, r in sim_results.items()}}
+               "sim_eval": brief(sim_results), "sim_eval_clearance": brief(clearance_results),
+               "sim_clearance_m": cfg.get("sim_clearance")}
     write_json(summary, str(out / "results.json"))
-    (out / "results.md").write_text(_markdown(grasp_results, sim_results, cfg) + "\n")
+    (out / "results.md").write_text(_markdown(grasp_results, sim_results, clearance_results, cfg) + "\n")
     print((out / "results.md").read_text())
 
 
@@ -184,10 +192,23 @@ def _pct(x: Any) -> str:
     return "-" if x is None else f"{100 * float(x):.1f}"
 
 
-def _markdown(grasp: dict[str, Any], sim: dict[str, Any], cfg: dict[str, Any]) -> str:
+def _sim_runs(cfg: dict[str, Any]) -> list[tuple[str, float]]:
+    """(file suffix, opening margin in m) of each sim-eval run per model: as predicted, and with the
+    pre-grasp clearance of ``eval.yaml``'s ``sim_clearance`` when it is set."""
+    runs = [("", 0.0)]
+    if cfg.get("sim_clearance"):
+        runs.append(("_clearance", float(cfg["sim_clearance"])))
+    return runs
+
+
+def _markdown(grasp: dict[str, Any], sim: dict[str, Any], clearance: dict[str, Any],
+              cfg: dict[str, Any]) -> str:
     sets = list(cfg["test_sets"])
     head = "| model | " + " | ".join(f"{s} Base | {s} New | {s} H" for s in sets) + " | sim-eval physical |"
-    lines = [head, "|" + "---|" * (2 + 3 * len(sets))]
+    extra = bool(clearance)
+    if extra:
+        head += f" sim-eval, +{100 * float(cfg['sim_clearance']):g} cm opening |"
+    lines = [head, "|" + "---|" * (2 + 3 * len(sets) + extra)]
     for row, per_set in grasp.items():
         cells = []
         for s in sets:
@@ -195,9 +216,10 @@ def _markdown(grasp: dict[str, Any], sim: dict[str, Any], cfg: dict[str, Any]) -
             n = r["samples"]
             cells += [f"{_pct(r['base'])} (n={n.get('base', 0)})", f"{_pct(r['new'])} (n={n.get('new', 0)})",
                       _pct(r["h"])]
-        phys = sim.get(row)
-        phys_cell = "-" if phys is None else f"{_pct(phys['success_rate'])} ({phys['attempts']} attempts)"
-        lines.append(f"| {row} | " + " | ".join(cells) + f" | {phys_cell} |")
+        for results in (sim, clearance) if extra else (sim,):
+            phys = results.get(row)
+            cells.append("-" if phys is None else f"{_pct(phys['success_rate'])} ({phys['attempts']} attempts)")
+        lines.append(f"| {row} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -107,3 +107,14 @@ def test_predictor_args_are_parsed():
 
     assert _predictor_kwargs(["model=graspsam_tiny_rein", "seed=3", "half=true"]) == {
         "model": "graspsam_tiny_rein", "seed": 3, "half": True}
+
+
+def test_opening_margin_widens_every_executed_grasp():
+    config = SimEvalConfig(seed=3, **TINY)
+    plain = sim_eval(CornerDetector(), config)
+    wide = sim_eval(CornerDetector(), SimEvalConfig(seed=3, opening_margin=0.02, **TINY))
+    for a, b in zip(plain["attempt_log"], wide["attempt_log"]):
+        assert b["world_grasp"]["opening"] == pytest.approx(a["world_grasp"]["opening"] + 0.02, abs=2e-6)
+    assert wide["config"]["opening_margin"] == 0.02
+    with pytest.raises(ValueError, match="opening_margin"):
+        SimEvalConfig(opening_margin=-0.01)

@@ -14,3 +14,7 @@ test_sets:
   clutter: {format: grasp-anything, root: data_sim/test_clutter}
 sim_scenes: 100  # the paper: 100 scenarios (5 attempts per object of the 20)
 sim_image_size: 256
+# A second sim-eval per model with this many metres added to every predicted opening (a robot's
+# pre-grasp clearance, `graspsam sim-eval --opening-margin`); the first run executes the openings as
+# predicted.
+sim_clearance: 0.02

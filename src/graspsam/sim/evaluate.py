@@ -24,7 +24,7 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -51,12 +51,17 @@ class SimEvalConfig:
     image_size: int = 512
     gt_candidates: int = 24  # oracle ground truth: candidates tried on the target ...
     gt_positives: int = 1  # ... stopping after this many successes (the oracle executes one)
+    # Metres added to every detector's predicted opening before the gripper executes it: a robot's
+    # pre-grasp clearance (0: the opening as predicted). The gripper still clips at its maximum.
+    opening_margin: float = 0.0
 
     def __post_init__(self) -> None:
         if self.prompt not in PROMPTS:
             raise ValueError(f"prompt must be one of {PROMPTS}, got {self.prompt!r}")
         if self.scenes < 1:
             raise ValueError(f"scenes must be >= 1, got {self.scenes}")
+        if not 0.0 <= self.opening_margin <= 0.14:
+            raise ValueError(f"opening_margin must be in [0, 0.14] m, got {self.opening_margin}")
         if self.set_size < self.objects_per_scene or self.objects_per_scene < 1:
             raise ValueError(f"need 1 <= objects_per_scene ({self.objects_per_scene}) <= object set size "
                              f"({self.set_size})")
@@ -146,6 +151,8 @@ def sim_eval(
             else:
                 try:
                     wg = world_grasp_from_pixels(grasp, scene.depth, scene.camera, scene.heightmap)[0]
+                    if config.opening_margin:
+                        wg = replace(wg, opening=wg.opening + config.opening_margin)
                 except ValueError as exc:  # grasp centre outside the image / no depth there
                     record.update(success=False, reason="invalid_grasp", grasp=grasp.to_dict()["grasps"][0],
                                   error=str(exc))

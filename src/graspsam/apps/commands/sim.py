@@ -61,6 +61,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--prompt", choices=("points10", "point1", "box", "text"), default="points10",
                     help="prompt made from the target (default points10: 10 random clicks)")
     ev.add_argument("--image-size", type=int, default=512)
+    ev.add_argument("--opening-margin", type=float, default=0.0, metavar="M",
+                    help="metres added to every predicted opening before execution, a robot's pre-grasp "
+                    "clearance (default 0: as predicted)")
     ev.add_argument("--pictures", metavar="DIR", default=None,
                     help="folder for one picture per attempt (default: <json dir>/sim_eval_pictures when "
                     "--json is a file)")
@@ -121,7 +124,7 @@ def run_eval(args: argparse.Namespace) -> int:
 
     try:
         config = SimEvalConfig(scenes=args.scenes, seed=args.seed, prompt=args.prompt,
-                               image_size=args.image_size)
+                               image_size=args.image_size, opening_margin=args.opening_margin)
         detector: Any = build_detector(args.predictor, **_predictor_kwargs(args.predictor_arg))
     except ValueError as exc:
         raise _usage_error(str(exc)) from exc
