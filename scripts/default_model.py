@@ -279,9 +279,11 @@ def stage_card(args: argparse.Namespace) -> None:
         f"| `{name}` | {spec['kind']} | {spec['split']} | {spec['seed']} | {spec['scenes']} |"
         for name, spec in data["sets"].items()
     )
+    clearance = results.get("sim_eval_clearance") or {}
+    clearance_cm = 100 * float(results.get("sim_clearance_m") or 0.0)
     sim_rows = "\n".join(
         f"| {row} | {_pct(r.get('success_rate'))} | {r.get('attempts')} | {_pct(r.get('base'))} | "
-        f"{_pct(r.get('new'))} |"
+        f"{_pct(r.get('new'))} | {_pct(clearance.get(row, {}).get('success_rate'))} |"
         for row, r in results["sim_eval"].items()
     )
     fit_samples = pre.get("train_samples_during_fit", pre["train_samples"])
@@ -365,9 +367,13 @@ SAM. n = samples.
 
 {table}
 
-| sim-eval | success | attempts | Base objects | New objects |
-|---|---|---|---|---|
+| sim-eval | success | attempts | Base objects | New objects | success, openings +{clearance_cm:g} cm |
+|---|---|---|---|---|---|
 {sim_rows}
+
+The last column is a second run of the same scenes with {clearance_cm:g} cm added to every predicted
+opening before execution (`graspsam sim-eval --opening-margin`, a robot's pre-grasp clearance); the
+other columns execute the openings as predicted, the protocol's default.
 
 Masks (a diagnostic; the rectangle metric does not use them): mean IoU of the predicted mask with the
 prompted object's, and the predictions whose mask has IoU < 0.5 with it ("wrong object"). The

@@ -188,6 +188,9 @@ def test_benchmark_tiny(tmp_path: Path) -> None:
     report = json.loads(out.read_text())
     t = report["results"]["tiny_rein"]["float32"]
     assert t["encode_ms"] > 0 and set(t["end_to_end_ms"]) == {"1", "3"}
+    # The optimised float32 path reproduces the plain one (issue 7: within 1e-4).
+    same = report["results"]["tiny_rein"]["float32_vs_plain"]
+    assert same["max_abs_diff_quality"] < 1e-4 and same["mask_iou"] > 0.99
     assert t["decode_ms_per_prompt"]["1"] > 0 and t["postprocess_ms_per_prompt"]["3"] > 0
     assert report["threads"] == 2 and report["image_size"] == 96
 

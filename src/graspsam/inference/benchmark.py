@@ -18,6 +18,7 @@ The official code's figures quoted in issue 7 (2 threads, float32, 1024 px, 10-p
 
 from __future__ import annotations
 
+import copy
 import statistics
 import time
 from collections.abc import Callable
@@ -129,15 +130,23 @@ def compare_outputs(
     image_size: int = 1024,
     points_per_prompt: int = 10,
     seed: int = 0,
+    reference_fast_paths: bool = True,
 ) -> dict[str, float]:
-    """How far ``other`` (e.g. bfloat16) is from ``reference`` on one image and prompt."""
+    """How far ``other`` (e.g. bfloat16) is from ``reference`` on one image and prompt.
+
+    ``reference_fast_paths=False`` runs the reference with :mod:`graspsam.modeling.fast_paths` off:
+    the plain computation, in the official code's order, that the optimised one must reproduce.
+    """
+    from graspsam.modeling.fast_paths import fast_paths
+
     rng = np.random.default_rng(seed)
     image = rng.integers(0, 256, (image_size, image_size, 3), dtype=np.uint8)
     prompt = make_prompts(1, points_per_prompt, image_size, image_size, seed)
     out = []
-    for p in (reference, other):
-        p.set_image(image)
-        out.append(p.predict_batch(prompt, top_k=1)[0])
+    for p, fast in ((reference, reference_fast_paths), (other, True)):
+        with fast_paths(fast):
+            p.set_image(image)
+            out.append(p.predict_batch(prompt, top_k=1)[0])
     a, b = out
     union = np.logical_or(a.mask, b.mask).sum()
     diff = {k: float(np.abs(a.maps[k] - b.maps[k]).max()) for k in ("quality", "width")}
@@ -209,6 +218,20 @@ def run_benchmark(
                     f"{t['postprocess_ms_per_prompt']['1']:.1f} ms | end-to-end 1: "
                     f"{t['end_to_end_ms']['1']:.0f} ms, {many}: {t['end_to_end_ms'][str(many)]:.0f} ms"
                 )
+        if "float32" in preds:
+            # The optimised float32 path against the plain one (no fused kernels, no channels-last).
+            entry["float32_vs_plain"] = compare_outputs(
+                GraspPredictor(copy.deepcopy(model).to(memory_format=torch.contiguous_format),
+                               device=device, channels_last=False),
+                preds["float32"],
+                image_size=image_size,
+                points_per_prompt=points_per_prompt,
+                reference_fast_paths=False,
+            )
+            if log:
+                d = entry["float32_vs_plain"]
+                log(f"  float32 vs plain path: max |d quality| {d['max_abs_diff_quality']:.1e}, "
+                    f"max |d width| {d['max_abs_diff_width_px']:.1e} px, mask IoU {d['mask_iou']:.4f}")
         if "float32" in preds and "bfloat16" in preds:
             entry["bfloat16_vs_float32"] = compare_outputs(
                 preds["float32"],
