@@ -218,7 +218,8 @@ def _markdown(grasp: dict[str, Any], sim: dict[str, Any], clearance: dict[str, A
                       _pct(r["h"])]
         for results in (sim, clearance) if extra else (sim,):
             phys = results.get(row)
-            cells.append("-" if phys is None else f"{_pct(phys['success_rate'])} ({phys['attempts']} attempts)")
+            attempts = "" if phys is None else f" ({phys['attempts']} attempts)"
+            cells.append("-" if phys is None else f"{_pct(phys['success_rate'])}{attempts}")
         lines.append(f"| {row} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
