@@ -401,8 +401,11 @@ Issue 8's goals: {goals}.
   trials per object), a larger input and longer training are the next steps.
 * Deviations from the paper: our own SAM instead of SA-1B weights; no Rein adapter; lr 1e-3; the
   official code's Dice + BCE mask loss instead of MSE; few epochs; angle and width supervised on the
-  ground-truth grasp pixels only, the narrowest grasp kept where rectangles overlap, and seeded
-  dihedral augmentation (see `docs/default_model.md`).
+  ground-truth grasp pixels only, the narrowest grasp kept where rectangles overlap, seeded dihedral
+  augmentation, and the width term of the grasp loss weighted 10 (see `docs/default_model.md`).
+* The stage-2 variants (target options, width weight, epochs, object zoom) were compared on the
+  seed-0 sim-eval scenarios, the same ones this table reports, so GraspSAM's physical figure is
+  optimistic; `docs/default_model.md` gives a second, independent set of scenarios (`--seed 1`).
 * The test sets are small (tens of samples; sim-eval {sim_attempts} attempts per model): the figures
   have wide confidence intervals.
 """

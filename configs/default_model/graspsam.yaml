@@ -6,7 +6,9 @@
 # ~2-3 % of the image (0.4-6 %), and with MSE the refined mask collapsed to empty in our earlier runs.
 # Grasp targets (not the paper's; docs/training.md): angle and width supervised on the ground-truth grasp
 # pixels only, the narrowest grasp kept where rectangles overlap, seeded dihedral augmentation (the
-# frozen encoder's outputs are then cached per symmetry).
+# frozen encoder's outputs are then cached per symmetry). The width term weighs 10x the others: at
+# weight 1 the openings' error (~2.3 cm) was as large as the labels' margin and many grasps closed on
+# the object's top (docs/default_model.md).
 # Run: python scripts/default_model.py train
 model:
   arch: graspsam
@@ -20,7 +22,8 @@ data:
   map_overlap: narrowest
   augment: dihedral
 prompt: {train: mixed, val: 10points}
-loss: {mask_weight: 2.0, grasp_weight: 1.0, fg_weight: 1.0, bg_weight: 0.01, mask_loss: dice_bce, geometry_region: grasp}
+loss: {mask_weight: 2.0, grasp_weight: 1.0, fg_weight: 1.0, bg_weight: 0.01, mask_loss: dice_bce, geometry_region: grasp,
+       width_weight: 10.0}
 optim: {lr: 1.0e-3, weight_decay: 0.01, scheduler: cosine, min_lr: 1.0e-5}
 trainer:
   epochs: 12
