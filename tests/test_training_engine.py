@@ -230,6 +230,19 @@ def test_real_tiny_graspsam_trains_on_real_transform(adapter, tmp_path):
         assert cache is None
 
 
+def _trained_cache(cfg, model, data):
+    """Train ``model`` on ``data`` (validation: two more samples); the module's feature cache."""
+    holder = []
+
+    class Grab(L.pytorch.callbacks.Callback):
+        def on_fit_end(self, trainer, pl_module):
+            holder.append(pl_module)
+
+    train(cfg, model=model, datamodule=GraspDataModule(cfg, data, _image_samples(2, 1), model=model),
+          callbacks=[Grab()])
+    return holder[0].cache
+
+
 def test_dihedral_augmentation_keys_the_feature_cache_by_symmetry(tmp_path):
     from graspsam.training.datamodule import PromptedView
     from graspsam.training.module import build_model
@@ -237,17 +250,8 @@ def test_dihedral_augmentation_keys_the_feature_cache_by_symmetry(tmp_path):
     cfg = _config(tmp_path / "run", "backbone=tiny", "adapter=none", "epochs=3", "data.augment=dihedral",
                   "trainer.checkpoint_every_n_steps=0")
     torch.manual_seed(0)
-    model = build_model(cfg.model)
-    holder = []
-
-    class Grab(L.pytorch.callbacks.Callback):
-        def on_fit_end(self, trainer, pl_module):
-            holder.append(pl_module)
-
     data = _image_samples(8, 0)
-    train(cfg, model=model, datamodule=GraspDataModule(cfg, data, _image_samples(2, 1), model=model),
-          callbacks=[Grab()])
-    cache = holder[0].cache
+    cache = _trained_cache(cfg, build_model(cfg.model), data)
     train_keys = [k for k in cache._memory if k.startswith("train_")]
     val_keys = sorted(k for k in cache._memory if k.startswith("val_"))
     # Every training image is cached under its symmetry; validation is never augmented.
@@ -270,16 +274,8 @@ def test_object_zoom_trains_on_crops_keys_the_cache_and_reaches_the_export(tmp_p
                   "data.zoom_min_side=16", "trainer.checkpoint_every_n_steps=0")
     model = build_model(cfg.model, cfg.data.zoom, cfg.data.zoom_min_side)
     assert (model.config.zoom, model.config.zoom_min_side) == (2.0, 16)
-    holder = []
-
-    class Grab(L.pytorch.callbacks.Callback):
-        def on_fit_end(self, trainer, pl_module):
-            holder.append(pl_module)
-
     data = _image_samples(8, 0)
-    train(cfg, model=model, datamodule=GraspDataModule(cfg, data, _image_samples(2, 1), model=model),
-          callbacks=[Grab()])
-    keys = list(holder[0].cache._memory)
+    keys = list(_trained_cache(cfg, model, data)._memory)
     # Training sees whole and zoomed images (seeded per sample and epoch), validation only zoomed.
     assert {k.rsplit("_z", 1)[1] for k in keys if k.startswith("train_")} == {"0", "1"}
     assert sorted(k for k in keys if k.startswith("val_")) == ["val_0_z1", "val_1_z1"]
