@@ -29,7 +29,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -456,21 +456,10 @@ class GraspPredictor:
         res = self._run_group(crop, [shifted], top_k)[0]
         mask = np.zeros((h, w), bool)
         mask[y0:y1, x0:x1] = res.mask
-        timings = dict(first.timings)
-        timings["zoom"] = (time.perf_counter() - t0) * 1e3
-        return GraspResult(
-            grasps=res.grasps.translated(x0, y0) if len(res.grasps) else res.grasps,
-            mask=mask,
-            image_size=(h, w),
-            mask_score=res.mask_score,
-            maps=res.maps,
-            maps_scale=res.maps_scale,
-            maps_origin=(x0, y0),
-            zoom_box=box,
-            prompt=p,
-            timings=timings,
-            image=state.image,
-            depth=state.depth,
+        timings = {**first.timings, "zoom": (time.perf_counter() - t0) * 1e3}
+        return replace(
+            res, grasps=res.grasps.translated(x0, y0), mask=mask, image_size=(h, w), maps_origin=(x0, y0),
+            zoom_box=box, prompt=p, timings=timings, image=state.image, depth=state.depth,
         )
 
     # --- core -----------------------------------------------------------------------------------
