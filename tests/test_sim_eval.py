@@ -10,7 +10,15 @@ import pytest
 pytest.importorskip("pybullet")
 
 from graspsam.inference.detector import GraspPrediction, build_detector
-from graspsam.sim.evaluate import SimEvalConfig, make_prompt, object_set_for_eval, sim_eval
+from graspsam.sim.evaluate import (
+    SimEvalConfig,
+    failure_mode,
+    make_prompt,
+    object_set_for_eval,
+    pool_reports,
+    sim_eval,
+    wilson_interval,
+)
 from graspsam.structures.grasps import Grasps
 
 pytestmark = pytest.mark.sim
@@ -43,6 +51,10 @@ def test_oracle_is_deterministic_and_succeeds(tmp_path):
     assert json.dumps(_strip(a), sort_keys=True) == json.dumps(_strip(b), sort_keys=True)
     assert a["attempts"] == 2 and a["successes"] >= 1  # verified grasps re-executed
     assert a["success_rate"] == a["successes"] / a["attempts"]
+    for r in a["attempt_log"]:  # a success was gripped when the fingers closed
+        assert (r["failure"] is None) == r["success"]
+        assert r["trial"]["gripped_target"] or not r["success"]
+    assert sum(a["failure_modes"].values()) == a["attempts"] - a["successes"]
     assert a["base"]["attempts"] + a["new"]["attempts"] == 2
     assert sum(v["attempts"] for v in a["per_object"].values()) == 2
     pictures = sorted(p.name for p in (tmp_path / "pics").glob("*.png"))
@@ -56,6 +68,24 @@ def test_a_bad_detector_fails_every_attempt():
     report = sim_eval(CornerDetector(), SimEvalConfig(seed=3, **TINY))
     assert report["success_rate"] == 0.0 and report["attempts"] == 2
     assert set(report["reasons"]) <= {"not_lifted", "wrong_object"}
+    # The table corner holds nothing: the fingers close on air.
+    assert report["failure_modes"] == {"missed": 2}
+    assert not any(r["trial"]["gripped_target"] for r in report["attempt_log"])
+
+
+def test_failure_modes_follow_the_trial_contacts():
+    def rec(reason, **trial):
+        base = {"contact_stop": False, "gripped_target": False, "target_rise": 0.0}
+        return {"success": reason == "lifted", "reason": reason, "trial": {**base, **trial}}
+
+    assert failure_mode(rec("lifted", gripped_target=True)) is None
+    assert failure_mode(rec("not_lifted", gripped_target=True)) == "slipped"
+    assert failure_mode(rec("not_lifted", gripped_target=True, contact_stop=True)) == "slipped"
+    assert failure_mode(rec("not_lifted", contact_stop=True)) == "approach_blocked"
+    assert failure_mode(rec("not_lifted")) == "missed"
+    assert failure_mode(rec("wrong_object", gripped_target=True)) == "wrong_object"
+    assert failure_mode(rec("dropped")) == "dropped"
+    assert failure_mode({"success": False, "reason": "invalid_grasp"}) == "invalid_grasp"
 
 
 def test_object_set_and_prompts():
@@ -118,3 +148,29 @@ def test_opening_margin_widens_every_executed_grasp():
     assert wide["config"]["opening_margin"] == 0.02
     with pytest.raises(ValueError, match="opening_margin"):
         SimEvalConfig(opening_margin=-0.01)
+
+
+def test_wilson_interval():
+    lo, hi = wilson_interval(63, 100)
+    assert lo < 0.63 < hi and 0.52 < lo < 0.54 and 0.71 < hi < 0.72  # the textbook 95 % interval
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == 1.0
+    assert wilson_interval(0, 10)[1] > 0  # no successes in 10 tries does not prove a rate of 0
+    a, b = wilson_interval(126, 200), wilson_interval(63, 100)
+    assert b[1] - b[0] > a[1] - a[0]  # more attempts, a narrower interval
+    assert wilson_interval(0, 0) is None
+    with pytest.raises(ValueError, match="successes"):
+        wilson_interval(11, 10)
+
+
+def test_pool_reports_counts_every_attempt_once():
+    a = sim_eval(CornerDetector(), SimEvalConfig(seed=3, **TINY))
+    b = sim_eval(build_detector("oracle"), SimEvalConfig(seed=5, **TINY))
+    pooled = pool_reports([a, b])
+    assert pooled["attempts"] == a["attempts"] + b["attempts"]
+    assert pooled["successes"] == a["successes"] + b["successes"]
+    assert pooled["seeds"] == [3, 5]
+    assert pooled["base"]["attempts"] + pooled["new"]["attempts"] == pooled["attempts"]
+    assert sum(pooled["failure_modes"].values()) == pooled["attempts"] - pooled["successes"]
+    assert pooled["interval_95"] == wilson_interval(pooled["successes"], pooled["attempts"])
+    with pytest.raises(ValueError, match="at least one"):
+        pool_reports([])

@@ -158,9 +158,15 @@ def sim_eval(
                                   error=str(exc))
                 else:
                     world.restore_settled()
-                    outcome = gripper.execute(wg, target=scene.objects[target].body)
+                    body = scene.objects[target].body
+                    outcome = gripper.execute(wg, target=body)
                     record.update(success=outcome.success, reason=outcome.reason,
-                                  grasp=grasp.to_dict()["grasps"][0], world_grasp=_rounded(wg.to_dict()))
+                                  grasp=grasp.to_dict()["grasps"][0], world_grasp=_rounded(wg.to_dict()),
+                                  trial={"contact_stop": outcome.contact_stop,
+                                         "gripped_target": body in outcome.gripped,
+                                         "target_rise": round(outcome.rise.get(body, 0.0), 4),
+                                         "commanded_opening": round(outcome.commanded_opening, 6)})
+            record["failure"] = failure_mode(record)
             t_sim += time.perf_counter() - t0
             if pictures is not None:
                 name = f"{i:04d}_{target_spec.name}_{'ok' if record['success'] else 'fail'}.png"
@@ -192,11 +198,61 @@ def _scene_with_target(world: Any, objects: list[ObjectSpec], target: ObjectSpec
     raise RuntimeError(f"scene {index}: target {target.name!r} never came to rest in view")
 
 
+FAILURE_MODES = ("slipped", "approach_blocked", "missed", "wrong_object", "dropped")
+
+
+def failure_mode(record: dict[str, Any]) -> str | None:
+    """What went wrong in an executed attempt (``None`` on success), from the trial's contacts.
+
+    ``slipped``: the target was between both fingers once they closed but did not rise with them;
+    ``approach_blocked``: a finger came down on something before reaching the grasp depth (an
+    opening too narrow for the object, or a neighbour in the way) and the target was not gripped;
+    ``missed``: the fingers closed without the target between them; ``wrong_object`` / ``dropped``
+    as the trial's reason. Attempts that were never executed (``no_grasp``, ``invalid_grasp``) have
+    their reason as the mode.
+    """
+    if record["success"]:
+        return None
+    trial = record.get("trial")
+    if trial is None or record["reason"] != "not_lifted":
+        return str(record["reason"])
+    if trial["gripped_target"]:
+        return "slipped"
+    return "approach_blocked" if trial["contact_stop"] else "missed"
+
+
+def wilson_interval(successes: int, attempts: int, z: float = 1.96) -> tuple[float, float] | None:
+    """Wilson score interval of a success rate (95 % for the default ``z``); ``None`` for no attempts.
+
+    100 attempts leave a rate near 60 % uncertain by about +-10 points: differences of a few points
+    between two detectors on one set of scenarios are noise.
+    """
+    if attempts <= 0:
+        return None
+    if not 0 <= successes <= attempts:
+        raise ValueError(f"successes must be within 0..{attempts}, got {successes}")
+    p = successes / attempts
+    denom = 1 + z * z / attempts
+    centre = (p + z * z / (2 * attempts)) / denom
+    half = z * np.sqrt(p * (1 - p) / attempts + z * z / (4 * attempts * attempts)) / denom
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
+def pool_reports(reports: list[dict[str, Any]]) -> dict[str, Any]:
+    """One summary over the attempts of several reports (e.g. the scenario sets of several seeds)."""
+    if not reports:
+        raise ValueError("pool_reports needs at least one report")
+    pooled = summarize([a for r in reports for a in r["attempt_log"]])
+    pooled["seeds"] = [r["config"]["seed"] for r in reports]
+    return pooled
+
+
 def summarize(attempts: list[dict[str, Any]]) -> dict[str, Any]:
     def rate(rows: list[dict[str, Any]]) -> dict[str, Any]:
         n = len(rows)
         s = sum(1 for r in rows if r["success"])
-        return {"attempts": n, "successes": s, "success_rate": s / n if n else None}
+        return {"attempts": n, "successes": s, "success_rate": s / n if n else None,
+                "interval_95": wilson_interval(s, n)}
 
     per_object = {}
     for name in sorted({a["target"] for a in attempts}):
@@ -207,10 +263,12 @@ def summarize(attempts: list[dict[str, Any]]) -> dict[str, Any]:
         "success_rate": overall["success_rate"],
         "attempts": overall["attempts"],
         "successes": overall["successes"],
+        "interval_95": overall["interval_95"],
         "base": rate([a for a in attempts if a["split"] == "base"]),
         "new": rate([a for a in attempts if a["split"] == "new"]),
         "per_object": per_object,
         "reasons": dict(sorted(Counter(a["reason"] for a in attempts).items())),
+        "failure_modes": dict(sorted(Counter(failure_mode(a) for a in attempts if not a["success"]).items())),
     }
 
 

@@ -86,12 +86,13 @@ class GraspOutcome:
     commanded_opening: float = 0.0
     contact_stop: bool = False  # the approach stopped early on contact
     steps: int = 0
+    gripped: list[int] = field(default_factory=list)  # bodies touching both fingers once closed
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "success": self.success, "reason": self.reason, "lifted": self.lifted, "held": self.held,
-            "commanded_opening": self.commanded_opening, "contact_stop": self.contact_stop,
-            "steps": self.steps,
+            "gripped": self.gripped, "commanded_opening": self.commanded_opening,
+            "contact_stop": self.contact_stop, "steps": self.steps,
         }
 
 
@@ -229,6 +230,8 @@ class Gripper:
             if k > 16 and np.abs(q - prev).max() < 2e-5:
                 break
             prev = q
+        bodies = {o.body for o in world.objects}
+        gripped = sorted(self._touching(0) & self._touching(1) & bodies)
 
         # Lift and hold. A quarter of the way up, a trial where nothing follows the fingers (no object
         # rose by 40% of the palm's rise) can only fail: it stops there, which saves most of the time
@@ -254,7 +257,7 @@ class Gripper:
         rise = {o.body: float(world.pose(o.body)[0][2] - o.settled_position[2]) for o in world.objects}
         lifted = sorted(b for b, r in rise.items() if r > t.success_rise)
         held = sorted(self._touching(0) & self._touching(1) & set(rise))
-        outcome = GraspOutcome(False, "not_lifted", lifted, held, rise, opening, contact_stop, steps)
+        outcome = GraspOutcome(False, "not_lifted", lifted, held, rise, opening, contact_stop, steps, gripped)
         if target is None:
             ok = [b for b in lifted if b in held]
             outcome.success = len(lifted) == 1 and len(ok) == 1

@@ -138,7 +138,13 @@ def run_eval(args: argparse.Namespace) -> int:
     def pct(x: float | None) -> str:
         return "n/a" if x is None else f"{100 * x:.1f}%"
 
+    lo_hi = report["interval_95"]
+    interval = "" if lo_hi is None else f" [95% CI {pct(lo_hi[0])}-{pct(lo_hi[1])}]"
     print(f"sim-eval {report['predictor']}: {report['successes']}/{report['attempts']} = "
-          f"{pct(report['success_rate'])} (base {pct(b['success_rate'])}, new {pct(n['success_rate'])})",
-          file=sys.stderr)
+          f"{pct(report['success_rate'])}{interval} (base {pct(b['success_rate'])}, new "
+          f"{pct(n['success_rate'])})", file=sys.stderr)
+    if report["failure_modes"]:
+        by_count = sorted(report["failure_modes"].items(), key=lambda kv: -kv[1])
+        modes = ", ".join(f"{k} {v}" for k, v in by_count)
+        print(f"  failures: {modes}", file=sys.stderr)
     return 0
