@@ -237,9 +237,22 @@ class Attention(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, n, _ = x.shape
         x = self.norm(x)
-        qkv = self.qkv(x).view(b, n, self.num_heads, 3 * self.key_dim)
-        q, k, v = qkv.permute(0, 2, 1, 3).split(self.key_dim, dim=3)
-        attn = (q @ k.transpose(-2, -1)) * self.scale + self.attention_biases[:, self.attention_bias_idxs]
+        if fast_paths_enabled():
+            # One layout copy for q, k and v together (each product would otherwise copy its strided
+            # operand), and the scale on q ([n, d]) rather than on the [n, n] scores.
+            qkv = self.qkv(x).view(b, n, self.num_heads, 3, self.key_dim)
+            q, k, v = qkv.permute(3, 0, 2, 1, 4).contiguous().unbind(0)
+            bias = self.attention_biases[:, self.attention_bias_idxs]  # [heads, n, n]
+            # bias + q k^T in one kernel; measured faster than adding a broadcast bias afterwards.
+            attn = torch.baddbmm(
+                bias.expand(b, -1, -1, -1).reshape(-1, n, n),
+                (q * self.scale).view(-1, n, self.key_dim),
+                k.view(-1, n, self.key_dim).transpose(1, 2),
+            ).view(b, self.num_heads, n, n)
+        else:
+            qkv = self.qkv(x).view(b, n, self.num_heads, 3 * self.key_dim)
+            q, k, v = qkv.permute(0, 2, 1, 3).split(self.key_dim, dim=3)
+            attn = (q @ k.transpose(-2, -1)) * self.scale + self.attention_biases[:, self.attention_bias_idxs]
         attn = attn.softmax(dim=-1)
         x = (attn @ v).transpose(1, 2).reshape(b, n, -1)
         return self.proj(x)
