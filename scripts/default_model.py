@@ -85,7 +85,6 @@ def _eval_config() -> dict[str, Any]:
 
 ROWS = {
     "graspsam": "GraspSAM (ours, bundled)",
-    "graspsam_gated": "GraspSAM + mask gate (grasps inside its mask)",
     "ggcnn": "GG-CNN (two-stage)",
     "grconvnet": "GR-ConvNet (two-stage)",
     "oracle": "oracle (ground truth)",
@@ -97,9 +96,6 @@ def _models(cfg: dict[str, Any]) -> dict[str, tuple[str, dict[str, Any]]]:
     sam = {"sam_backbone": cfg["sam_backbone"], "sam_checkpoint": cfg["sam_checkpoint"]}
     return {
         "graspsam": (cfg["graspsam"], {}),
-        # Same weights; the predictor keeps only grasp peaks inside the predicted mask (an inference
-        # option: the paper's and the official code's decoding ignore the mask).
-        "graspsam_gated": (cfg["graspsam"], {"mask_gate": True}),
         "ggcnn": (cfg["ggcnn"], sam),
         "grconvnet": (cfg["grconvnet"], sam),
         "oracle": ("oracle", {}),
@@ -154,35 +150,37 @@ def stage_eval(args: argparse.Namespace) -> None:
                 per_set[set_name] = res.to_dict()
             print(format_table(fresh), flush=True)
             write_json(per_set, str(grasp_file))
-        for suffix, margin in _sim_runs(cfg):
-            sim_file = out / f"sim_eval_{key}{suffix}.json"
+        for seed, margin, sim_file in _sim_runs(cfg, key):
             if args.skip_sim or (args.reuse and sim_file.is_file()):
                 continue
             cmd = [*_graspsam_cli(), "sim-eval", "--predictor", spec, "--scenes", str(cfg["sim_scenes"]),
-                   "--seed", str(cfg["seed"]), "--image-size", str(cfg["sim_image_size"]), "--quiet",
+                   "--seed", str(seed), "--image-size", str(cfg["sim_image_size"]), "--quiet",
                    "--opening-margin", str(margin), "--json", str(sim_file)]
             for name, value in kwargs.items():
                 cmd += ["--predictor-arg", f"{name}={json.dumps(value)}"]
             _run(cmd, args.dry_run)
 
-    grasp_results, sim_results, clearance_results = {}, {}, {}
+    grasp_results: dict[str, Any] = {}
+    sim_results: dict[float, dict[str, Any]] = {}  # opening margin -> row -> pooled report
     for key in models:
         if (out / f"grasp_{key}.json").is_file():
             grasp_results[ROWS[key]] = json.loads((out / f"grasp_{key}.json").read_text())
-        if (out / f"sim_eval_{key}.json").is_file():
-            sim_results[ROWS[key]] = json.loads((out / f"sim_eval_{key}.json").read_text())
-        if (out / f"sim_eval_{key}_clearance.json").is_file():
-            clearance_results[ROWS[key]] = json.loads((out / f"sim_eval_{key}_clearance.json").read_text())
+        by_margin: dict[float, list[dict[str, Any]]] = {}
+        for _, margin, sim_file in _sim_runs(cfg, key):
+            if sim_file.is_file():
+                by_margin.setdefault(margin, []).append(json.loads(sim_file.read_text()))
+        for margin, reports in by_margin.items():
+            if len(reports) == len(cfg["sim_seeds"]):  # a row is shown only with every seed's scenes
+                sim_results.setdefault(margin, {})[ROWS[key]] = _pooled(reports)
 
-    def brief(results: dict[str, Any]) -> dict[str, Any]:
-        return {row: {k: r.get(k) for k in ("success_rate", "attempts", "base", "new")}
-                for row, r in results.items()}
-
-    summary = {"prompt": cfg["prompt"], "seed": cfg["seed"], "grasp_success": grasp_results,
-               "sim_eval": brief(sim_results), "sim_eval_clearance": brief(clearance_results),
-               "sim_clearance_m": cfg.get("sim_clearance")}
+    summary = {"prompt": cfg["prompt"], "seed": cfg["seed"], "sim_seeds": cfg["sim_seeds"],
+               "sim_clearance_m": cfg.get("sim_clearance"), "grasp_success": grasp_results,
+               "sim_eval": sim_results.get(0.0, {}),
+               "sim_eval_clearance": sim_results.get(float(cfg.get("sim_clearance") or 0.0), {})
+               if cfg.get("sim_clearance") else {}}
     write_json(summary, str(out / "results.json"))
-    (out / "results.md").write_text(_markdown(grasp_results, sim_results, clearance_results, cfg) + "\n")
+    (out / "results.md").write_text(_markdown(grasp_results, summary["sim_eval"],
+                                              summary["sim_eval_clearance"], cfg) + "\n")
     print((out / "results.md").read_text())
 
 
@@ -192,19 +190,42 @@ def _pct(x: Any) -> str:
     return "-" if x is None else f"{100 * float(x):.1f}"
 
 
-def _sim_runs(cfg: dict[str, Any]) -> list[tuple[str, float]]:
-    """(file suffix, opening margin in m) of each sim-eval run per model: as predicted, and with the
-    pre-grasp clearance of ``eval.yaml``'s ``sim_clearance`` when it is set."""
-    runs = [("", 0.0)]
+def _sim_runs(cfg: dict[str, Any], key: str) -> list[tuple[int, float, Path]]:
+    """(scenario seed, opening margin in m, report file) of each sim-eval run of one model: every seed
+    of ``eval.yaml``'s ``sim_seeds``, as predicted and with its ``sim_clearance`` when that is set."""
+    margins = [("", 0.0)]
     if cfg.get("sim_clearance"):
-        runs.append(("_clearance", float(cfg["sim_clearance"])))
-    return runs
+        margins.append(("_clearance", float(cfg["sim_clearance"])))
+    return [(int(seed), margin, RUNS / "eval" / f"sim_eval_{key}_seed{seed}{suffix}.json")
+            for seed in cfg["sim_seeds"] for suffix, margin in margins]
+
+
+def _pooled(reports: list[dict[str, Any]]) -> dict[str, Any]:
+    """The pooled summary of one model's sim-eval reports, with each seed's own rate beside it."""
+    from graspsam.sim.evaluate import pool_reports
+
+    pooled = pool_reports(reports)
+    pooled.pop("per_object")
+    keep = ("successes", "attempts", "success_rate")
+    pooled["per_seed"] = {str(r["config"]["seed"]): {k: r[k] for k in keep} for r in reports}
+    return pooled
+
+
+def _physical_cell(r: dict[str, Any] | None) -> str:
+    """``53.5 [46.6-60.3] (63/100, 44/100)``: pooled rate, its 95 % interval, then each seed's count."""
+    if r is None:
+        return "-"
+    lo, hi = r["interval_95"]
+    seeds = ", ".join(f"{v['successes']}/{v['attempts']}" for v in r["per_seed"].values())
+    return f"{_pct(r)} [{100 * lo:.1f}-{100 * hi:.1f}] ({seeds})"
 
 
 def _markdown(grasp: dict[str, Any], sim: dict[str, Any], clearance: dict[str, Any],
               cfg: dict[str, Any]) -> str:
     sets = list(cfg["test_sets"])
-    head = "| model | " + " | ".join(f"{s} Base | {s} New | {s} H" for s in sets) + " | sim-eval physical |"
+    seeds = ", ".join(str(s) for s in cfg["sim_seeds"])
+    head = ("| model | " + " | ".join(f"{s} Base | {s} New | {s} H" for s in sets)
+            + f" | sim-eval physical (seeds {seeds}) |")
     extra = bool(clearance)
     if extra:
         head += f" sim-eval, +{100 * float(cfg['sim_clearance']):g} cm opening |"
@@ -217,9 +238,7 @@ def _markdown(grasp: dict[str, Any], sim: dict[str, Any], clearance: dict[str, A
             cells += [f"{_pct(r['base'])} (n={n.get('base', 0)})", f"{_pct(r['new'])} (n={n.get('new', 0)})",
                       _pct(r["h"])]
         for results in (sim, clearance) if extra else (sim,):
-            phys = results.get(row)
-            attempts = "" if phys is None else f" ({phys['attempts']} attempts)"
-            cells.append("-" if phys is None else f"{_pct(phys['success_rate'])}{attempts}")
+            cells.append(_physical_cell(results.get(row)))
         lines.append(f"| {row} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -244,12 +263,12 @@ def stage_bundle(args: argparse.Namespace) -> None:
     print(f"bundled {BUNDLE_NAME}: {size / 1e6:.1f} MB in {WEIGHTS}")
 
 
-def _near_horizontal(sim_file: Path) -> str:
-    """Share of a sim-eval report's executed grasps within 30 deg of horizontal, as text."""
-    if not sim_file.is_file():
+def _near_horizontal(sim_files: list[Path]) -> str:
+    """Share of sim-eval reports' executed grasps within 30 deg of horizontal, as text."""
+    if not all(f.is_file() for f in sim_files):
         return "n/a"
-    angles = [abs(a["grasp"]["angle_deg"]) for a in json.loads(sim_file.read_text())["attempt_log"]
-              if a.get("grasp")]
+    logs = [json.loads(f.read_text())["attempt_log"] for f in sim_files]
+    angles = [abs(a["grasp"]["angle_deg"]) for log in logs for a in log if a.get("grasp")]
     if not angles:
         return "n/a"
     return f"{100 * sum(x < 30 for x in angles) / len(angles):.0f} % (of {len(angles)})"
@@ -282,9 +301,16 @@ def stage_card(args: argparse.Namespace) -> None:
     )
     clearance = results.get("sim_eval_clearance") or {}
     clearance_cm = 100 * float(results.get("sim_clearance_m") or 0.0)
+    seeds = results["sim_seeds"]
+    from graspsam.sim.evaluate import FAILURE_MODES
+
     sim_rows = "\n".join(
-        f"| {row} | {_pct(r.get('success_rate'))} | {r.get('attempts')} | {_pct(r.get('base'))} | "
-        f"{_pct(r.get('new'))} | {_pct(clearance.get(row, {}).get('success_rate'))} |"
+        f"| {row} | {_physical_cell(r)} | {r['attempts']} | {_pct(r['base'])} | {_pct(r['new'])} | "
+        f"{_physical_cell(clearance.get(row))} |"
+        for row, r in results["sim_eval"].items()
+    )
+    modes_rows = "\n".join(
+        f"| {row} | " + " | ".join(str(r["failure_modes"].get(m, 0)) for m in FAILURE_MODES) + " |"
         for row, r in results["sim_eval"].items()
     )
     fit_samples = pre.get("train_samples_during_fit", pre["train_samples"])
@@ -303,18 +329,16 @@ def stage_card(args: argparse.Namespace) -> None:
     set_names = list(_eval_config()["test_sets"])
     mask_head = ("| model | " + " | ".join(f"{t} mask IoU (Base / New) | {t} wrong object" for t in set_names)
                  + " |\n|" + "---|" * (1 + 2 * len(set_names)))
-    sim_file = RUNS / "eval" / "sim_eval_graspsam.json"
-    reasons = json.loads(sim_file.read_text()).get("reasons", {}) if sim_file.is_file() else {}
-    failures = ", ".join(f"{k} {v}" for k, v in sorted(reasons.items()) if k != "lifted") or "none"
-    lean = {key: _near_horizontal(RUNS / "eval" / f"sim_eval_{key}.json") for key in ("graspsam", "oracle")}
+    cfg = _eval_config()
+    lean = {key: _near_horizontal([f for _, margin, f in _sim_runs(cfg, key) if margin == 0.0])
+            for key in ("graspsam", "oracle")}
     lean_text = (f"{lean['graspsam']} of GraspSAM's executed sim-eval grasps lie within 30 deg of "
                  f"horizontal, against {lean['oracle']} of the oracle's (trial-verified) ones")
     epochs = {name: yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())["trainer"]["epochs"]
               for name in ("graspsam", *BASELINES)}
     rows = results["grasp_success"]
     ours = rows.get(ROWS["graspsam"], {})
-    others = [r for name, r in rows.items()
-              if name not in (ROWS["graspsam"], ROWS["graspsam_gated"], ROWS["oracle"])]
+    others = [r for name, r in rows.items() if name not in (ROWS["graspsam"], ROWS["oracle"])]
     ahead = {t: all(ours[t]["h"] > o[t]["h"] for o in others) for t in ours}
     phys = results["sim_eval"].get(ROWS["graspsam"], {}).get("success_rate") or 0.0
     goals = "; ".join(
@@ -323,6 +347,7 @@ def stage_card(args: argparse.Namespace) -> None:
            f"({100 * phys:.1f} %)"]
     )
     sim_attempts = next(iter(results["sim_eval"].values()), {}).get("attempts", "?")
+    seeds_text = " and ".join(str(x) for x in seeds)
     miou = ", ".join(f"{k} {v:.3f}" for k, v in pre["val_miou"].items())
     text = f"""# Model card: graspsam_default
 
@@ -355,26 +380,40 @@ rectangles from simulated parallel-jaw trials (`graspsam sim generate`).
 * Stage 2 (GraspSAM, SAM frozen): {int(stage2['epoch']) + 1} epochs, {int(stage2['step']) + 1}
   optimiser steps of batch 8, final val/loss {float(stage2['val/loss']):.4f}.
 
-## Results (held-out simulated scenes, seed 0)
+## Results (held-out simulated scenes)
 
 Grasp success rate, top-1, 10 positive clicks on the ground-truth mask (IoU > 0.25 and angle < 30 deg
-against any ground-truth rectangle), through the `graspsam eval` engine; physical success through
-`graspsam sim-eval` (6 cluttered objects from a 20-object set, 10 clicks, top grasp executed, lift
-20 cm, wrong object = failure). Baselines: two-stage GG-CNN / GR-ConvNet trained on the same data,
-batch size, targets and augmentation ({epochs['ggcnn']} and {epochs['grconvnet']} epochs against
-GraspSAM's {epochs['graspsam']}: their full-resolution CNNs took about 7x (GG-CNN) and 20x
-(GR-ConvNet) longer per step on the CPU, see `docs/default_model.md`), segmenting with the stage-1
-SAM. n = samples.
+against any ground-truth rectangle, prompt seed 0), through the `graspsam eval` engine; physical
+success through `graspsam sim-eval` (6 cluttered objects from a 20-object set, 10 clicks, top grasp
+executed, lift 20 cm, wrong object = failure) on {len(seeds)} sets of {cfg['sim_scenes']} scenarios
+(`--seed` {seeds_text}): the pooled rate, its 95 % (Wilson) interval, then each set's count.
+Baselines: two-stage GG-CNN / GR-ConvNet trained on the same data, batch size, targets and
+augmentation ({epochs['ggcnn']} and {epochs['grconvnet']} epochs against GraspSAM's {epochs['graspsam']}:
+GR-ConvNet's full-resolution residual CNN took about 20x longer per step than GraspSAM's cached-feature
+decoder on the CPU, see `docs/default_model.md`), segmenting with the stage-1 SAM. n = samples.
 
 {table}
 
-| sim-eval | success | attempts | Base objects | New objects | success, openings +{clearance_cm:g} cm |
+| sim-eval | success [95 % interval] (per set) | attempts | Base objects | New objects | \
+success, openings +{clearance_cm:g} cm |
 |---|---|---|---|---|---|
 {sim_rows}
 
 The last column is a second run of the same scenes with {clearance_cm:g} cm added to every predicted
 opening before execution (`graspsam sim-eval --opening-margin`, a robot's pre-grasp clearance); the
 other columns execute the openings as predicted, the protocol's default.
+
+Failed attempts by what the simulated trial recorded (`failure_modes` of the sim-eval report; openings
+as predicted): `slipped`, the target was between both fingers once they closed but did not rise;
+`approach_blocked`, a finger came down on something before reaching the grasp depth and the target
+was not gripped; `missed`, the fingers closed without the target between them; `wrong_object`,
+another object rose; `dropped`, the target rose but was no longer held; `no_grasp`, nothing to
+execute (the oracle: no verified grasp among its candidates); `invalid_grasp`, a centre off the
+image or the depth.
+
+| model | {" | ".join(FAILURE_MODES)} |
+|---|{"---|" * len(FAILURE_MODES)}
+{modes_rows}
 
 Masks (a diagnostic; the rectangle metric does not use them): mean IoU of the predicted mask with the
 prompted object's, and the predictions whose mask has IoU < 0.5 with it ("wrong object"). The
@@ -394,18 +433,17 @@ Issue 8's goals: {goals}.
   checkpoints with `graspsam train` (`configs/graspsam_paper.yaml`).
 * Objects are small at 256 px (2-3 % of the image) and the grasp maps are 64 x 64: thin objects and
   parts narrower than ~8 px are where masks and grasps fail first.
-* Physical success in clutter (sim-eval, {100 * phys:.0f} %) is below the paper's robot (86 %).
-  GraspSAM's sim-eval failures by reason: {failures} ("not_lifted": a grasp on the clicked object
-  that did not hold it; "wrong_object": another object rose too). Angles: {lean_text}. The grasp
-  features come from a 16 x 16 SAM embedding at this resolution; denser grasp labels (more simulated
-  trials per object), a larger input and longer training are the next steps.
+* Physical success in clutter (sim-eval, {100 * phys:.0f} % pooled) is below the paper's robot (86 %);
+  the failure table above says how its attempts failed. Angles: {lean_text}. The grasp features
+  come from a 16 x 16 SAM embedding at this resolution; denser grasp labels (more simulated trials
+  per object), a larger input and longer training are the next steps.
 * Deviations from the paper: our own SAM instead of SA-1B weights; no Rein adapter; lr 1e-3; the
   official code's Dice + BCE mask loss instead of MSE; few epochs; angle and width supervised on the
   ground-truth grasp pixels only, the narrowest grasp kept where rectangles overlap, seeded dihedral
   augmentation, and the width term of the grasp loss weighted 10 (see `docs/default_model.md`).
 * The stage-2 variants (target options, width weight, epochs, object zoom) were compared on the
-  seed-0 sim-eval scenarios, the same ones this table reports, so GraspSAM's physical figure is
-  optimistic; `docs/default_model.md` gives a second, independent set of scenarios (`--seed 1`).
+  seed-0 sim-eval scenarios, so GraspSAM's seed-0 count is optimistic; no choice was made on the
+  seed-1 scenarios, whose count is the unbiased one.
 * The test sets are small (tens of samples; sim-eval {sim_attempts} attempts per model): the figures
   have wide confidence intervals.
 """

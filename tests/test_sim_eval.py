@@ -11,6 +11,7 @@ pytest.importorskip("pybullet")
 
 from graspsam.inference.detector import GraspPrediction, build_detector
 from graspsam.sim.evaluate import (
+    FAILURE_MODES,
     SimEvalConfig,
     failure_mode,
     make_prompt,
@@ -86,6 +87,7 @@ def test_failure_modes_follow_the_trial_contacts():
     assert failure_mode(rec("wrong_object", gripped_target=True)) == "wrong_object"
     assert failure_mode(rec("dropped")) == "dropped"
     assert failure_mode({"success": False, "reason": "invalid_grasp"}) == "invalid_grasp"
+    assert failure_mode({"success": False, "reason": "no_grasp"}) in FAILURE_MODES
 
 
 def test_object_set_and_prompts():

@@ -1,6 +1,6 @@
 # Evaluation of the bundled model against the two-stage baselines and the ground-truth oracle.
 # Grasp success: the `graspsam eval` engine (top-1, IoU > 0.25 and angle < 30 deg), 10 positive clicks.
-# Physical: `graspsam sim-eval` (paper protocol: 6 cluttered objects, 10 clicks, lift 20 cm).
+# Physical: `graspsam sim-eval` (paper protocol: 6 cluttered objects, 10 clicks, lift 20 cm), per seed.
 # Run: python scripts/default_model.py eval
 prompt: 10points
 seed: 0
@@ -13,6 +13,9 @@ test_sets:
   single: {format: jacquard, base: data_sim/test_single_base, new: data_sim/test_single_new}
   clutter: {format: grasp-anything, root: data_sim/test_clutter}
 sim_scenes: 100  # the paper: 100 scenarios (5 attempts per object of the 20)
+# Each seed is its own set of scenarios (another 20-object draw and other scenes); the table pools them
+# with a 95 % interval. The stage-2 variants were chosen on seed 0's; seed 1's were never used for a choice.
+sim_seeds: [0, 1]
 sim_image_size: 256
 # A second sim-eval per model with this many metres added to every predicted opening (a robot's
 # pre-grasp clearance, `graspsam sim-eval --opening-margin`); the first run executes the openings as

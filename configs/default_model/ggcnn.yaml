@@ -1,9 +1,9 @@
 # Two-stage ggcnn baseline for the bundled model's table: same simulated training data and batch size
 # as configs/default_model/graspsam.yaml; trained on ground-truth-masked RGB; at test time the stage-1
 # SAM (runs/default_model/pretrain/sam.safetensors) segments the object.
-# Budget: 6 epochs (1170 steps) instead of GraspSAM's 12. At 300 px (GG-CNN) / 224 px (GR-ConvNet)
-# these full-resolution CNNs cost 2-6 s per batch of 8 on one CPU core, against ~0.2 s for GraspSAM's
-# cached-feature decoder; both baselines were trained side by side, one core each, for ~40 min.
+# Budget: 12 epochs (2340 steps), as GraspSAM's. At 300 px this full-resolution CNN costs ~2 s per
+# batch of 8 on one CPU core, against ~0.3 s for GraspSAM's cached-feature decoder on two: 83 min on
+# one core (the previous table's 6 epochs took 42 min).
 # Run: python scripts/default_model.py baselines
 model: {arch: ggcnn, baseline_modality: rgb, baseline_input_size: 300}
 data:
@@ -15,7 +15,7 @@ data:
 loss: {mask_weight: 0.0, fg_weight: 1.0, bg_weight: 1.0, geometry_region: grasp}
 optim: {lr: 1.0e-3, weight_decay: 0.0}
 trainer:
-  epochs: 6
+  epochs: 12
   batch_size: 8
   accelerator: cpu
   seed: 0

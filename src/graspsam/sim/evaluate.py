@@ -198,7 +198,9 @@ def _scene_with_target(world: Any, objects: list[ObjectSpec], target: ObjectSpec
     raise RuntimeError(f"scene {index}: target {target.name!r} never came to rest in view")
 
 
-FAILURE_MODES = ("slipped", "approach_blocked", "missed", "wrong_object", "dropped")
+FAILURE_MODES = (
+    "slipped", "approach_blocked", "missed", "wrong_object", "dropped", "no_grasp", "invalid_grasp",
+)
 
 
 def failure_mode(record: dict[str, Any]) -> str | None:
