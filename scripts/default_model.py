@@ -173,11 +173,11 @@ def stage_eval(args: argparse.Namespace) -> None:
             if len(reports) == len(cfg["sim_seeds"]):  # a row is shown only with every seed's scenes
                 sim_results.setdefault(margin, {})[ROWS[key]] = _pooled(reports)
 
+    clearance = float(cfg.get("sim_clearance") or 0.0)
     summary = {"prompt": cfg["prompt"], "seed": cfg["seed"], "sim_seeds": cfg["sim_seeds"],
                "sim_clearance_m": cfg.get("sim_clearance"), "grasp_success": grasp_results,
                "sim_eval": sim_results.get(0.0, {}),
-               "sim_eval_clearance": sim_results.get(float(cfg.get("sim_clearance") or 0.0), {})
-               if cfg.get("sim_clearance") else {}}
+               "sim_eval_clearance": sim_results.get(clearance, {}) if clearance else {}}
     write_json(summary, str(out / "results.json"))
     (out / "results.md").write_text(_markdown(grasp_results, summary["sim_eval"],
                                               summary["sim_eval_clearance"], cfg) + "\n")
@@ -201,13 +201,11 @@ def _sim_runs(cfg: dict[str, Any], key: str) -> list[tuple[int, float, Path]]:
 
 
 def _pooled(reports: list[dict[str, Any]]) -> dict[str, Any]:
-    """The pooled summary of one model's sim-eval reports, with each seed's own rate beside it."""
+    """The pooled summary of one model's sim-eval reports (``pool_reports``) without the per-object rows."""
     from graspsam.sim.evaluate import pool_reports
 
     pooled = pool_reports(reports)
     pooled.pop("per_object")
-    keep = ("successes", "attempts", "success_rate")
-    pooled["per_seed"] = {str(r["config"]["seed"]): {k: r[k] for k in keep} for r in reports}
     return pooled
 
 

@@ -170,7 +170,8 @@ def test_pool_reports_counts_every_attempt_once():
     pooled = pool_reports([a, b])
     assert pooled["attempts"] == a["attempts"] + b["attempts"]
     assert pooled["successes"] == a["successes"] + b["successes"]
-    assert pooled["seeds"] == [3, 5]
+    assert list(pooled["per_seed"]) == ["3", "5"]
+    assert pooled["per_seed"]["5"]["successes"] == b["successes"]
     assert pooled["base"]["attempts"] + pooled["new"]["attempts"] == pooled["attempts"]
     assert sum(pooled["failure_modes"].values()) == pooled["attempts"] - pooled["successes"]
     assert pooled["interval_95"] == wilson_interval(pooled["successes"], pooled["attempts"])

@@ -241,11 +241,13 @@ def wilson_interval(successes: int, attempts: int, z: float = 1.96) -> tuple[flo
 
 
 def pool_reports(reports: list[dict[str, Any]]) -> dict[str, Any]:
-    """One summary over the attempts of several reports (e.g. the scenario sets of several seeds)."""
+    """One summary over the attempts of several reports (e.g. the scenario sets of several seeds),
+    with each report's own count under ``per_seed`` (keyed by its seed, as text for JSON)."""
     if not reports:
         raise ValueError("pool_reports needs at least one report")
     pooled = summarize([a for r in reports for a in r["attempt_log"]])
-    pooled["seeds"] = [r["config"]["seed"] for r in reports]
+    keep = ("successes", "attempts", "success_rate")
+    pooled["per_seed"] = {str(r["config"]["seed"]): {k: r[k] for k in keep} for r in reports}
     return pooled
 
 
