@@ -350,3 +350,89 @@ def test_tiny_vit_uses_the_fused_kernels_at_inference_and_not_when_training(monk
     calls.update(conv=0, linear=0)
     _grads(model, True)
     assert calls["linear"] <= 1 < inference["linear"] and 0 < calls["conv"] < inference["conv"]
+
+
+def test_rein_update_backward_passes_gradcheck():
+    from graspsam.modeling.adapters import _ReinUpdate
+
+    g = torch.Generator().manual_seed(0)
+    args = [torch.randn(*s, generator=g, dtype=torch.float64, requires_grad=True)
+            for s in ((13, 6), (6, 5), (6, 6), (5, 6))]
+    assert torch.autograd.gradcheck(lambda *a: _ReinUpdate.apply(*a, 0.4), args)
+    # The first adapted block's input needs no gradient: only the adapter's operands get one.
+    f = args[0].detach()
+    out = _ReinUpdate.apply(f, *args[1:], 0.4)
+    grads = torch.autograd.grad(out.square().sum(), args[1:])
+    assert all(gr.abs().max() > 0 for gr in grads)
+
+
+@pytest.mark.parametrize("input_needs_grad", [True, False])
+def test_rein_fast_update_equals_plain(input_needs_grad):
+    from graspsam.modeling.adapters import Rein
+
+    torch.manual_seed(0)
+    rein = Rein(2, 12, num_tokens=7, rank=3)
+    with torch.no_grad():
+        rein.scale.fill_(0.7)
+        torch.nn.init.normal_(rein.mlp_delta_f.bias)  # the bias moves into the token matrix
+    x = torch.randn(2, 5, 4, 12, requires_grad=input_needs_grad)
+    results = {}
+    for fast in (True, False):
+        rein.zero_grad(set_to_none=True)
+        x.grad = None
+        with fast_paths(fast):
+            out = rein(x, 1)
+            (out * torch.linspace(-1, 2, out.numel()).view(out.shape)).sum().backward()
+        grads = {n: p.grad.clone() for n, p in rein.named_parameters()}
+        results[fast] = (out.detach(), grads, None if x.grad is None else x.grad.clone())
+    (out_f, grads_f, gx_f), (out_p, grads_p, gx_p) = results[True], results[False]
+    assert out_f.shape == x.shape and _rel(out_f, out_p) < RTOL
+    for name, grad in grads_p.items():
+        assert grad.abs().max() > 0, name
+        assert _rel(grads_f[name], grad) < 1e-4, name
+    assert (gx_f is None) == (not input_needs_grad)
+    if input_needs_grad:
+        assert _rel(gx_f, gx_p) < RTOL
+
+
+def test_rein_under_bfloat16_autocast_stays_close_to_float32():
+    from graspsam.modeling.adapters import Rein
+
+    torch.manual_seed(0)
+    rein = Rein(1, 16, num_tokens=5)
+    with torch.no_grad():
+        rein.scale.fill_(0.5)
+    x = torch.randn(30, 16)
+    with fast_paths(False):
+        ref = rein(x, 0)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = rein(x, 0)
+    assert _rel(out.float(), ref) < 3e-2
+
+
+@pytest.mark.parametrize("channels_last, bias", [(False, True), (True, True), (True, False)])
+def test_conv_transpose_2x2_as_one_product_equals_the_layer(channels_last, bias):
+    from graspsam.modeling.common import ConvTranspose2x2
+
+    torch.manual_seed(0)
+    layer = ConvTranspose2x2(6, 5)
+    if not bias:
+        layer.bias = None
+    x = torch.randn(2, 6, 4, 7)
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    x.requires_grad_(True)
+    grad_out = torch.randn(2, 5, 8, 14)
+    results = {}
+    for fast in (True, False):
+        layer.zero_grad(set_to_none=True)
+        x.grad = None
+        with fast_paths(fast):
+            y = layer(x)
+        y.backward(grad_out)
+        results[fast] = [y.detach(), x.grad.clone()] + [p.grad.clone() for p in layer.parameters()]
+    assert results[True][0].shape == (2, 5, 8, 14)
+    for got, ref in zip(results[True], results[False], strict=True):
+        assert _rel(got, ref) < RTOL
+    # An explicit output size (the layer's only other call form) takes the plain layer.
+    assert layer(x, output_size=[9, 15]).shape == (2, 5, 9, 15)

@@ -33,7 +33,6 @@ from collections.abc import Callable
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from .fast_paths import fast_paths_enabled
@@ -94,22 +93,63 @@ class Rein(nn.Module):
         if feats.shape[-1] != self.dim:
             raise ValueError(f"Rein of width {self.dim} got features with {feats.shape[-1]} channels")
         tokens = self.tokens(layer).to(feats.dtype)
-        attn = torch.softmax((feats @ tokens.t()) * self.dim**-0.5, dim=-1)
         if not fast_paths_enabled():
+            attn = torch.softmax((feats @ tokens.t()) * self.dim**-0.5, dim=-1)
             delta = attn[..., 1:] @ self.mlp_token2feat(tokens[1:])
             return feats + self.scale * self.mlp_delta_f(delta + feats)
-        # Same arithmetic with fewer passes over the [N, C] features: a zero value row for the sink
-        # token replaces the strided attn[..., 1:] copy, addmm folds "+ feats" into the matmul and
-        # addcmul folds "feats + scale * y" into one kernel.
+        # Same function, rearranged so that the [N, C] features meet only three matrix products:
+        #   f + s * W(f + P V0) + s * b  =  f + f (s W^T) + P (s (V0 W^T + b))
+        # where V0 is the token values with a zero row for the sink token, and the bias moves into
+        # the small [m, C] matrix because every row of P sums to 1. The [C, C] and [m, C] operands
+        # are computed with ordinary autograd; _ReinUpdate does the [N, *] work by hand.
         values = self.mlp_token2feat(tokens[1:])
         values = torch.cat([values.new_zeros(1, values.shape[1]), values])
+        w_delta = self.mlp_delta_f.weight.to(feats.dtype)
+        scale = self.scale.to(feats.dtype)
+        w_feat = scale * w_delta.t()
+        w_token = scale * torch.addmm(self.mlp_delta_f.bias.to(feats.dtype), values, w_delta.t())
         f2 = feats.reshape(-1, self.dim)
-        y = F.linear(
-            torch.addmm(f2, attn.reshape(-1, attn.shape[-1]), values),
-            self.mlp_delta_f.weight,
-            self.mlp_delta_f.bias,
-        )
-        return torch.addcmul(f2, self.scale.to(feats.dtype), y).view(feats.shape)
+        if torch.is_autocast_enabled(feats.device.type):
+            # Under autocast the products below would change dtype mid-way; keep autograd's path.
+            attn = torch.softmax((f2 @ tokens.t()) * self.dim**-0.5, dim=-1)
+            return (f2 + f2 @ w_feat + attn @ w_token).view(feats.shape)
+        out = _ReinUpdate.apply(f2, tokens.t(), w_feat, w_token, self.dim**-0.5)
+        return out.view(feats.shape)
+
+
+class _ReinUpdate(torch.autograd.Function):
+    """``f + f @ w_feat + softmax(c * f @ tokens_t) @ w_token`` for ``f [N, C]``, with a hand-written
+    backward: five products over ``N`` and one softmax backward, no other pass over ``[N, C]``
+    (autograd's version of the unfused update allocates and reads several ``[N, C]`` temporaries).
+    Saves ``f`` and the ``[N, m]`` attention only."""
+
+    @staticmethod
+    def forward(ctx, f, tokens_t, w_feat, w_token, c):  # type: ignore[override]
+        attn = torch.softmax(torch.addmm(f.new_zeros(()), f, tokens_t, beta=0, alpha=c), dim=-1)
+        out = torch.addmm(f, f, w_feat)
+        out.addmm_(attn, w_token)
+        ctx.save_for_backward(f, tokens_t, w_feat, w_token, attn)
+        ctx.c = c
+        return out
+
+    @staticmethod
+    def backward(ctx, grad):  # type: ignore[override]
+        f, tokens_t, w_feat, w_token, attn = ctx.saved_tensors
+        need_f, need_t, need_wf, need_wt, _ = ctx.needs_input_grad
+        grad = grad.contiguous()
+        g_f = g_t = g_wf = g_wt = None
+        if need_f or need_t:
+            g_logits = torch._softmax_backward_data(grad @ w_token.t(), attn, -1, attn.dtype)
+            if need_f:
+                g_f = torch.addmm(grad, grad, w_feat.t())
+                g_f.addmm_(g_logits, tokens_t.t(), alpha=ctx.c)
+            if need_t:
+                g_t = torch.addmm(tokens_t.new_zeros(()), f.t(), g_logits, beta=0, alpha=ctx.c)
+        if need_wf:
+            g_wf = f.t() @ grad
+        if need_wt:
+            g_wt = attn.t() @ grad
+        return g_f, g_t, g_wf, g_wt, None
 
 
 class LoRA(nn.Module):

@@ -13,7 +13,15 @@ from torch import nn
 
 from graspsam.modeling.fast_paths import fast_paths_enabled
 
-__all__ = ["ACTIVATIONS", "FeedForward", "LayerNorm2d", "LinearActMLP", "SamMLP", "get_activation"]
+__all__ = [
+    "ACTIVATIONS",
+    "ConvTranspose2x2",
+    "FeedForward",
+    "LayerNorm2d",
+    "LinearActMLP",
+    "SamMLP",
+    "get_activation",
+]
 
 # Both official code bases use the exact (erf) GELU, never the tanh approximation.
 ACTIVATIONS: dict[str, type[nn.Module]] = {"gelu": nn.GELU, "relu": nn.ReLU}
@@ -24,6 +32,36 @@ def get_activation(name: str) -> type[nn.Module]:
         return ACTIVATIONS[name]
     except KeyError:
         raise ValueError(f"unknown activation {name!r}; expected one of {sorted(ACTIVATIONS)}") from None
+
+
+class ConvTranspose2x2(nn.ConvTranspose2d):
+    """``nn.ConvTranspose2d(in, out, kernel_size=2, stride=2)``: the x2 upsampling of SAM's decoders.
+
+    Same parameters and keys as the plain layer. With the fast paths on it runs as one matrix
+    product: the 2x2 stride-2 kernels do not overlap, so every input pixel maps to its own 2x2 output
+    block, ``[B*H*W, C_in] @ [C_in, 4*C_out]``, and the blocks are interleaved by a view. oneDNN's
+    deconvolution is 1.3-1.6x slower here for forward + backward (``docs/model.md``, "Performance").
+    The output is channels-last, as the plain layer's is for a channels-last input.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int) -> None:
+        super().__init__(in_channels, out_channels, kernel_size=2, stride=2)
+
+    def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
+        if output_size is not None or x.ndim != 4 or not fast_paths_enabled():
+            return super().forward(x, output_size)
+        b, c, h, w = x.shape
+        co = self.out_channels
+        # weight [C_in, C_out, 2, 2] -> [C_in, (dy, dx, C_out)], so each product row holds one
+        # pixel's 2x2 block channels-last.
+        weight = self.weight.permute(0, 2, 3, 1).reshape(c, 4 * co)
+        rows = x.permute(0, 2, 3, 1).reshape(b * h * w, c)
+        if self.bias is None:
+            y = rows @ weight
+        else:
+            y = torch.addmm(self.bias.repeat(4), rows, weight)
+        y = y.view(b, h, w, 2, 2, co).permute(0, 1, 3, 2, 4, 5).reshape(b, 2 * h, 2 * w, co)
+        return y.permute(0, 3, 1, 2)
 
 
 class LayerNorm2d(nn.Module):

@@ -30,7 +30,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from .common import LayerNorm2d, SamMLP
+from .common import ConvTranspose2x2, LayerNorm2d, SamMLP
 from .fast_paths import fast_paths_enabled
 
 NUM_GRASP_TOKENS = 4
@@ -40,10 +40,10 @@ GRASP_CHANNELS = ("quality", "width", "angle_cos", "angle_sin")
 def _upscale4(in_dim: int, mid_dim: int, out_dim: int = 32) -> nn.Sequential:
     """x4 upsampling: ConvT(2, 2) -> LN2d -> GELU -> ConvT(2, 2)."""
     return nn.Sequential(
-        nn.ConvTranspose2d(in_dim, mid_dim, kernel_size=2, stride=2),
+        ConvTranspose2x2(in_dim, mid_dim),
         LayerNorm2d(mid_dim),
         nn.GELU(),
-        nn.ConvTranspose2d(mid_dim, out_dim, kernel_size=2, stride=2),
+        ConvTranspose2x2(mid_dim, out_dim),
     )
 
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from graspsam.modeling.common import LayerNorm2d, LinearActMLP, SamMLP
+from graspsam.modeling.common import ConvTranspose2x2, LayerNorm2d, LinearActMLP, SamMLP
 from graspsam.modeling.transformer import TwoWayTransformer
 
 __all__ = ["EfficientSamMaskDecoder", "SamMaskDecoder", "UpscalingStack"]
@@ -154,10 +154,10 @@ class SamMaskDecoder(_MaskDecoderBase):
         super().__init__()
         self._init_tokens(transformer_dim, transformer, num_multimask_outputs, nn.ReLU, "sam")
         self.output_upscaling = nn.Sequential(
-            nn.ConvTranspose2d(transformer_dim, transformer_dim // 4, kernel_size=2, stride=2),
+            ConvTranspose2x2(transformer_dim, transformer_dim // 4),
             LayerNorm2d(transformer_dim // 4),
             nn.GELU(),
-            nn.ConvTranspose2d(transformer_dim // 4, transformer_dim // 8, kernel_size=2, stride=2),
+            ConvTranspose2x2(transformer_dim // 4, transformer_dim // 8),
             nn.GELU(),
         )
         self.output_hypernetworks_mlps = nn.ModuleList(
@@ -196,7 +196,7 @@ class EfficientSamMaskDecoder(_MaskDecoderBase):
             last = i == len(upscaling_layer_dims) - 1
             stages.append(
                 nn.Sequential(
-                    nn.ConvTranspose2d(dim, out, kernel_size=2, stride=2),
+                    ConvTranspose2x2(dim, out),
                     nn.Identity() if last else nn.GroupNorm(1, out),
                     nn.GELU(),
                 )
