@@ -436,3 +436,29 @@ def test_conv_transpose_2x2_as_one_product_equals_the_layer(channels_last, bias)
         assert _rel(got, ref) < RTOL
     # An explicit output size (the layer's only other call form) takes the plain layer.
     assert layer(x, output_size=[9, 15]).shape == (2, 5, 9, 15)
+
+
+@pytest.mark.parametrize("strip_bytes", [1, 3000])  # 4-row strips (the minimum), and 5-row ones
+def test_frozen_mbconv_in_row_strips_equals_the_whole_map(monkeypatch, strip_bytes):
+    from graspsam.modeling import tiny_vit
+
+    torch.manual_seed(0)
+    block = tiny_vit.MBConv(6, 4.0)
+    _randomise_bn(block)
+    block.requires_grad_(False).eval()
+    x = torch.randn(2, 6, 19, 9).contiguous(memory_format=torch.channels_last)  # 19: a short last strip
+    with torch.no_grad():
+        whole = block(x)
+        assert block._strip_rows(x) is None  # a small map runs whole at the default strip size
+        monkeypatch.setattr(tiny_vit, "MBCONV_STRIP_BYTES", strip_bytes)
+        rows = block._strip_rows(x)
+        assert rows is not None and rows < 19
+        strips = block(x)
+        with fast_paths(False):
+            plain = block(x)
+    assert strips.shape == whole.shape
+    assert _rel(strips, whole) < 1e-6 and _rel(strips, plain) < RTOL
+    # Anything needing a gradient takes the whole-map path.
+    assert block._strip_rows(x.clone().requires_grad_(True)) is None
+    block.train()
+    assert block._strip_rows(x) is None

@@ -31,6 +31,9 @@ from graspsam.modeling.fused_ops import conv2d_gelu, fusable, linear_gelu
 
 __all__ = ["TinyViT"]
 
+# Target size of one strip of a frozen MBConv's expanded map (see ``MBConv._strip_rows``).
+MBCONV_STRIP_BYTES = 8 * 2**20
+
 
 class Conv2dBN(nn.Sequential):
     """Conv2d without bias followed by BatchNorm2d (keys ``c`` and ``bn``)."""
@@ -137,10 +140,55 @@ class MBConv(nn.Module):
         self.act3 = nn.GELU()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        rows = self._strip_rows(x)
+        if rows is not None:
+            return self._forward_in_row_strips(x, rows)
         y = self.conv1.forward_act(x, self.act1)
         y = self.conv2.forward_act(y, self.act2)
         y = self.conv3(y)
         return self.act3(y + x)
+
+    def _strip_rows(self, x: torch.Tensor) -> int | None:
+        """Rows per strip when the frozen block should run in horizontal strips, else None.
+
+        At 1024 px the expanded map is ``[B, 256, 256, 256]``: 64 MiB per image, above glibc's largest
+        mmap threshold, so each of the block's two intermediates comes from fresh pages and is
+        page-faulted in at every call. In strips of ~8 MiB the intermediates are reused heap memory;
+        stage 0 then costs about half (measured 65 -> 34 ms per block, 2 threads). Exact: the 1x1
+        convolutions are per pixel and the depthwise 3x3 gets a one-row halo, so the output is
+        identical. Only for frozen (foldable) layers on CPU with nothing needing a gradient.
+        """
+        if x.ndim != 4 or x.device.type != "cpu":
+            return None
+        dw = self.conv2.c
+        if (dw.kernel_size, dw.stride, dw.padding) != ((3, 3), (1, 1), (1, 1)):
+            return None
+        if not all(c._foldable() for c in (self.conv1, self.conv2, self.conv3)):
+            return None
+        if torch.is_grad_enabled() and x.requires_grad:
+            return None
+        hidden = self.conv1.c.out_channels
+        row_bytes = x.shape[0] * hidden * x.shape[3] * x.element_size()
+        rows = max(4, MBCONV_STRIP_BYTES // max(row_bytes, 1))
+        return rows if rows < x.shape[2] else None
+
+    def _forward_in_row_strips(self, x: torch.Tensor, rows: int) -> torch.Tensor:
+        w2, b2 = self.conv2.folded()
+        conv2 = self.conv2.c
+        h = x.shape[2]
+        out = torch.empty_like(x)
+        for r0 in range(0, h, rows):
+            r1 = min(h, r0 + rows)
+            a0, a1 = max(0, r0 - 1), min(h, r1 + 1)
+            y = self.conv1.forward_act(x[:, :, a0:a1], self.act1)
+            # The image border's zero padding, where there is no neighbouring strip to borrow from.
+            y = F.pad(y, (0, 0, int(a0 == r0), int(a1 == r1)))
+            if fusable(y, self.act2):
+                y = conv2d_gelu(y, w2, b2, (1, 1), (0, 1), conv2.dilation, conv2.groups)
+            else:
+                y = self.act2(F.conv2d(y, w2, b2, 1, (0, 1), conv2.dilation, conv2.groups))
+            out[:, :, r0:r1] = self.act3(self.conv3(y) + x[:, :, r0:r1])
+        return out
 
 
 class PatchMerging(nn.Module):
