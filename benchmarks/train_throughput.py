@@ -37,7 +37,13 @@ def _one(
     precision: str,
     cache: bool,
     eval_images: int,
+    reuse_memory: bool,
 ) -> dict:
+    if reuse_memory:  # what `graspsam train` does on a CPU run (trainer.reuse_cpu_memory)
+        from graspsam.utils.cpu_memory import reuse_freed_memory
+
+        if not reuse_freed_memory():
+            raise SystemExit("--reuse-cpu-memory needs glibc (Linux); pass --no-reuse-cpu-memory")
     import torch
 
     torch.set_num_threads(threads)
@@ -102,6 +108,7 @@ def _one(
         "batch": batch,
         "threads": threads,
         "precision": precision,
+        "reuse_cpu_memory": reuse_memory,
         "train_s_per_step": dt,
         "train_cpu_s_per_step": cpu,
         "train_samples_per_s": batch / dt,
@@ -142,6 +149,8 @@ def main() -> None:
     ap.add_argument("--adapters", default="rein,none,none+cache")
     ap.add_argument("--eval-images", type=int, default=2)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--reuse-cpu-memory", action=argparse.BooleanOptionalAction, default=True,
+                    help="glibc malloc reuses freed memory, as `graspsam train` sets on CPU (default on)")
     ap.add_argument("--_child", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a._child:
@@ -157,6 +166,7 @@ def main() -> None:
             a.precision,
             cache,
             a.eval_images,
+            a.reuse_cpu_memory,
         )
         print("RESULT " + json.dumps(r))
         return
@@ -184,6 +194,7 @@ def main() -> None:
                 a.precision,
                 "--eval-images",
                 str(a.eval_images),
+                "--reuse-cpu-memory" if a.reuse_cpu_memory else "--no-reuse-cpu-memory",
             ]
             proc = subprocess.run(cmd, capture_output=True, text=True)
             line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]

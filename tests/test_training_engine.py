@@ -295,3 +295,37 @@ def test_object_zoom_trains_on_crops_keys_the_cache_and_reaches_the_export(tmp_p
 def test_zoom_config_errors(tmp_path, override, message):
     with pytest.raises(ValueError, match=message):
         _config(tmp_path, *override)
+
+
+@pytest.mark.parametrize("flag", [True, False])
+def test_cpu_runs_switch_malloc_to_reuse_freed_memory(tmp_path, monkeypatch, flag):
+    import graspsam.utils.cpu_memory as cpu_memory
+
+    calls = []
+    monkeypatch.setattr(cpu_memory, "reuse_freed_memory", lambda: calls.append(1) or True)
+    cfg = _config(tmp_path / "run", "epochs=1", "trainer.checkpoint_every_n_steps=0",
+                  f"trainer.reuse_cpu_memory={str(flag).lower()}")
+    train(cfg, model=TinyGraspNet(), datamodule=_data(cfg))
+    assert calls == ([1] if flag else [])
+
+
+def test_reuse_freed_memory_on_glibc_and_its_absence_elsewhere(monkeypatch):
+    import platform
+
+    import graspsam.utils.cpu_memory as cpu_memory
+
+    if sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc":
+        assert cpu_memory.reuse_freed_memory() is True
+        assert cpu_memory.reuse_freed_memory() is True  # idempotent
+    monkeypatch.setattr(cpu_memory, "_applied", False)
+    monkeypatch.setattr(cpu_memory.sys, "platform", "darwin")
+    assert cpu_memory.reuse_freed_memory() is False
+
+
+def test_a_platform_without_glibc_is_reported(tmp_path, monkeypatch):
+    import graspsam.utils.cpu_memory as cpu_memory
+
+    monkeypatch.setattr(cpu_memory, "reuse_freed_memory", lambda: False)
+    cfg = _config(tmp_path / "run", "epochs=1", "trainer.checkpoint_every_n_steps=0")
+    with pytest.warns(UserWarning, match="reuse_cpu_memory needs glibc"):
+        train(cfg, model=TinyGraspNet(), datamodule=_data(cfg))

@@ -128,6 +128,9 @@ class TrainerConfig:
     cache_dir: str | None = None  # None: in memory; a folder: safetensors files (large datasets)
     resume: str | None = "auto"  # "auto": the run folder's last checkpoint if any; a path; None
     deterministic: bool = False
+    # CPU runs on Linux/glibc: keep freed tensor memory for reuse instead of page-faulting large
+    # tensors in again at every step (graspsam.utils.cpu_memory; process-wide, peak RSS stays).
+    reuse_cpu_memory: bool = True
 
 
 @dataclass

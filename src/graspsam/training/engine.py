@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.plugins.io import CheckpointIO
+from lightning.pytorch.utilities import rank_zero_warn
 
 from graspsam.training.config import TrainConfig, save_config
 from graspsam.training.datamodule import GraspDataModule
@@ -265,6 +266,11 @@ def _resume_path(config: TrainConfig, ckpt_dir: Path) -> str | None:
     return r
 
 
+def _runs_on_cpu(accelerator: str) -> bool:
+    return accelerator == "cpu" or (accelerator == "auto" and not torch.cuda.is_available()
+                                    and not torch.backends.mps.is_available())
+
+
 def build_trainer(
     config: TrainConfig, run_dir: Path, callbacks: list[Callback] | None = None, **overrides: Any
 ) -> tuple[L.Trainer, ModelCheckpoint]:
@@ -324,6 +330,12 @@ def train(
     ``model`` / ``datamodule`` replace the ones the config would build (tests, custom data).
     """
     config.validate()
+    if config.trainer.reuse_cpu_memory and _runs_on_cpu(config.trainer.accelerator):
+        from graspsam.utils.cpu_memory import reuse_freed_memory
+
+        if not reuse_freed_memory():
+            rank_zero_warn("trainer.reuse_cpu_memory needs glibc (Linux); keeping the system allocator's "
+                           "defaults")
     L.seed_everything(config.trainer.seed, workers=True, verbose=False)
     run_dir = Path(config.trainer.output_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
