@@ -74,6 +74,7 @@ def build_graspsam_detector(
     sam_checkpoint: str | Path | None = None,
     precision: str = "float32",
     mask_gate: bool = False,
+    tta: bool = False,
     postprocess: PostprocessConfig | None = None,
     grounding_model: str | Path | None = None,
     box_threshold: float = 0.35,
@@ -94,10 +95,11 @@ def build_graspsam_detector(
         device=device,
         precision=precision,
         mask_gate=mask_gate,
+        tta=tta,
         postprocess=postprocess,
         text_detector=text_detector,
     )
-    return GraspSAMDetector(predictor, name=f"graspsam[{Path(str(model)).name}]")
+    return GraspSAMDetector(predictor, name=f"graspsam[{Path(str(model)).name}]" + ("+tta" if tta else ""))
 
 
 @register_checkpoint_loader

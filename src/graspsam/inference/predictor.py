@@ -37,6 +37,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from graspsam.data.transforms import DIHEDRAL
 from graspsam.inference.results import GraspResult
 from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt, PromptError
@@ -84,6 +85,9 @@ class ImageState:
     original_size: tuple[int, int]
     scale: tuple[float, float]  # model-input pixels per original pixel, (sx, sy)
     timings: dict[str, float] = field(default_factory=dict)
+    # With test-time augmentation: the features of the model input under symmetries 1..7
+    # (graspsam.structures.grasp_maps.dihedral_points); ``features`` is symmetry 0.
+    tta_features: list[Any] | None = None
 
 
 def _as_rgb_uint8(image: Any, image_format: str) -> np.ndarray:
@@ -172,6 +176,7 @@ class GraspPredictor:
         channels_last: bool = True,
         decoder_batch_size: int | str | None = "auto",
         zoom: float | None = None,
+        tta: bool = False,
     ) -> None:
         for attr in ("preprocess", "encode_image", "decode"):
             if not callable(getattr(model, attr, None)):
@@ -201,6 +206,7 @@ class GraspPredictor:
         if self.zoom < 0 or (self.zoom and self.zoom < 1):
             raise ValueError(f"zoom must be 0 (off) or >= 1, got {self.zoom}")
         self.zoom_min_side = int(getattr(config, "zoom_min_side", 64))
+        self.tta = bool(tta)
         if channels_last:
             self.model.to(memory_format=torch.channels_last)
         self._state: ImageState | None = None
@@ -279,6 +285,17 @@ class GraspPredictor:
         t1 = time.perf_counter()
         with torch.inference_mode(), self._autocast():
             features = self.model.encode_image(tensor)
+            tta_features = None
+            if self.tta:
+                # The symmetries of the square model input (padding included), as in training's
+                # data.augment=dihedral; _run_group maps each prediction back and averages them.
+                tta_features = []
+                for d in range(1, DIHEDRAL):
+                    t = torch.rot90(tensor, d % 4, dims=(-2, -1))
+                    t = t.flip(-1) if d >= 4 else t
+                    if self.channels_last:
+                        t = t.contiguous(memory_format=torch.channels_last)
+                    tta_features.append(self.model.encode_image(t))
         _sync(self.device)
         t2 = time.perf_counter()
         return ImageState(
@@ -288,6 +305,7 @@ class GraspPredictor:
             original_size=(h, w),
             scale=self._input_scale(h, w, transform),
             timings={"preprocess": (t1 - t0) * 1e3, "encode": (t2 - t1) * 1e3},
+            tta_features=tta_features,
         )
 
     def _input_scale(self, h: int, w: int, transform: Any = None) -> tuple[float, float]:
@@ -482,6 +500,8 @@ class GraspPredictor:
         t0 = time.perf_counter()
         with torch.inference_mode(), self._autocast():
             out = self.model.decode(state.features, point_coords=coords, point_labels=labels, boxes=boxes)
+            if state.tta_features:
+                out = self._symmetry_average(state.tta_features, out, coords, labels, boxes)
         _sync(self.device)
         t1 = time.perf_counter()
         results = self._postprocess(state, out, prompts, top_k)
@@ -492,6 +512,33 @@ class GraspPredictor:
             r.timings["decode"] = (t1 - t0) * 1e3 / n
             r.timings["postprocess"] = (t2 - t1) * 1e3 / n
         return results
+
+    def _symmetry_average(
+        self, tta_features: list[Any], out: Any, coords: torch.Tensor | None, labels: torch.Tensor | None,
+        boxes: torch.Tensor | None,
+    ) -> Any:
+        """The mean of the maps predicted under all 8 symmetries, each mapped back to the input frame
+        (cos 2θ / sin 2θ averaged as vectors, mask logits as logits)."""
+        from graspsam.modeling.graspsam import OUTPUT_FIELDS, GraspOutput
+        from graspsam.structures.grasp_maps import dihedral_points, undo_dihedral_maps
+
+        size = int(self.img_size)
+        total = {k: getattr(out, k).float() for k in OUTPUT_FIELDS}
+        for d, feats in enumerate(tta_features, start=1):
+            box_points = None
+            if boxes is not None:
+                box_points = dihedral_points(boxes.view(*boxes.shape[:-1], 2, 2), d, size)
+            o = self.model.decode(
+                feats,
+                point_coords=None if coords is None else dihedral_points(coords, d, size),
+                point_labels=labels,
+                # A box's corners move to other corners: take the new min / max.
+                boxes=None if box_points is None else torch.cat(
+                    [box_points.amin(-2), box_points.amax(-2)], dim=-1),
+            )
+            back = undo_dihedral_maps({k: getattr(o, k).float() for k in OUTPUT_FIELDS}, d)
+            total = {k: total[k] + back[k] for k in OUTPUT_FIELDS}
+        return GraspOutput(**{k: v / (len(tta_features) + 1) for k, v in total.items()})
 
     def _postprocess(
         self, state: ImageState, out: Any, prompts: list[Prompt], top_k: int

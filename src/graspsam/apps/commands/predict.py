@@ -68,6 +68,9 @@ def add_model_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--precision", choices=("float32", "bfloat16"), default="float32")
     g.add_argument("--device", default="cpu")
     g.add_argument("--mask-gate", action="store_true", help="only keep grasps inside the predicted mask")
+    g.add_argument("--tta", action="store_true",
+                   help="test-time augmentation: average the predictions of the 8 flips / quarter turns of "
+                   "the input (8x the encoder and decoder time)")
 
 
 def add_depth_arguments(p: argparse.ArgumentParser) -> None:
@@ -223,6 +226,7 @@ def make_predictor(args: argparse.Namespace) -> Any:
         text_detector=text_detector,
         precision=args.precision,
         mask_gate=args.mask_gate,
+        tta=args.tta,
     )
 
 
