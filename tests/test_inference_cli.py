@@ -259,3 +259,23 @@ def test_predict_text_and_all_objects(scene: tuple[Path, Path], tmp_path: Path, 
     failed = json.loads((tmp_path / "f.json").read_text())
     assert failed["success"] is False and "no object detected" in failed["error"]
     assert "failure" in capsys.readouterr().out
+
+
+def test_predict_with_test_time_augmentation(scene: tuple[Path, Path], tmp_path: Path, capsys, monkeypatch) -> None:
+    from graspsam.inference import predictor as predictor_module
+
+    made = []
+    real = predictor_module.GraspPredictor
+
+    def recording(*args, **kwargs):
+        made.append(kwargs.get("tta"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(predictor_module, "GraspPredictor", recording)
+    image, _ = scene
+    args = ["predict", str(image), "--model", "graspsam_tiny_rein", "--point", "30,20", "--out", str(tmp_path),
+            "--json", "-"]
+    assert main([*args, "--tta"]) == 0
+    text = capsys.readouterr().out
+    report = json.loads(text[text.index("{") : text.rindex("}") + 1])
+    assert len(report["results"]) == 1 and made == [True]

@@ -97,3 +97,11 @@ def test_tta_prediction_turns_with_the_image():
     plain.set_image(image)
     plain_quality = plain.predict(point_coords=click.numpy(), point_labels=[1, 1]).maps["quality"]
     assert not np.allclose(plain_quality, base.maps["quality"])  # the average is not the plain pass
+
+
+def test_the_graspsam_detector_passes_tta_on():
+    from graspsam.inference.detector import build_detector
+
+    det = build_detector("graspsam", model="graspsam_tiny_rein", tta=True)
+    assert det.predictor.tta and det.name.endswith("+tta")
+    assert not build_detector("graspsam", model="graspsam_tiny_rein").predictor.tta
