@@ -261,7 +261,8 @@ def test_predict_text_and_all_objects(scene: tuple[Path, Path], tmp_path: Path, 
     assert "failure" in capsys.readouterr().out
 
 
-def test_predict_with_test_time_augmentation(scene: tuple[Path, Path], tmp_path: Path, capsys, monkeypatch) -> None:
+def test_predict_with_test_time_augmentation(scene: tuple[Path, Path], tmp_path: Path, capsys,
+                                             monkeypatch) -> None:
     from graspsam.inference import predictor as predictor_module
 
     made = []
@@ -273,8 +274,8 @@ def test_predict_with_test_time_augmentation(scene: tuple[Path, Path], tmp_path:
 
     monkeypatch.setattr(predictor_module, "GraspPredictor", recording)
     image, _ = scene
-    args = ["predict", str(image), "--model", "graspsam_tiny_rein", "--point", "30,20", "--out", str(tmp_path),
-            "--json", "-"]
+    args = ["predict", str(image), "--model", "graspsam_tiny_rein", "--point", "30,20",
+            "--out", str(tmp_path), "--json", "-"]
     assert main([*args, "--tta"]) == 0
     text = capsys.readouterr().out
     report = json.loads(text[text.index("{") : text.rindex("}") + 1])
