@@ -40,7 +40,7 @@ class ConvTranspose2x2(nn.ConvTranspose2d):
     Same parameters and keys as the plain layer. With the fast paths on it runs as one matrix
     product: the 2x2 stride-2 kernels do not overlap, so every input pixel maps to its own 2x2 output
     block, ``[B*H*W, C_in] @ [C_in, 4*C_out]``, and the blocks are interleaved by a view. oneDNN's
-    deconvolution is 1.3-1.6x slower here for forward + backward (``docs/model.md``, "Performance").
+    deconvolution took 1.2-1.6x as long here for forward + backward (``docs/model.md``, "Performance").
     The output is channels-last, as the plain layer's is for a channels-last input.
     """
 
