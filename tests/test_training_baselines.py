@@ -100,3 +100,19 @@ def test_baseline_trains_and_runs_two_stage(arch, tmp_path):
     # The same folder is found by path alone (the checkpoint loader used by `graspsam eval --model DIR`).
     det2 = build_detector(str(tmp_path / "run" / "export"), sam=sam)
     assert det2.arch == arch
+
+
+@pytest.mark.parametrize("arch, size", [("ggcnn", 60), ("grconvnet", 48)])
+def test_channels_last_run_gives_the_plain_layout_results(arch, size):
+    from graspsam.training.module import BaselineGraspModel
+
+    torch.manual_seed(0)
+    model = BaselineGraspModel(arch, 3, size, channels=8, dropout=0.0).eval()
+    x = torch.randn(2, 3, size, size, requires_grad=True)
+    out = model(x)  # the wrapper runs the network on a channels-last copy on CPU
+    with torch.no_grad():
+        plain = model.net(x.contiguous())
+    for got, ref in zip((out.quality, out.angle_cos, out.angle_sin, out.width), plain, strict=True):
+        torch.testing.assert_close(got, ref, rtol=1e-4, atol=1e-5)
+    out.quality.sum().backward()  # gradients reach the caller's NCHW input
+    assert x.grad is not None and x.grad.shape == x.shape and x.grad.abs().max() > 0
