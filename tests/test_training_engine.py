@@ -141,6 +141,21 @@ def test_resume_after_kill_is_identical_to_uninterrupted(tmp_path):
         torch.testing.assert_close(sa[k]["exp_avg_sq"], sb[k]["exp_avg_sq"], rtol=0, atol=0)
 
 
+def test_a_kill_in_the_first_epoch_resumes_from_the_periodic_checkpoint(tmp_path):
+    # Before the first validation the monitored val/loss does not exist yet; the periodic checkpoint
+    # must not wait for it, or a run killed in its first epoch loses everything.
+    cfg = _config(tmp_path / "run")
+    with pytest.raises(RuntimeError, match="simulated kill"):
+        train(cfg, model=TinyGraspNet(), datamodule=_data(cfg), callbacks=[_Kill(at_step=3)])  # epoch 1 of 2
+    killed = load_training_checkpoint(tmp_path / "run" / "checkpoints" / "last.ckpt")
+    assert killed["global_step"] == 2
+    rec = _RecordSteps()
+    res = train(cfg, model=TinyGraspNet(), datamodule=_data(cfg), callbacks=[rec])
+    assert rec.steps[0][0] == 2 and res.global_step == 8
+    assert res.best_checkpoint and Path(res.best_checkpoint).name.startswith("best-")
+    assert Path(res.last_checkpoint).name == "last.ckpt"
+
+
 def test_frozen_encoder_outputs_are_cached_after_first_epoch(tmp_path):
     cfg = _config(tmp_path / "run", "epochs=3", "trainer.checkpoint_every_n_steps=0")
     model = TinyGraspNet(frozen_encoder=True)

@@ -168,13 +168,13 @@ class _ConsumedBatches(Callback):
 class _ExportBest(Callback):
     """After fit, write the best checkpoint's weights as an inference checkpoint (``export/``)."""
 
-    def __init__(self, checkpoint: ModelCheckpoint, out: Path) -> None:
-        self.checkpoint, self.out = checkpoint, out
+    def __init__(self, checkpoints: Checkpoints, out: Path) -> None:
+        self.checkpoints, self.out = checkpoints, out
 
     def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if trainer.global_rank != 0 or not exportable(pl_module.model):
             return
-        best = self.checkpoint.best_model_path or self.checkpoint.last_model_path
+        best = self.checkpoints.best_path or self.checkpoints.last_path
         if best:
             export_checkpoint(best, self.out, model=pl_module.model)
 
@@ -271,9 +271,28 @@ def _runs_on_cpu(accelerator: str) -> bool:
                                     and not torch.backends.mps.is_available())
 
 
+@dataclass
+class Checkpoints:
+    """The run's two checkpoint callbacks. ``best`` keeps the best checkpoint by ``trainer.monitor``,
+    saved when validation produces it; ``last`` is ``last.ckpt``, written every
+    ``trainer.checkpoint_every_n_steps`` and at each epoch's end whatever the monitored metric, so a
+    run killed before its first validation still resumes where it was."""
+
+    best: ModelCheckpoint
+    last: ModelCheckpoint
+
+    @property
+    def best_path(self) -> str | None:
+        return self.best.best_model_path or None
+
+    @property
+    def last_path(self) -> str | None:
+        return self.last.last_model_path or None
+
+
 def build_trainer(
     config: TrainConfig, run_dir: Path, callbacks: list[Callback] | None = None, **overrides: Any
-) -> tuple[L.Trainer, ModelCheckpoint]:
+) -> tuple[L.Trainer, Checkpoints]:
     t = config.trainer
     ckpt_dir = run_dir / "checkpoints"
     monitor = t.monitor if config.data.val_split else None
@@ -283,16 +302,25 @@ def build_trainer(
         monitor=monitor,
         mode="max" if monitor and "success" in monitor else "min",
         save_top_k=1,
-        save_last=True,
-        every_n_train_steps=t.checkpoint_every_n_steps or None,
+        save_last=False,
         save_on_train_epoch_end=monitor is None,
     )
+    last = ModelCheckpoint(
+        dirpath=ckpt_dir,
+        monitor=None,
+        save_top_k=0,
+        save_last=True,
+        every_n_train_steps=t.checkpoint_every_n_steps or None,
+        save_on_train_epoch_end=True,
+    )
+    checkpoints = Checkpoints(best, last)
     loggers: list[Any] = []
     if "csv" in t.loggers:
         loggers.append(L.pytorch.loggers.CSVLogger(str(run_dir), name="logs", version=""))
     if "tensorboard" in t.loggers:
         loggers.append(L.pytorch.loggers.TensorBoardLogger(str(run_dir), name="tensorboard", version=""))
-    all_callbacks = [_ConsumedBatches(), best, _ExportBest(best, run_dir / "export"), *(callbacks or [])]
+    all_callbacks = [_ConsumedBatches(), best, last, _ExportBest(checkpoints, run_dir / "export"),
+                     *(callbacks or [])]
     kwargs: dict[str, Any] = dict(
         max_epochs=t.epochs,
         max_steps=t.max_steps,
@@ -314,7 +342,7 @@ def build_trainer(
         enable_model_summary=False,
     )
     kwargs.update(overrides)
-    return L.Trainer(**kwargs), best
+    return L.Trainer(**kwargs), checkpoints
 
 
 def train(
@@ -342,14 +370,14 @@ def train(
     save_config(config, run_dir / "config.yaml")
     module = GraspModule(config, model=model)
     datamodule = datamodule or GraspDataModule(config, model=module.model)
-    trainer, best = build_trainer(config, run_dir, callbacks, **trainer_overrides)
+    trainer, checkpoints = build_trainer(config, run_dir, callbacks, **trainer_overrides)
     ckpt_path = _resume_path(config, run_dir / "checkpoints")
     trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.as_tensor(v).numel() == 1}
     return TrainResult(
         run_dir,
-        best.best_model_path or None,
-        best.last_model_path or None,
+        checkpoints.best_path,
+        checkpoints.last_path,
         int(trainer.global_step),
         int(trainer.current_epoch),
         metrics,
