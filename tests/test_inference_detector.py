@@ -45,3 +45,15 @@ def test_checkpoint_path_builds_graspsam_detector(tmp_path) -> None:
     assert isinstance(det, GraspSAMDetector)
     img = np.zeros((40, 40, 3), np.uint8)
     assert len(det.predict(img, [Prompt(point_coords=[[5, 5]])])) == 1
+
+
+def test_an_unknown_detector_option_is_an_error_naming_it():
+    from graspsam.inference.detector import build_detector
+
+    with pytest.raises(ValueError, match=r"no option.*mask_gat"):
+        build_detector("graspsam", model="graspsam_tiny_rein", mask_gat=True)
+    with pytest.raises(ValueError, match=r"oracle detector has no option.*sed"):
+        build_detector("oracle", sed=3)
+    # What `graspsam eval` passes to every model is taken even where it has no use.
+    assert build_detector("oracle", seed=1, device="cpu", sam_backbone="mobile_sam").name == "oracle"
+    assert build_detector("graspsam", model="graspsam_tiny_rein", sam_backbone="mobile_sam")

@@ -132,6 +132,8 @@ def test_cli_sim_eval_and_generate(tmp_path, capsys):
     assert main(["sim", "generate", str(tmp_path / "e"), "--shard", "1/1"]) == 2
     assert main(["sim-eval", "--predictor", "oracle", "--predictor-arg", "seed"]) == 2
     assert "KEY=VALUE" in capsys.readouterr().err
+    assert main(["sim-eval", "--predictor", "oracle", "--predictor-arg", "sede=1", "--scenes", "1"]) == 2
+    assert "no option(s) sede" in capsys.readouterr().err
 
 
 def test_predictor_args_are_parsed():

@@ -55,6 +55,17 @@ class GraspDetector(Protocol):
 DetectorFactory = Callable[..., GraspDetector]
 _DETECTORS: dict[str, DetectorFactory] = {}
 
+# Options `graspsam eval` hands to every model it builds; a factory may have no use for some of them
+# (GraspSAM brings its own SAM, the oracle needs none), but any other name is a mistake.
+SHARED_OPTIONS = frozenset({"device", "sam_checkpoint", "sam_backbone"})
+
+
+def check_shared_options(detector: str, options: dict[str, Any]) -> None:
+    """Raise ``ValueError`` naming every option a factory does not take that is not a shared one."""
+    unknown = sorted(set(options) - SHARED_OPTIONS)
+    if unknown:
+        raise ValueError(f"the {detector} detector has no option(s) {', '.join(unknown)}")
+
 
 def register_detector(name: str) -> Callable[[DetectorFactory], DetectorFactory]:
     def wrap(factory: DetectorFactory) -> DetectorFactory:

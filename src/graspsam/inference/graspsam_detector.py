@@ -18,6 +18,7 @@ import numpy as np
 from graspsam.inference.detector import (
     GraspPrediction,
     GroundTruth,
+    check_shared_options,
     register_checkpoint_loader,
     register_detector,
 )
@@ -78,13 +79,14 @@ def build_graspsam_detector(
     postprocess: PostprocessConfig | None = None,
     grounding_model: str | Path | None = None,
     box_threshold: float = 0.35,
-    **_: Any,
+    **shared: Any,
 ) -> GraspSAMDetector:
     """A GraspSAM detector from a registered model name or a checkpoint path.
 
     ``grounding_model`` (a Grounding DINO folder or hub id) serves text prompts; without it the
     default weights are loaded on the first text prompt (a clear error when they are not available).
     """
+    check_shared_options("graspsam", shared)
     text_detector = None
     if grounding_model is not None:
         from graspsam.inference.language import GroundingDINO

@@ -185,10 +185,14 @@ def load_baseline(
     sam_checkpoint: str | None = "pretrained",
     sam: Any = None,
     device: str = "cpu",
-    **_: Any,
+    **shared: Any,
 ) -> TwoStageDetector:
     """A trained baseline (an ``export/`` folder or a training checkpoint folder) as a detector."""
     from safetensors.torch import load_file
+
+    from graspsam.inference.detector import check_shared_options
+
+    check_shared_options("two-stage baseline", shared)
 
     from graspsam.training.config import ModelConfig
     from graspsam.training.module import BaselineGraspModel, CheckpointError
