@@ -6,7 +6,7 @@ activation or gradient of a training step is page-faulted in again at every step
 MobileSAM + Rein step at batch 2 allocates dozens of such tensors (a 64 MiB ``clone`` took 21 ms on
 the development machine against 3.7 ms into reused memory). With mmap off and the heap never
 trimmed, freed blocks are reused instead. The process keeps its peak heap: resident memory does not
-shrink after the peak, and measured peaks grow by ~5 % (``docs/training.md``, "Benchmark").
+shrink after the peak, and measured peaks grew by 3-11 % (``docs/training.md``, "CPU memory reuse").
 
 This changes the whole process's allocator, so only entry points call it (``graspsam train`` on a
 CPU run, ``benchmarks/train_throughput.py``), never library code on import.
