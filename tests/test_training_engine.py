@@ -156,6 +156,17 @@ def test_a_kill_in_the_first_epoch_resumes_from_the_periodic_checkpoint(tmp_path
     assert Path(res.last_checkpoint).name == "last.ckpt"
 
 
+def test_a_resume_with_another_checkpoint_frequency_keeps_one_last_checkpoint(tmp_path):
+    cfg = _config(tmp_path / "run")
+    with pytest.raises(RuntimeError, match="simulated kill"):
+        train(cfg, model=TinyGraspNet(), datamodule=_data(cfg), callbacks=[_Kill(at_step=5)])
+    cfg = _config(tmp_path / "run", "trainer.checkpoint_every_n_steps=2")  # the callback state differs
+    res = train(cfg, model=TinyGraspNet(), datamodule=_data(cfg))
+    names = sorted(p.name for p in (tmp_path / "run" / "checkpoints").iterdir() if p.name.startswith("last"))
+    assert names == ["last.ckpt"] and res.global_step == 8
+    assert load_training_checkpoint(tmp_path / "run" / "checkpoints" / "last.ckpt")["global_step"] == 8
+
+
 def test_frozen_encoder_outputs_are_cached_after_first_epoch(tmp_path):
     cfg = _config(tmp_path / "run", "epochs=3", "trainer.checkpoint_every_n_steps=0")
     model = TinyGraspNet(frozen_encoder=True)

@@ -312,6 +312,10 @@ def build_trainer(
         save_last=True,
         every_n_train_steps=t.checkpoint_every_n_steps or None,
         save_on_train_epoch_end=True,
+        # One last.ckpt per run: a resumed run whose callback state was not restored (another
+        # checkpoint frequency, an older engine) must overwrite it, not write last-v1.ckpt beside a
+        # stale last.ckpt that the next resume would pick.
+        enable_version_counter=False,
     )
     checkpoints = Checkpoints(best, last)
     loggers: list[Any] = []
