@@ -8,8 +8,9 @@ the development machine against 3.7 ms into reused memory). With mmap off and th
 trimmed, freed blocks are reused instead. The process keeps its peak heap: resident memory does not
 shrink after the peak, and measured peaks grew by 3-11 % (``docs/training.md``, "CPU memory reuse").
 
-This changes the whole process's allocator, so only entry points call it (``graspsam train`` on a
-CPU run, ``benchmarks/train_throughput.py``), never library code on import.
+This changes the whole process's allocator, so it is called only where a process is given to
+training: the engine's ``train()`` on a CPU run (``trainer.reuse_cpu_memory``, which
+``graspsam train`` uses) and ``benchmarks/train_throughput.py``; never on import, never for inference.
 """
 
 from __future__ import annotations
