@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import sys
 from pathlib import Path
 
@@ -114,11 +115,11 @@ def test_resume_after_kill_is_identical_to_uninterrupted(tmp_path):
         m.load_state_dict(init)
         return m
 
-    cfg_a = _config(tmp_path / "a")
+    cfg_a = _config(tmp_path / "a", "trainer.log_every_n_steps=1")
     rec_a = _RecordSteps()
     res_a = train(cfg_a, model=fresh(), datamodule=_data(cfg_a), callbacks=[rec_a])
 
-    cfg_b = _config(tmp_path / "b")
+    cfg_b = _config(tmp_path / "b", "trainer.log_every_n_steps=1")
     with pytest.raises(RuntimeError, match="simulated kill"):
         train(cfg_b, model=fresh(), datamodule=_data(cfg_b), callbacks=[_Kill(at_step=6)])  # mid epoch 2
     killed = load_training_checkpoint(tmp_path / "b" / "checkpoints" / "last.ckpt")
@@ -139,6 +140,20 @@ def test_resume_after_kill_is_identical_to_uninterrupted(tmp_path):
     sb = load_training_checkpoint(res_b.last_checkpoint)["optimizer_states"][0]["state"]
     for k in sa:
         torch.testing.assert_close(sa[k]["exp_avg_sq"], sb[k]["exp_avg_sq"], rtol=0, atol=0)
+    # The resumed run's log keeps the rows logged before the kill (Lightning's CSV logger deletes the
+    # file) and does not repeat the steps trained again; per-step and validation rows equal the
+    # unbroken run's. The resumed epoch's train/*_epoch means cover only the batches after the resume.
+    log_a, log_b = (_csv_rows(tmp_path / r / "logs" / "metrics.csv") for r in ("a", "b"))
+    assert [r["step"] for r in log_b] == [r["step"] for r in log_a]
+    assert len({r["step"] for r in log_a if r["train/loss_step"]}) == 8
+    for ra, rb in zip(log_a, log_b, strict=True):
+        assert {k: v for k, v in ra.items() if not k.endswith("_epoch")} == \
+            {k: v for k, v in rb.items() if not k.endswith("_epoch")}
+
+
+def _csv_rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
 
 
 def test_a_kill_in_the_first_epoch_resumes_from_the_periodic_checkpoint(tmp_path):

@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
 import shutil
@@ -25,6 +26,8 @@ import lightning as L
 import numpy as np
 import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
+from lightning.pytorch.loggers import CSVLogger
+from lightning.pytorch.loggers.csv_logs import ExperimentWriter
 from lightning.pytorch.plugins.io import CheckpointIO
 from lightning.pytorch.utilities import rank_zero_warn
 
@@ -266,6 +269,43 @@ def _resume_path(config: TrainConfig, ckpt_dir: Path) -> str | None:
     return r
 
 
+class _ResumedExperimentWriter(ExperimentWriter):
+    """Lightning's CSV writer deletes ``metrics.csv`` when the folder is reused. On a resume this one
+    keeps the rows the killed run logged before its checkpoint's step (the rows after it belong to
+    steps the resumed run trains again) and appends to them."""
+
+    def __init__(self, log_dir: str, resume_step: int) -> None:
+        self._resume_step = resume_step
+        super().__init__(log_dir)
+
+    def _check_log_dir_exists(self) -> None:
+        path = Path(self.metrics_file_path)
+        if not path.is_file():
+            return
+        with path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            keys = list(reader.fieldnames or [])
+            rows = [r for r in reader if r.get("step") and int(float(r["step"])) < self._resume_step]
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=keys)
+            writer.writeheader()
+            writer.writerows(rows)
+        self.metrics_keys = sorted(keys)
+
+
+class _ResumedCSVLogger(CSVLogger):
+    def __init__(self, save_dir: str, resume_step: int) -> None:
+        super().__init__(save_dir, name="logs", version="")
+        self._resume_step = resume_step
+
+    @property
+    def experiment(self) -> ExperimentWriter:
+        if self._experiment is None:
+            self._fs.makedirs(self.root_dir, exist_ok=True)
+            self._experiment = _ResumedExperimentWriter(self.log_dir, self._resume_step)
+        return self._experiment
+
+
 def _runs_on_cpu(accelerator: str) -> bool:
     return accelerator == "cpu" or (accelerator == "auto" and not torch.cuda.is_available()
                                     and not torch.backends.mps.is_available())
@@ -320,7 +360,12 @@ def build_trainer(
     checkpoints = Checkpoints(best, last)
     loggers: list[Any] = []
     if "csv" in t.loggers:
-        loggers.append(L.pytorch.loggers.CSVLogger(str(run_dir), name="logs", version=""))
+        resume = _resume_path(config, ckpt_dir)
+        if resume is None:
+            loggers.append(CSVLogger(str(run_dir), name="logs", version=""))
+        else:
+            step = int(json.loads((Path(resume) / "state.json").read_text())["global_step"])
+            loggers.append(_ResumedCSVLogger(str(run_dir), step))
     if "tensorboard" in t.loggers:
         loggers.append(L.pytorch.loggers.TensorBoardLogger(str(run_dir), name="tensorboard", version=""))
     all_callbacks = [_ConsumedBatches(), best, last, _ExportBest(checkpoints, run_dir / "export"),
