@@ -130,6 +130,35 @@ def test_geometry_region_grasp_supervises_angle_and_width_only_on_grasp_pixels()
         load_config(None, ["loss.geometry_region=everywhere"])
 
 
+def test_width_under_weight_counts_too_narrow_openings_more():
+    from graspsam.training.config import LossConfig
+
+    mask = torch.ones(1, 1, 2, 2)
+    q = torch.ones(1, 1, 2, 2)
+    target = {"mask": mask, "quality": q, "angle_cos": q, "angle_sin": q * 0, "width": q * 0.5}
+
+    def width_term(width: float, under: float) -> float:
+        pred = Out(q, q, q * 0, torch.full_like(q, width))
+        cfg = LossConfig(geometry_region="grasp", width_under_weight=under)
+        return GraspLoss(cfg)(pred, target).terms["grasp_width"].item()
+
+    assert width_term(0.4, 1.0) == pytest.approx(0.01) == pytest.approx(width_term(0.6, 1.0))
+    assert width_term(0.4, 4.0) == pytest.approx(0.04)  # narrower than the target: 4x
+    assert width_term(0.6, 4.0) == pytest.approx(0.01)  # wider: unchanged
+    # Minimising it settles above the mean of the targets: at the 0.8 expectile of {0.2, 0.8}, 0.68.
+    two = {**target, "width": torch.tensor([0.2, 0.8]).view(1, 1, 2, 1).expand(1, 1, 2, 2)}
+    shared = torch.zeros((), requires_grad=True)
+    opt = torch.optim.SGD([shared], lr=0.2)
+    cfg = LossConfig(geometry_region="grasp", width_under_weight=4.0)
+    for _ in range(300):
+        opt.zero_grad()
+        GraspLoss(cfg)(Out(q, q, q * 0, shared.expand(1, 1, 2, 2)), two).total.backward()
+        opt.step()
+    assert shared.item() == pytest.approx(0.68, abs=1e-3)
+    with pytest.raises(ValueError, match=r"loss\.width_under_weight"):
+        load_config(None, ["loss.width_under_weight=0"])
+
+
 def test_losses_never_nan_on_empty_or_full_masks():
     for mask in (torch.zeros(2, 1, 4, 4), torch.ones(2, 1, 4, 4)):
         p = torch.rand(2, 1, 4, 4, requires_grad=True)

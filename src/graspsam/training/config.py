@@ -88,6 +88,10 @@ class LossConfig:
     cos_weight: float = 1.0
     sin_weight: float = 1.0
     width_weight: float = 1.0
+    # Weight of the width error where the prediction is narrower than the target (1: the paper's
+    # symmetric MSE; k > 1 fits an expectile above the mean). A too-narrow opening lands the fingers on
+    # the object's top; a too-wide one costs clearance only.
+    width_under_weight: float = 1.0
     # Which pixels supervise cos 2θ, sin 2θ and width. "object" is Eq. 2: the object mask (fg) and the
     # rest (bg), as quality. "grasp": only the pixels a ground-truth grasp fills (quality target >= 0.5).
     # The maps hold angle 0 / width 0 on every other pixel, so with "object" most object pixels teach
@@ -169,6 +173,8 @@ class TrainConfig:
             raise ValueError("data.zoom is a GraspSAM option (its predictor refines on the crop)")
         if self.data.map_overlap not in MAP_OVERLAPS:
             raise ValueError(f"data.map_overlap must be one of {MAP_OVERLAPS}, got {self.data.map_overlap!r}")
+        if self.loss.width_under_weight <= 0:
+            raise ValueError(f"loss.width_under_weight must be > 0, got {self.loss.width_under_weight}")
         if self.loss.geometry_region not in GEOMETRY_REGIONS:
             raise ValueError(f"loss.geometry_region must be one of {GEOMETRY_REGIONS}, "
                              f"got {self.loss.geometry_region!r}")

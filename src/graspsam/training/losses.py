@@ -6,6 +6,8 @@ the ground-truth object mask, lambda_3 = 1, lambda_4 = 0.01.
 
 ``loss.geometry_region="grasp"`` (not the paper's) supervises cos, sin and width only on the pixels a
 ground-truth grasp fills (quality target >= 0.5), weighted lambda_3; quality keeps the mask weighting.
+``loss.width_under_weight=k`` (not the paper's) counts a width error k times where the predicted
+opening is narrower than the target's.
 
 Deviations from the official code, on purpose: the weights follow the paper (the code put 2 on the grasp
 term and 1 on the mask term); ``L_mask`` is MSE between sigmoid(logits) and the mask as the paper says,
@@ -24,12 +26,17 @@ from graspsam.training.config import GEOMETRY_REGIONS, LossConfig
 GRASP_KEYS = ("quality", "angle_cos", "angle_sin", "width")
 
 
-def masked_mse(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+def masked_mse(
+    pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor, under_weight: float = 1.0
+) -> torch.Tensor:
     """Per-item mean squared error over the pixels where ``weight`` is 1; 0 where none are selected.
 
-    Shapes ``[N, H, W]``; returns ``[N]``. The clamp on the count is the empty-mask guard.
+    Shapes ``[N, H, W]``; returns ``[N]``. The clamp on the count is the empty-mask guard. Errors where
+    ``pred < target`` count ``under_weight`` times (an asymmetric, expectile loss when it is not 1).
     """
     se = (pred - target).square() * weight
+    if under_weight != 1.0:
+        se = torch.where(pred < target, under_weight * se, se)
     count = weight.flatten(1).sum(1)
     return se.flatten(1).sum(1) / count.clamp_min(1.0)
 
@@ -106,11 +113,12 @@ class GraspLoss(torch.nn.Module):
         for key in GRASP_KEYS:
             p = getattr(pred, key).reshape(-1, *size).float()
             t = flat(target[key], "bilinear").float()
+            under = cfg.width_under_weight if key == "width" else 1.0
             if key != "quality" and on_grasp is not None:
-                per_item = cfg.fg_weight * masked_mse(p, t, on_grasp)
+                per_item = cfg.fg_weight * masked_mse(p, t, on_grasp, under)
             else:
-                per_item = cfg.fg_weight * masked_mse(p, t, fg.float()) + cfg.bg_weight * masked_mse(
-                    p, t, bg.float()
+                per_item = cfg.fg_weight * masked_mse(p, t, fg.float(), under) + cfg.bg_weight * masked_mse(
+                    p, t, bg.float(), under
                 )
             term = per_item.mean()
             terms[f"grasp_{key}"] = term.detach()
