@@ -334,6 +334,11 @@ def stage_card(args: argparse.Namespace) -> None:
                  f"horizontal, against {lean['oracle']} of the oracle's (trial-verified) ones")
     epochs = {name: yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())["trainer"]["epochs"]
               for name in ("graspsam", *BASELINES)}
+    if len(set(epochs.values())) == 1:
+        budget = f"the same {epochs['graspsam']} epochs as GraspSAM"
+    else:
+        budget = (" and ".join(f"{epochs[b]}" for b in BASELINES) + f" epochs against GraspSAM's "
+                  f"{epochs['graspsam']}, see `docs/default_model.md`")
     rows = results["grasp_success"]
     ours = rows.get(ROWS["graspsam"], {})
     others = [r for name, r in rows.items() if name not in (ROWS["graspsam"], ROWS["oracle"])]
@@ -386,9 +391,7 @@ success through `graspsam sim-eval` (6 cluttered objects from a 20-object set, 1
 executed, lift 20 cm, wrong object = failure) on {len(seeds)} sets of {cfg['sim_scenes']} scenarios
 (`--seed` {seeds_text}): the pooled rate, its 95 % (Wilson) interval, then each set's count.
 Baselines: two-stage GG-CNN / GR-ConvNet trained on the same data, batch size, targets and
-augmentation ({epochs['ggcnn']} and {epochs['grconvnet']} epochs against GraspSAM's {epochs['graspsam']}:
-GR-ConvNet's full-resolution residual CNN took about 20x longer per step than GraspSAM's cached-feature
-decoder on the CPU, see `docs/default_model.md`), segmenting with the stage-1 SAM. n = samples.
+augmentation ({budget}), segmenting with the stage-1 SAM. n = samples.
 
 {table}
 
@@ -438,10 +441,13 @@ Issue 8's goals: {goals}.
 * Deviations from the paper: our own SAM instead of SA-1B weights; no Rein adapter; lr 1e-3; the
   official code's Dice + BCE mask loss instead of MSE; few epochs; angle and width supervised on the
   ground-truth grasp pixels only, the narrowest grasp kept where rectangles overlap, seeded dihedral
-  augmentation, and the width term of the grasp loss weighted 10 (see `docs/default_model.md`).
-* The stage-2 variants (target options, width weight, epochs, object zoom) were compared on the
-  seed-0 sim-eval scenarios, so GraspSAM's seed-0 count is optimistic; no choice was made on the
-  seed-1 scenarios, whose count is the unbiased one.
+  augmentation, the width term of the grasp loss weighted 10 and too-narrow openings counted 4x in
+  it (see `docs/default_model.md`).
+* The stage-2 variants (target options, width weight, epochs, object zoom, the width expectile's
+  weight) were compared on the seed-0 sim-eval scenarios, so GraspSAM's seed-0 count is optimistic.
+  Until the seventh session no variant had been run on the seed-1 scenarios before a choice; the
+  width-expectile variants were, although the choice among them followed seed 0 and grasp success
+  (`docs/default_model.md`), so the seed-1 count is no longer strictly unseen.
 * The test sets are small (tens of samples; sim-eval {sim_attempts} attempts per model): the figures
   have wide confidence intervals.
 """

@@ -8,7 +8,8 @@
 # pixels only, the narrowest grasp kept where rectangles overlap, seeded dihedral augmentation (the
 # frozen encoder's outputs are then cached per symmetry). The width term weighs 10x the others: at
 # weight 1 the openings' error (~2.3 cm) was as large as the labels' margin and many grasps closed on
-# the object's top (docs/default_model.md).
+# the object's top (docs/default_model.md). Too-narrow openings count 4x in the width loss (an expectile
+# loss, loss.width_under_weight): the width head opens wider where it is unsure (seventh session).
 # Run: python scripts/default_model.py train
 model:
   arch: graspsam
@@ -23,7 +24,7 @@ data:
   augment: dihedral
 prompt: {train: mixed, val: 10points}
 loss: {mask_weight: 2.0, grasp_weight: 1.0, fg_weight: 1.0, bg_weight: 0.01, mask_loss: dice_bce, geometry_region: grasp,
-       width_weight: 10.0}
+       width_weight: 10.0, width_under_weight: 4.0}
 optim: {lr: 1.0e-3, weight_decay: 0.01, scheduler: cosine, min_lr: 1.0e-5}
 trainer:
   epochs: 12
