@@ -51,6 +51,23 @@ def test_overrides_aliases_and_types():
     assert c.model.adapter == "none" and c.trainer.cache_features is False and c.model.img_size == 512
 
 
+def test_fusion_dim_overrides_the_registered_decoder_width():
+    from graspsam.training.module import build_model
+
+    c = load_config(None, ["model.backbone=tiny", "model.adapter=none", "model.sam_checkpoint=null",
+                           "model.fusion_dim=24"])
+    model = build_model(c.model)
+    assert model.config.fusion_dim == 24
+    assert model.decoder.compress_vit_feat_g[0].out_channels == 24
+    default = build_model(load_config(None, ["model.backbone=tiny", "model.adapter=none",
+                                             "model.sam_checkpoint=null"]).model)
+    assert default.config.fusion_dim == 16  # the registered graspsam_tiny_none's
+    with pytest.raises(ValueError, match=r"model\.fusion_dim"):
+        load_config(None, ["model.arch=ggcnn", "model.fusion_dim=64"])
+    with pytest.raises(ValueError, match=r"model\.fusion_dim"):
+        load_config(None, ["model.fusion_dim=0"])
+
+
 @pytest.mark.parametrize(
     "override, match",
     [

@@ -31,6 +31,9 @@ class ModelConfig:
     # for random SAM weights (timing only). Test backbones without official weights ignore "pretrained".
     sam_checkpoint: str | None = "pretrained"
     img_size: int | None = None  # None: the backbone's native size (1024)
+    # GraspSAM only: the middle width of the grasp decoder's early-feature upsamplers (None: the
+    # registered model's, e.g. 128 for MobileSAM). The exported config carries it.
+    fusion_dim: int | None = None
     # Baselines only: their published input resolution (GG-CNN 300, GR-ConvNet 224) and channels.
     baseline_input_size: int | None = None
     baseline_modality: str = "rgb"  # rgb | depth | rgbd
@@ -169,6 +172,8 @@ class TrainConfig:
             raise ValueError(f"data.zoom must be 0 (off) or >= 1, got {self.data.zoom}")
         if self.data.zoom_min_side < 1 or not 0 <= self.data.zoom_prob <= 1:
             raise ValueError("data.zoom_min_side must be >= 1 and data.zoom_prob in [0, 1]")
+        if m.fusion_dim is not None and (m.arch != "graspsam" or m.fusion_dim < 1):
+            raise ValueError(f"model.fusion_dim is a GraspSAM option and must be >= 1, got {m.fusion_dim}")
         if self.data.zoom and m.arch != "graspsam":
             raise ValueError("data.zoom is a GraspSAM option (its predictor refines on the crop)")
         if self.data.map_overlap not in MAP_OVERLAPS:

@@ -84,6 +84,8 @@ def build_model(config: ModelConfig, zoom: float = 0.0, zoom_min_side: int = 64)
     checkpoint tells the predictor to refine on object crops as it was trained to."""
     if config.arch == "graspsam":
         extra = {"zoom": float(zoom), "zoom_min_side": int(zoom_min_side)} if zoom else {}
+        if config.fusion_dim is not None:
+            extra["fusion_dim"] = int(config.fusion_dim)
         return build_graspsam_at(config.graspsam_name, config.img_size, config.sam_checkpoint, **extra)
     from graspsam.training.baselines.detectors import BASELINE_INPUT_SIZE, modality_channels
 
