@@ -154,6 +154,41 @@ def test_opening_margin_widens_every_executed_grasp():
         SimEvalConfig(opening_margin=-0.01)
 
 
+class NudgedDetector:
+    """A fixed grasp at the image centre, moved by ``eps`` (float noise such as another thread count)."""
+
+    name = "nudged"
+
+    def __init__(self, eps: float):
+        self.eps = eps
+
+    def predict(self, image, prompts, *, depth=None, ground_truth=None, top_k=1):
+        h, w = image.shape[:2]
+        g = Grasps(np.array([[w / 2 + self.eps, h / 2]]), 0.3 + self.eps, 20.0 + self.eps, 8.0, 1.0)
+        return [GraspPrediction(g) for _ in prompts]
+
+
+def test_executed_pose_is_on_the_pose_grid_so_float_noise_cannot_change_a_trial():
+    from graspsam.sim.evaluate import POSE_GRID_M, POSE_GRID_RAD, on_pose_grid
+    from graspsam.sim.gripper import WorldGrasp
+
+    g = WorldGrasp(x=0.0123456, y=-0.0654321, surface_z=0.0311111, yaw=0.621072827, opening=0.0957371)
+    snapped = on_pose_grid(g)
+    assert on_pose_grid(WorldGrasp(**{k: v + 1e-9 for k, v in g.to_dict().items()})) == snapped
+    for k, v in snapped.to_dict().items():
+        step = POSE_GRID_RAD if k == "yaw" else POSE_GRID_M
+        assert abs(v - getattr(g, k)) <= step / 2 + 1e-12
+    config = SimEvalConfig(seed=3, **TINY)
+    a, b = sim_eval(NudgedDetector(0.0), config), sim_eval(NudgedDetector(1e-7), config)
+    for ra, rb in zip(a["attempt_log"], b["attempt_log"]):
+        assert ra["grasp"]["angle"] != rb["grasp"]["angle"]  # the predictions differ ...
+        assert ra["world_grasp"] == rb["world_grasp"]  # ... the executed poses do not
+        assert (ra["success"], ra["trial"]) == (rb["success"], rb["trial"])
+        for k, v in ra["world_grasp"].items():
+            step = POSE_GRID_RAD if k == "yaw" else POSE_GRID_M
+            assert abs(v / step - round(v / step)) < 1e-6, (k, v)
+
+
 def test_wilson_interval():
     lo, hi = wilson_interval(63, 100)
     assert lo < 0.63 < hi and 0.52 < lo < 0.54 and 0.71 < hi < 0.72  # the textbook 95 % interval

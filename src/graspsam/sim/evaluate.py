@@ -153,6 +153,7 @@ def sim_eval(
                     wg = world_grasp_from_pixels(grasp, scene.depth, scene.camera, scene.heightmap)[0]
                     if config.opening_margin:
                         wg = replace(wg, opening=wg.opening + config.opening_margin)
+                    wg = on_pose_grid(wg)
                 except ValueError as exc:  # grasp centre outside the image / no depth there
                     record.update(success=False, reason="invalid_grasp", grasp=grasp.to_dict()["grasps"][0],
                                   error=str(exc))
@@ -181,6 +182,24 @@ def sim_eval(
                   attempt_log=attempts,
                   timing={"detector_seconds": round(t_detect, 3), "simulation_seconds": round(t_sim, 3)})
     return report
+
+
+# A simulated trial is chaotic near the edge of success: the same weights run with one thread and with
+# two predicted yaws 1e-7 rad apart, and 3 of 100 attempts flipped (measured, docs/sim.md). So
+# that float noise in a prediction cannot change a sim-eval figure, the executed pose is snapped to a
+# grid far finer than any robot's repeatability; two poses then differ only when the prediction does.
+POSE_GRID_M = 1e-4  # 0.1 mm, for x, y, surface height and opening
+POSE_GRID_RAD = 1e-4  # 0.006 deg, for the yaw
+
+
+def on_pose_grid(grasp: Any) -> Any:
+    """``grasp`` (a :class:`graspsam.sim.gripper.WorldGrasp`) with every field on the pose grid."""
+    def snap(v: float, step: float) -> float:
+        return round(round(v / step) * step, 10)
+
+    return replace(grasp, x=snap(grasp.x, POSE_GRID_M), y=snap(grasp.y, POSE_GRID_M),
+                   surface_z=snap(grasp.surface_z, POSE_GRID_M), yaw=snap(grasp.yaw, POSE_GRID_RAD),
+                   opening=snap(grasp.opening, POSE_GRID_M))
 
 
 def _rounded(d: dict[str, float]) -> dict[str, float]:
