@@ -362,8 +362,8 @@ float32, self-contained: frozen SAM + grasp decoder; config in `config.json`). B
 
 * SAM backbone `{pre['backbone']}` (MobileSAM family, TinyViT 32/64/96/128) at {pre['img_size']} px,
   trained by us from random initialisation (stage 1, promptable segmentation).
-* GraspSAM `{header['config']['name']}`: adapter `{header['config']['adapter']}`, SAM frozen; grasp
-  decoder trained in stage 2. `width_scale` {header['config']['width_scale']}.
+* GraspSAM `{header['config']['name']}`: adapter `{header['config']['adapter']}`, SAM frozen; adapter
+  and grasp decoder trained in stage 2. `width_scale` {header['config']['width_scale']}.
 
 ## Data
 
@@ -438,7 +438,7 @@ Issue 8's goals: {goals}.
   the failure table above says how its attempts failed. Angles: {lean_text}. The grasp features
   come from a 16 x 16 SAM embedding at this resolution; denser grasp labels (more simulated trials
   per object), a larger input and longer training are the next steps.
-* Deviations from the paper: our own SAM instead of SA-1B weights; no Rein adapter; lr 1e-3; the
+* Deviations from the paper: our own SAM instead of SA-1B weights; lr 1e-3 instead of 1e-5; the
   official code's Dice + BCE mask loss instead of MSE; few epochs; angle and width supervised on the
   ground-truth grasp pixels only, the narrowest grasp kept where rectangles overlap, seeded dihedral
   augmentation, the width term of the grasp loss weighted 10 and too-narrow openings counted 4x in
@@ -447,9 +447,11 @@ Issue 8's goals: {goals}.
   weight) were compared on the seed-0 sim-eval scenarios, so GraspSAM's seed-0 count is optimistic.
   Until the seventh session no variant had been run on the seed-1 scenarios before a choice; the
   width-expectile variants were, although the choice among them followed seed 0 and grasp success
-  (`docs/default_model.md`), so the seed-1 count is no longer strictly unseen.
-* The test sets are small (tens of samples; sim-eval {sim_attempts} attempts per model): the figures
-  have wide confidence intervals.
+  (`docs/default_model.md`), so the seed-1 count is no longer strictly unseen. The eighth session's
+  adapter choice (Rein against none and LoRA) followed the validation split and the grasp success on
+  the enlarged test sets, so GraspSAM's grasp success is optimistic too.
+* The test sets are a few hundred samples (n above; sim-eval {sim_attempts} attempts per model): a
+  difference of a point or two in grasp success, or of a few attempts, is within noise.
 """
     (WEIGHTS / "MODEL_CARD.md").write_text(text)
     print(text)

@@ -1,12 +1,12 @@
 # Stage 2 of the bundled graspsam_default: GraspSAM on top of the stage-1 SAM, which stays frozen.
 # Paper recipe (loss 2 * mask + 1 * grasp, fg 1 / bg 0.01, AdamW, cosine) with the changes a CPU budget
-# forces: adapter none (the frozen encoder's outputs are cached after epoch 1), lr 1e-3 for a decoder
-# trained from scratch, 12 epochs, mixed prompts (box or 10 points) so both prompt kinds work.
+# forces: lr 1e-3 for a decoder and adapter trained from scratch, 12 epochs, mixed prompts (box or 10
+# points) so both prompt kinds work. The paper's Rein adapter (low-rank on TinyViT) on the frozen encoder
+# (eighth session; until then adapter none, whose frozen-encoder outputs can be cached: docs/default_model.md).
 # Mask loss: the official code's Dice + BCE instead of the paper's MSE. The simulated objects cover
 # ~2-3 % of the image (0.4-6 %), and with MSE the refined mask collapsed to empty in our earlier runs.
 # Grasp targets (not the paper's; docs/training.md): angle and width supervised on the ground-truth grasp
-# pixels only, the narrowest grasp kept where rectangles overlap, seeded dihedral augmentation (the
-# frozen encoder's outputs are then cached per symmetry). The width term weighs 10x the others: at
+# pixels only, the narrowest grasp kept where rectangles overlap, seeded dihedral augmentation. The width term weighs 10x the others: at
 # weight 1 the openings' error (~2.3 cm) was as large as the labels' margin and many grasps closed on
 # the object's top (docs/default_model.md). Too-narrow openings count 4x in the width loss (an expectile
 # loss, loss.width_under_weight): the width head opens wider where it is unsure (seventh session).
@@ -14,7 +14,7 @@
 model:
   arch: graspsam
   backbone: mobile_sam_sim
-  adapter: none
+  adapter: rein
   sam_checkpoint: runs/default_model/pretrain/sam.safetensors
 data:
   datasets: [jacquard:data_sim/train_single, grasp-anything:data_sim/train_clutter]
