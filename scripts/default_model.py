@@ -293,6 +293,9 @@ def stage_card(args: argparse.Namespace) -> None:
     header = json.loads((WEIGHTS / "config.json").read_text())
     data = _data_config()
     size_mb = (WEIGHTS / f"{BUNDLE_NAME}.safetensors").stat().st_size / 1e6
+    adapter = header["config"]["adapter"]
+    adapter_name = {"rein": "Rein", "lora": "LoRA"}.get(adapter, adapter)
+    parts = "grasp decoder" if adapter == "none" else f"{adapter_name} adapter + grasp decoder"
     data_rows = "\n".join(
         f"| `{name}` | {spec['kind']} | {spec['split']} | {spec['seed']} | {spec['scenes']} |"
         for name, spec in data["sets"].items()
@@ -355,7 +358,7 @@ def stage_card(args: argparse.Namespace) -> None:
     text = f"""# Model card: graspsam_default
 
 The GraspSAM model bundled with the `graspsam` package (`{BUNDLE_NAME}.safetensors`, {size_mb:.1f} MB,
-float32, self-contained: frozen SAM + grasp decoder; config in `config.json`). Built by
+float32, self-contained: frozen SAM + {parts}; config in `config.json`). Built by
 `scripts/default_model.py` from `configs/default_model/*.yaml`; details in `docs/default_model.md`.
 
 ## Model
@@ -388,7 +391,8 @@ rectangles from simulated parallel-jaw trials (`graspsam sim generate`).
 Grasp success rate, top-1, 10 positive clicks on the ground-truth mask (IoU > 0.25 and angle < 30 deg
 against any ground-truth rectangle, prompt seed 0), through the `graspsam eval` engine; physical
 success through `graspsam sim-eval` (6 cluttered objects from a 20-object set, 10 clicks, top grasp
-executed, lift 20 cm, wrong object = failure) on {len(seeds)} sets of {cfg['sim_scenes']} scenarios
+executed with its pose on a 0.1 mm / 1e-4 rad grid, lift 20 cm, wrong object = failure) on
+{len(seeds)} sets of {cfg['sim_scenes']} scenarios
 (`--seed` {seeds_text}): the pooled rate, its 95 % (Wilson) interval, then each set's count.
 Baselines: two-stage GG-CNN / GR-ConvNet trained on the same data, batch size, targets and
 augmentation ({budget}), segmenting with the stage-1 SAM. n = samples.
