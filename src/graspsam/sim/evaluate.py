@@ -26,7 +26,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -35,6 +35,9 @@ from graspsam.sim.objects import ObjectSpec, everyday_objects, random_urdf_objec
 from graspsam.sim.scenes import Scene, SceneConfig, build_scene
 from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt
+
+if TYPE_CHECKING:
+    from graspsam.sim.gripper import WorldGrasp
 
 PROMPTS = ("points10", "point1", "box", "text")
 
@@ -192,8 +195,8 @@ POSE_GRID_M = 1e-4  # 0.1 mm, for x, y, surface height and opening
 POSE_GRID_RAD = 1e-4  # 0.006 deg, for the yaw
 
 
-def on_pose_grid(grasp: Any) -> Any:
-    """``grasp`` (a :class:`graspsam.sim.gripper.WorldGrasp`) with every field on the pose grid."""
+def on_pose_grid(grasp: WorldGrasp) -> WorldGrasp:
+    """``grasp`` with every field on the pose grid."""
     def snap(v: float, step: float) -> float:
         return round(round(v / step) * step, 10)
 
