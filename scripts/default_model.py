@@ -365,8 +365,8 @@ float32, self-contained: frozen SAM + {parts}; config in `config.json`). Built b
 
 * SAM backbone `{pre['backbone']}` (MobileSAM family, TinyViT 32/64/96/128) at {pre['img_size']} px,
   trained by us from random initialisation (stage 1, promptable segmentation).
-* GraspSAM `{header['config']['name']}`: adapter `{header['config']['adapter']}`, SAM frozen; adapter
-  and grasp decoder trained in stage 2. `width_scale` {header['config']['width_scale']}.
+* GraspSAM `{header['config']['name']}`: adapter `{header['config']['adapter']}`, SAM frozen; {parts}
+  trained in stage 2. `width_scale` {header['config']['width_scale']}.
 
 ## Data
 

@@ -165,7 +165,7 @@ def sim_eval(
                     body = scene.objects[target].body
                     outcome = gripper.execute(wg, target=body)
                     record.update(success=outcome.success, reason=outcome.reason,
-                                  grasp=grasp.to_dict()["grasps"][0], world_grasp=_rounded(wg.to_dict()),
+                                  grasp=grasp.to_dict()["grasps"][0], world_grasp=wg.to_dict(),
                                   trial={"contact_stop": outcome.contact_stop,
                                          "gripped_target": body in outcome.gripped,
                                          "target_rise": round(outcome.rise.get(body, 0.0), 4),
@@ -203,10 +203,6 @@ def on_pose_grid(grasp: WorldGrasp) -> WorldGrasp:
     return replace(grasp, x=snap(grasp.x, POSE_GRID_M), y=snap(grasp.y, POSE_GRID_M),
                    surface_z=snap(grasp.surface_z, POSE_GRID_M), yaw=snap(grasp.yaw, POSE_GRID_RAD),
                    opening=snap(grasp.opening, POSE_GRID_M))
-
-
-def _rounded(d: dict[str, float]) -> dict[str, float]:
-    return {k: round(v, 6) for k, v in d.items()}
 
 
 def _scene_with_target(world: Any, objects: list[ObjectSpec], target: ObjectSpec, cfg: SceneConfig,
