@@ -341,3 +341,41 @@ def test_full_size_sam_keys_are_the_official_checkpoint_keys(
         k[len("sam.") :]: str(tuple(v.shape)) for k, v in model.state_dict().items() if k.startswith("sam.")
     }
     assert ours == official
+
+
+def test_early_stride_4_fuses_tinyvit_stage0_output_at_the_maps_resolution() -> None:
+    """``early_stride=4``: the G.S. block fuses TinyViT's stage-0 map (S/4), taken ahead of its
+    merge, which no adapter reaches; the outputs keep their shapes and every new weight trains."""
+    torch.manual_seed(0)
+    model = build_graspsam("graspsam_tiny_rein", backbone="mobile_sam_tiny", early_stride=4)
+    enc = model.sam.image_encoder
+    x = images(model, 2)
+    with torch.no_grad():
+        for r in model.adapter.reins:
+            r.scale.fill_(1.0)  # a non-zero adapter, so an adapted feature would differ
+        stage0 = enc.patch_embed(x)
+        for blk in enc.layers[0].blocks:
+            stage0 = blk(stage0)
+        feats = model.encode_image(x)
+    s4 = model.img_size // 4
+    assert feats.interm[0].shape == (2, s4, s4, enc.layers[0].downsample.conv1.c.in_channels)
+    assert torch.allclose(feats.interm[0].permute(0, 3, 1, 2), stage0, atol=1e-6)
+    assert feats.grasp_features.shape == (2, 32, s4, s4)
+
+    out = model(x, **prompts("point", 2, 3, model.img_size))
+    assert out.quality.shape == (2, 3, s4, s4)
+    loss = sum(getattr(out, f).square().mean() for f in FIELDS)
+    loss.backward()
+    compress = [p for n, p in model.named_parameters() if "compress_vit_feat" in n]
+    assert compress and all(p.grad is not None and p.grad.abs().sum() > 0 for p in compress)
+    # The paper's stride-16 model has different compress shapes: its weights cannot be loaded into this.
+    paper = build_graspsam("graspsam_tiny_rein", backbone="mobile_sam_tiny")
+    with pytest.raises(RuntimeError, match="compress_vit_feat"):
+        model.load_state_dict(paper.state_dict())
+
+
+def test_early_stride_4_needs_a_tinyvit_encoder_and_a_known_stride() -> None:
+    with pytest.raises(ValueError, match="early_stride=4 needs a MobileSAM"):
+        build_graspsam("graspsam_tiny_none", backbone="efficient_sam_tiny", early_stride=4)
+    with pytest.raises(ValueError, match="early_stride must be one of"):
+        GraspSAMConfig(early_stride=8)

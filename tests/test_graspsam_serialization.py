@@ -148,3 +148,14 @@ def test_recorded_sam_source_is_the_default(tmp_path: Path) -> None:
     sam_file.unlink()
     with pytest.raises(CheckpointError, match="does not exist here"):
         load_graspsam(out)
+
+
+def test_early_stride_travels_in_the_file_header(tmp_path: Path) -> None:
+    built = build_graspsam("graspsam_tiny_rein", backbone="mobile_sam_tiny", early_stride=4)
+    model = perturbed(built, seed=1)
+    out = save_graspsam(model, tmp_path / "export", self_contained=True)
+    header = json.loads((out / CONFIG_NAME).read_text())
+    assert header["config"]["early_stride"] == 4
+    loaded = load_graspsam(out / WEIGHTS_NAME)
+    assert loaded.config.early_stride == 4 and loaded.decoder.early_stride == 4
+    assert_same_outputs(model, loaded)

@@ -370,3 +370,25 @@ def test_a_platform_without_glibc_is_reported(tmp_path, monkeypatch):
     cfg = _config(tmp_path / "run", "epochs=1", "trainer.checkpoint_every_n_steps=0")
     with pytest.warns(UserWarning, match="reuse_cpu_memory needs glibc"):
         train(cfg, model=TinyGraspNet(), datamodule=_data(cfg))
+
+
+def test_cached_frozen_features_equal_encode_image_at_early_stride_4(tmp_path):
+    """Without an adapter the cache keeps the encoder's outputs, here TinyViT's S/4 stage-0 map:
+    decoding from the cache must see exactly what ``encode_image`` computes."""
+    from graspsam.modeling.graspsam import build_graspsam
+
+    cfg = _config(tmp_path / "run", "backbone=tiny", "adapter=none")
+    model = build_graspsam("graspsam_tiny_none", backbone="mobile_sam_tiny", early_stride=4).eval()
+    module = GraspModule(cfg, model)
+    assert module.cache is not None
+    x = torch.randn(2, 3, model.img_size, model.img_size, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        direct = model.encode_image(x)
+        missed = module._encode(x, ["train_0", "train_1"])
+        hit = module._encode(x, ["train_0", "train_1"])
+    assert module.cache.misses == 2 and module.cache.hits == 2
+    assert direct.interm[0].shape[1] == model.img_size // 4
+    for feats in (missed, hit):
+        assert torch.allclose(feats.interm[0], direct.interm[0])
+        assert torch.allclose(feats.grasp_features, direct.grasp_features, atol=1e-6)
+        assert torch.allclose(feats.mask_features, direct.mask_features, atol=1e-6)

@@ -22,6 +22,12 @@ Data flow for ``K = B * P`` (image, prompt) pairs at input size S (``h = S/16``,
 ``E`` is the SAM image embedding ``[B, 256, h, h]`` and ``V`` the early encoder feature
 ``[B, Cv, h, h]`` (TinyViT stage-1 output, or ViT block-0 output). Grasp channels are ordered
 (quality, width, cos, sin) as in the official code. Module names follow the official code.
+
+With ``early_stride=4`` (TinyViT only, not in the paper), ``V`` is instead the convolutional
+stage-0 output ``[B, Cv, H, H]``, already at the maps' resolution, and ``compress_vit_feat*`` are
+same-resolution projections: at a small input (256 px: a 16 x 16 embedding, ~3 cells across a
+tabletop object) the S/16 feature holds too little detail to place a grasp, and the S/4 one has
+about as many cells per object as the paper's S/16 feature has at 1024 px.
 """
 
 from __future__ import annotations
@@ -45,6 +51,19 @@ def _upscale4(in_dim: int, mid_dim: int, out_dim: int = 32) -> nn.Sequential:
         nn.GELU(),
         ConvTranspose2x2(mid_dim, out_dim),
     )
+
+
+def _project(in_dim: int, mid_dim: int, out_dim: int = 32) -> nn.Sequential:
+    """Same-resolution counterpart of :func:`_upscale4`: Conv3 -> LN2d -> GELU -> Conv1."""
+    return nn.Sequential(
+        nn.Conv2d(in_dim, mid_dim, 3, padding=1),
+        LayerNorm2d(mid_dim),
+        nn.GELU(),
+        nn.Conv2d(mid_dim, out_dim, 1),
+    )
+
+
+EARLY_STRIDES = (16, 4)
 
 
 def _refine(dim: int = 32, mid_dim: int = 64) -> nn.Sequential:
@@ -126,31 +145,44 @@ class GraspDecoder(nn.Module):
         fusion_dim: middle width of ``compress_vit_feat*`` (128 for TinyViT and ViT-t, 256 for ViT-s:
             the dimensions behind the paper's trainable-parameter figures).
         transformer_dim: SAM's token width (256).
+        early_stride: input pixels per cell of the early feature: 16 (the paper) or 4 (see the
+            module docstring).
     """
 
-    def __init__(self, early_dim: int, fusion_dim: int = 128, transformer_dim: int = 256) -> None:
+    def __init__(
+        self, early_dim: int, fusion_dim: int = 128, transformer_dim: int = 256, early_stride: int = 16
+    ) -> None:
         super().__init__()
+        if early_stride not in EARLY_STRIDES:
+            raise ValueError(f"early_stride must be one of {EARLY_STRIDES}, got {early_stride!r}")
         d = transformer_dim
         self.hf_token = nn.Embedding(1, d)
         self.hf_mlp = SamMLP(d, d, 32, 3)
         self.grasp_token = nn.Embedding(NUM_GRASP_TOKENS, d)
         self.grasp_mlp = nn.ModuleList(SamMLP(d, d, 32, 3) for _ in range(NUM_GRASP_TOKENS))
-        self.compress_vit_feat = _upscale4(early_dim, fusion_dim)
-        self.compress_vit_feat_g = _upscale4(early_dim, fusion_dim)
+        compress = _upscale4 if early_stride == 16 else _project
+        self.compress_vit_feat = compress(early_dim, fusion_dim)
+        self.compress_vit_feat_g = compress(early_dim, fusion_dim)
         self.embedding_encoder_mask = _upscale4(d, d // 4)
         self.embedding_encoder_grasp = _upscale4(d, d // 4)
         self.embedding_maskfeature = _refine()
         self.embedding_graspfeature = _refine()
         self.grasp_header = GraspHeader()
         self.early_dim, self.fusion_dim, self.transformer_dim = early_dim, fusion_dim, d
+        self.early_stride = early_stride
 
     def image_features(
         self, embedding: torch.Tensor, early: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Prompt-independent fusion of the image embedding ``[B,256,h,h]`` and early feature
-        ``[B,Cv,h,h]``: ``(F_mask, F_grasp)``, each ``[B, 32, 4h, 4h]``."""
+        (``[B,Cv,h,h]``, or ``[B,Cv,4h,4h]`` at ``early_stride=4``): ``(F_mask, F_grasp)``, each
+        ``[B, 32, 4h, 4h]``."""
         if early.shape[1] != self.early_dim:
             raise ValueError(f"early feature has {early.shape[1]} channels, decoder expects {self.early_dim}")
+        side = embedding.shape[-1] * 16 // self.early_stride
+        if tuple(early.shape[-2:]) != (side, side):
+            raise ValueError(f"early feature is {tuple(early.shape[-2:])}; at early_stride="
+                             f"{self.early_stride} and a {embedding.shape[-1]}² embedding it must be {side}²")
         mask = self.embedding_encoder_mask(embedding) + self.compress_vit_feat(early)
         grasp = self.embedding_encoder_grasp(embedding) + self.compress_vit_feat_g(early)
         return mask, grasp

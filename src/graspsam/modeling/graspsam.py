@@ -35,7 +35,7 @@ import torch
 from torch import nn
 
 from .adapters import ADAPTER_KINDS, EncoderAdapter, block_width, build_adapter, encoder_block_groups
-from .grasp_decoder import GraspDecoder
+from .grasp_decoder import EARLY_STRIDES, GraspDecoder
 
 __all__ = [
     "GraspOutput",
@@ -58,6 +58,9 @@ class GraspSAMConfig:
     ``width_scale``: predicted ``width`` = opening in input pixels / ``width_scale``; ``None`` at
     build time means ``img_size / 2`` (512 at 1024, as in the official code). ``img_size`` is filled
     in from the backbone. ``fusion_dim`` is the middle width of the early-feature upsamplers.
+    ``early_stride``: which early encoder feature the G.S. block fuses: 16, the paper's
+    ``interm[0]`` at S/16; or 4, TinyViT's convolutional stage-0 output at S/4 (MobileSAM family
+    only; see :mod:`graspsam.modeling.grasp_decoder` for why a small input wants it).
     ``sam_overrides`` go to ``build_sam`` (used by the tiny test configurations).
     ``zoom`` (0: off): the model was trained on crops around the prompted object (``data.zoom``), and
     :class:`graspsam.inference.predictor.GraspPredictor` refines each prompt on such a crop, a square
@@ -72,6 +75,7 @@ class GraspSAMConfig:
     lora_rank: int = 4
     lora_alpha: float = 4.0
     fusion_dim: int = 128
+    early_stride: int = 16
     width_scale: float | None = None
     img_size: int | None = None
     sam_overrides: dict[str, Any] = field(default_factory=dict)
@@ -87,6 +91,8 @@ class GraspSAMConfig:
         if self.zoom < 0 or (self.zoom and self.zoom < 1) or self.zoom_min_side < 1:
             raise ValueError(f"zoom must be 0 (off) or >= 1 and zoom_min_side >= 1, got "
                              f"{self.zoom}, {self.zoom_min_side}")
+        if self.early_stride not in EARLY_STRIDES:
+            raise ValueError(f"early_stride must be one of {EARLY_STRIDES}, got {self.early_stride!r}")
         for key in ("rein_rank", "rein_tokens", "lora_rank", "fusion_dim"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -111,8 +117,9 @@ class GraspSAMConfig:
 class ImageFeatures:
     """What the decoder needs from an image, computed once and shared by all its prompts.
 
-    ``embedding [B, 256, S/16, S/16]``; ``interm``: ``[interm[0]]``, the encoder's early feature
-    ``[B, S/16, S/16, Cv]`` fused by the G.S. block (the other intermediate features are not kept);
+    ``embedding [B, 256, S/16, S/16]``; ``interm``: ``[early]``, the encoder's early feature fused by
+    the G.S. block, channels-last (``[B, S/16, S/16, Cv]``, or ``[B, S/4, S/4, Cv]`` at
+    ``early_stride=4``; the encoder's other intermediate features are not kept);
     ``mask_features``/``grasp_features [B, 32, S/4, S/4]``: the prompt-independent half of the G.S.
     block.
     """
@@ -157,9 +164,11 @@ class GraspOutput:
         return 0.5 * torch.atan2(self.angle_sin, self.angle_cos)
 
 
-def early_feature_dim(sam: nn.Module) -> int:
-    """Channels ``Cv`` of ``interm[0]``, read from the module structure (no forward pass needed)."""
+def early_feature_dim(sam: nn.Module, early_stride: int = 16) -> int:
+    """Channels ``Cv`` of the early feature, read from the module structure (no forward pass)."""
     encoder = sam.image_encoder
+    if early_stride == 4:
+        return int(_stage0_merge(sam).conv1.c.in_channels)
     declared = getattr(encoder, "interm_dim", None)
     if isinstance(declared, int):
         return declared
@@ -170,6 +179,16 @@ def early_feature_dim(sam: nn.Module) -> int:
     if len(groups) < 2:
         raise ValueError("MobileSAM encoder needs at least two attention stages for the early feature")
     return block_width(groups[1][0][1])
+
+
+def _stage0_merge(sam: nn.Module) -> nn.Module:
+    """TinyViT's merge after its convolutional stage 0, whose input is the S/4 stage-0 output."""
+    layers = getattr(sam.image_encoder, "layers", None)
+    merge = getattr(layers[0], "downsample", None) if layers is not None and len(layers) else None
+    if sam.family != "mobile_sam" or merge is None:
+        raise ValueError("early_stride=4 needs a MobileSAM (TinyViT) encoder, whose convolutional "
+                         f"stage 0 gives an S/4 feature; this backbone is {sam.family!r}")
+    return merge
 
 
 class GraspSAM(nn.Module):
@@ -200,7 +219,8 @@ class GraspSAM(nn.Module):
             lora_alpha=config.lora_alpha,
         )
         transformer_dim = sam.mask_decoder.iou_token.weight.shape[1]
-        self.decoder = GraspDecoder(early_feature_dim(sam), config.fusion_dim, transformer_dim)
+        early_dim = early_feature_dim(sam, config.early_stride)
+        self.decoder = GraspDecoder(early_dim, config.fusion_dim, transformer_dim, config.early_stride)
 
         self.sam_source: str | None = None  # set by the builders: where SAM's weights came from
         # EfficientSAM: the official code records interm[0] before block 0's adapter runs, so the
@@ -208,7 +228,10 @@ class GraspSAM(nn.Module):
         self._early: torch.Tensor | None = None
         self._capturing = False
         self._early_handle = None
-        if sam.family == "efficient_sam" and self.adapter is not None:
+        if config.early_stride == 4:
+            # The stage-0 output is the input of its merge, [B, Cv, S/4, S/4]; no adapter reaches it.
+            self._early_handle = _stage0_merge(sam).register_forward_pre_hook(self._capture_early_input)
+        elif sam.family == "efficient_sam" and self.adapter is not None:
             self._early_handle = sam.image_encoder.blocks[0].register_forward_hook(
                 self._capture_early, prepend=True
             )
@@ -216,6 +239,10 @@ class GraspSAM(nn.Module):
     def _capture_early(self, module: nn.Module, inputs: Any, output: torch.Tensor) -> None:
         if self._capturing:  # only inside encode_image: direct encoder calls keep nothing alive
             self._early = output
+
+    def _capture_early_input(self, module: nn.Module, inputs: tuple[torch.Tensor, ...]) -> None:
+        if self._capturing:
+            self._early = inputs[0]
 
     # -- properties ---------------------------------------------------------------------------
     @property
@@ -248,8 +275,9 @@ class GraspSAM(nn.Module):
         return [(n, p) for n, p in self.named_parameters() if p.requires_grad]
 
     # -- forward ------------------------------------------------------------------------------
-    def encode_image(self, images: torch.Tensor) -> ImageFeatures:
-        """Encode preprocessed images ``[B, 3, S, S]`` once; reuse the result for any prompts."""
+    def encode_backbone(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The SAM image encoder (and adapter): ``(embedding [B, 256, S/16, S/16], early feature
+        [B, Cv, h, h])``, ``h = S/16`` or ``S/4`` by ``early_stride``. Frozen without an adapter."""
         s = self.img_size
         if images.ndim != 4 or images.shape[1] != 3 or tuple(images.shape[2:]) != (s, s):
             raise ValueError(f"images must be [B, 3, {s}, {s}] (preprocessed), got {tuple(images.shape)}")
@@ -258,16 +286,25 @@ class GraspSAM(nn.Module):
             embedding, interm = self.sam.image_encoder(images)
         finally:
             self._capturing = False
-        interm = list(interm)
-        if self._early_handle is not None:
-            if self._early is None:
-                raise RuntimeError("the early-feature hook on image_encoder.blocks[0] did not run")
-            interm[0] = self._early.reshape(interm[0].shape)
-            self._early = None
-        early = interm[0].permute(0, 3, 1, 2)
+        if self._early_handle is None:
+            return embedding, interm[0].permute(0, 3, 1, 2)
+        early, self._early = self._early, None
+        if early is None:
+            raise RuntimeError("the image encoder's early-feature hook did not run")
+        if early.ndim == 3:  # EfficientSAM's block-0 output, tokens [B, h*h, C]
+            early = early.reshape(interm[0].shape).permute(0, 3, 1, 2)
+        return embedding, early  # TinyViT's stage-0 output is a [B, C, S/4, S/4] map already
+
+    def complete_backbone_features(self, embedding: torch.Tensor, early: torch.Tensor) -> ImageFeatures:
+        """``encode_backbone``'s output -> :class:`ImageFeatures` (runs the trainable G.S. half)."""
         mask_features, grasp_features = self.decoder.image_features(embedding, early)
-        # Only interm[0] is used; dropping ViT's other 11 block outputs frees ~37 MB per image at 1024.
-        return ImageFeatures(embedding, interm[:1], mask_features, grasp_features)
+        # Only the early feature is kept; dropping ViT's other 11 block outputs frees ~37 MB per
+        # image at 1024.
+        return ImageFeatures(embedding, [early.permute(0, 2, 3, 1)], mask_features, grasp_features)
+
+    def encode_image(self, images: torch.Tensor) -> ImageFeatures:
+        """Encode preprocessed images ``[B, 3, S, S]`` once; reuse the result for any prompts."""
+        return self.complete_backbone_features(*self.encode_backbone(images))
 
     def decode(
         self,

@@ -86,6 +86,8 @@ def build_model(config: ModelConfig, zoom: float = 0.0, zoom_min_side: int = 64)
         extra = {"zoom": float(zoom), "zoom_min_side": int(zoom_min_side)} if zoom else {}
         if config.fusion_dim is not None:
             extra["fusion_dim"] = int(config.fusion_dim)
+        if config.early_stride is not None:
+            extra["early_stride"] = int(config.early_stride)
         return build_graspsam_at(config.graspsam_name, config.img_size, config.sam_checkpoint, **extra)
     from graspsam.training.baselines.detectors import BASELINE_INPUT_SIZE, modality_channels
 
@@ -233,20 +235,18 @@ class GraspModule(L.LightningModule):
         if callable(getattr(m, "encode_frozen", None)) and callable(getattr(m, "complete_features", None)):
             return m.encode_frozen, m.complete_features
         sam, decoder = getattr(m, "sam", None), getattr(m, "decoder", None)
-        if sam is None or not hasattr(decoder, "image_features") or getattr(m, "adapter", None) is not None:
+        if (sam is None or not hasattr(decoder, "image_features") or not hasattr(m, "encode_backbone")
+                or getattr(m, "adapter", None) is not None):
             return None
         if any(p.requires_grad for p in sam.image_encoder.parameters()):
             return None
-        from graspsam.modeling.graspsam import ImageFeatures
 
         def encode_frozen(images: torch.Tensor) -> dict[str, torch.Tensor]:
-            embedding, interm = sam.image_encoder(images)
-            return {"embedding": embedding, "early": interm[0]}  # decode needs only interm[0]
+            embedding, early = m.encode_backbone(images)
+            return {"embedding": embedding, "early": early}
 
         def complete(frozen: dict[str, torch.Tensor]) -> Any:
-            emb, early = frozen["embedding"], frozen["early"]
-            mask_features, grasp_features = decoder.image_features(emb, early.permute(0, 3, 1, 2))
-            return ImageFeatures(emb, [early], mask_features, grasp_features)
+            return m.complete_backbone_features(frozen["embedding"], frozen["early"])
 
         return encode_frozen, complete
 
