@@ -276,9 +276,9 @@ def test_full_size_adapter_and_decoder_parameter_counts() -> None:
     assert n(Rein(12, 384, 100)) == 1_051_905 - 295_424  # ViT-s with 384-wide tokens
     tinyvit = sum(n(Rein(layers, dim, 100, rank=16)) for layers, dim in ((2, 128), (6, 160), (2, 320)))
     assert tinyvit == 1_082_691 - 747_008
-    assert n(GraspDecoder(160, 128)) == 1_119_846 - 2
-    assert n(GraspDecoder(192, 128)) == 1_152_614 - 2
-    assert n(GraspDecoder(384, 256)) == 1_775_974 - 2
+    assert n(GraspDecoder([160], 128)) == 1_119_846 - 2
+    assert n(GraspDecoder([192], 128)) == 1_152_614 - 2
+    assert n(GraspDecoder([384], 256)) == 1_775_974 - 2
 
 
 def test_adapter_sites() -> None:
@@ -344,10 +344,10 @@ def test_full_size_sam_keys_are_the_official_checkpoint_keys(
 
 
 def test_early_stride_4_fuses_tinyvit_stage0_output_at_the_maps_resolution() -> None:
-    """``early_stride=4``: the G.S. block fuses TinyViT's stage-0 map (S/4), taken ahead of its
+    """``early_strides=(4,)``: the G.S. block fuses TinyViT's stage-0 map (S/4), taken ahead of its
     merge, which no adapter reaches; the outputs keep their shapes and every new weight trains."""
     torch.manual_seed(0)
-    model = build_graspsam("graspsam_tiny_rein", backbone="mobile_sam_tiny", early_stride=4)
+    model = build_graspsam("graspsam_tiny_rein", backbone="mobile_sam_tiny", early_strides=(4,))
     enc = model.sam.image_encoder
     x = images(model, 2)
     with torch.no_grad():
@@ -358,24 +358,51 @@ def test_early_stride_4_fuses_tinyvit_stage0_output_at_the_maps_resolution() -> 
             stage0 = blk(stage0)
         feats = model.encode_image(x)
     s4 = model.img_size // 4
+    assert len(feats.interm) == 1
     assert feats.interm[0].shape == (2, s4, s4, enc.layers[0].downsample.conv1.c.in_channels)
     assert torch.allclose(feats.interm[0].permute(0, 3, 1, 2), stage0, atol=1e-6)
     assert feats.grasp_features.shape == (2, 32, s4, s4)
+    assert not hasattr(model.decoder, "compress_vit_feat")
 
     out = model(x, **prompts("point", 2, 3, model.img_size))
     assert out.quality.shape == (2, 3, s4, s4)
     loss = sum(getattr(out, f).square().mean() for f in FIELDS)
     loss.backward()
-    compress = [p for n, p in model.named_parameters() if "compress_vit_feat" in n]
+    compress = [p for n, p in model.named_parameters() if "compress_stage0_feat" in n]
     assert compress and all(p.grad is not None and p.grad.abs().sum() > 0 for p in compress)
-    # The paper's stride-16 model has different compress shapes: its weights cannot be loaded into this.
+    # The paper's stride-16 model has other compress layers: its weights cannot be loaded into this.
     paper = build_graspsam("graspsam_tiny_rein", backbone="mobile_sam_tiny")
-    with pytest.raises(RuntimeError, match="compress_vit_feat"):
+    with pytest.raises(RuntimeError, match="compress_"):
         model.load_state_dict(paper.state_dict())
 
 
-def test_early_stride_4_needs_a_tinyvit_encoder_and_a_known_stride() -> None:
-    with pytest.raises(ValueError, match="early_stride=4 needs a MobileSAM"):
-        build_graspsam("graspsam_tiny_none", backbone="efficient_sam_tiny", early_stride=4)
-    with pytest.raises(ValueError, match="early_stride must be one of"):
-        GraspSAMConfig(early_stride=8)
+@pytest.mark.parametrize("adapter", ["rein", "none"])
+def test_early_strides_16_and_4_add_both_features(adapter: str) -> None:
+    """``(16, 4)``: the paper's interm[0] path is kept as is and the stage-0 projection added to it."""
+    torch.manual_seed(0)
+    both = build_graspsam(f"graspsam_tiny_{adapter}", backbone="mobile_sam_tiny", early_strides=[4, 16])
+    assert both.config.early_strides == (16, 4)  # canonical order, whatever order it was given in
+    x = images(both, 1)
+    with torch.no_grad():
+        embedding, early = both.encode_backbone(x)
+        _, interm = both.sam.image_encoder(x)
+        feats = both.complete_backbone_features(embedding, early)
+        dec = both.decoder
+        paper_part = dec.embedding_encoder_grasp(embedding) + dec.compress_vit_feat_g(early[0])
+        stage0_part = dec.compress_stage0_feat_g(early[1])
+    assert torch.equal(early[0], interm[0].permute(0, 3, 1, 2))
+    assert early[1].shape[-1] == both.img_size // 4
+    assert torch.allclose(feats.grasp_features, paper_part + stage0_part, atol=1e-6)
+    out = both(x, **prompts("box", 1, 2, both.img_size))
+    out.width.sum().backward()
+    for name in ("compress_vit_feat_g", "compress_stage0_feat_g"):
+        grads = [p.grad for n, p in both.decoder.named_parameters() if n.startswith(name)]
+        assert grads and all(g is not None and g.abs().sum() > 0 for g in grads)
+
+
+def test_early_strides_need_a_tinyvit_encoder_and_known_strides() -> None:
+    with pytest.raises(ValueError, match="early stride 4 needs a MobileSAM"):
+        build_graspsam("graspsam_tiny_none", backbone="efficient_sam_tiny", early_strides=(4,))
+    for bad in ((8,), (), (16, 16)):
+        with pytest.raises(ValueError, match="early_strides must be distinct values"):
+            GraspSAMConfig(early_strides=bad)

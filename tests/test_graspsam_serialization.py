@@ -150,12 +150,12 @@ def test_recorded_sam_source_is_the_default(tmp_path: Path) -> None:
         load_graspsam(out)
 
 
-def test_early_stride_travels_in_the_file_header(tmp_path: Path) -> None:
-    built = build_graspsam("graspsam_tiny_rein", backbone="mobile_sam_tiny", early_stride=4)
+def test_early_strides_travel_in_the_file_header(tmp_path: Path) -> None:
+    built = build_graspsam("graspsam_tiny_rein", backbone="mobile_sam_tiny", early_strides=(16, 4))
     model = perturbed(built, seed=1)
     out = save_graspsam(model, tmp_path / "export", self_contained=True)
     header = json.loads((out / CONFIG_NAME).read_text())
-    assert header["config"]["early_stride"] == 4
+    assert header["config"]["early_strides"] == [16, 4]
     loaded = load_graspsam(out / WEIGHTS_NAME)
-    assert loaded.config.early_stride == 4 and loaded.decoder.early_stride == 4
+    assert loaded.config.early_strides == (16, 4) and loaded.decoder.early_strides == (16, 4)
     assert_same_outputs(model, loaded)

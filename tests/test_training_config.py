@@ -215,18 +215,19 @@ def test_validation_success_of_target_maps_is_one_and_of_shifted_maps_zero():
     assert module.validation_success(shifted, batch) == 0.0
 
 
-def test_early_stride_reaches_the_built_model_and_is_checked():
+def test_early_strides_reach_the_built_model_and_are_checked():
     from graspsam.training.module import build_model
 
     c = load_config(None, ["model.backbone=mobile_sam_sim", "model.adapter=none", "model.sam_checkpoint=null",
-                           "model.early_stride=4"])
+                           "model.early_strides=[16,4]"])
     model = build_model(c.model)
-    assert model.config.early_stride == 4 and model.decoder.early_stride == 4
-    assert model.decoder.compress_vit_feat[0].in_channels == 32  # mobile_sam_sim's stage-0 width
+    assert model.config.early_strides == (16, 4) and model.decoder.early_strides == (16, 4)
+    assert model.decoder.compress_stage0_feat[0].in_channels == 32  # mobile_sam_sim's stage-0 width
+    assert model.decoder.compress_vit_feat[0].in_channels == 96  # its stage-1 output, the paper's
     paper = build_model(load_config(None, ["model.backbone=mobile_sam_sim", "model.adapter=none",
                                            "model.sam_checkpoint=null"]).model)
-    assert paper.config.early_stride == 16 and paper.decoder.compress_vit_feat[0].in_channels == 96
-    with pytest.raises(ValueError, match=r"model\.early_stride"):
-        load_config(None, ["model.early_stride=8"])
-    with pytest.raises(ValueError, match=r"model\.early_stride"):
-        load_config(None, ["model.arch=ggcnn", "model.early_stride=4"])
+    assert paper.config.early_strides == (16,) and not hasattr(paper.decoder, "compress_stage0_feat")
+    with pytest.raises(ValueError, match=r"model\.early_strides"):
+        load_config(None, ["model.early_strides=[8]"])
+    with pytest.raises(ValueError, match=r"model\.early_strides"):
+        load_config(None, ["model.arch=ggcnn", "model.early_strides=[4]"])

@@ -372,13 +372,13 @@ def test_a_platform_without_glibc_is_reported(tmp_path, monkeypatch):
         train(cfg, model=TinyGraspNet(), datamodule=_data(cfg))
 
 
-def test_cached_frozen_features_equal_encode_image_at_early_stride_4(tmp_path):
+def test_cached_frozen_features_equal_encode_image_with_the_stage0_feature(tmp_path):
     """Without an adapter the cache keeps the encoder's outputs, here TinyViT's S/4 stage-0 map:
     decoding from the cache must see exactly what ``encode_image`` computes."""
     from graspsam.modeling.graspsam import build_graspsam
 
     cfg = _config(tmp_path / "run", "backbone=tiny", "adapter=none")
-    model = build_graspsam("graspsam_tiny_none", backbone="mobile_sam_tiny", early_stride=4).eval()
+    model = build_graspsam("graspsam_tiny_none", backbone="mobile_sam_tiny", early_strides=(4,)).eval()
     module = GraspModule(cfg, model)
     assert module.cache is not None
     x = torch.randn(2, 3, model.img_size, model.img_size, generator=torch.Generator().manual_seed(0))
@@ -389,6 +389,6 @@ def test_cached_frozen_features_equal_encode_image_at_early_stride_4(tmp_path):
     assert module.cache.misses == 2 and module.cache.hits == 2
     assert direct.interm[0].shape[1] == model.img_size // 4
     for feats in (missed, hit):
-        assert torch.allclose(feats.interm[0], direct.interm[0])
+        assert len(feats.interm) == 1 and torch.allclose(feats.interm[0], direct.interm[0])
         assert torch.allclose(feats.grasp_features, direct.grasp_features, atol=1e-6)
         assert torch.allclose(feats.mask_features, direct.mask_features, atol=1e-6)

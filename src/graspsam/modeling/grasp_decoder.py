@@ -23,14 +23,17 @@ Data flow for ``K = B * P`` (image, prompt) pairs at input size S (``h = S/16``,
 ``[B, Cv, h, h]`` (TinyViT stage-1 output, or ViT block-0 output). Grasp channels are ordered
 (quality, width, cos, sin) as in the official code. Module names follow the official code.
 
-With ``early_stride=4`` (TinyViT only, not in the paper), ``V`` is instead the convolutional
-stage-0 output ``[B, Cv, H, H]``, already at the maps' resolution, and ``compress_vit_feat*`` are
-same-resolution projections: at a small input (256 px: a 16 x 16 embedding, ~3 cells across a
-tabletop object) the S/16 feature holds too little detail to place a grasp, and the S/4 one has
-about as many cells per object as the paper's S/16 feature has at 1024 px.
+``early_strides`` picks the early features (not in the paper unless ``(16,)``): 16 is ``V``; 4 is
+TinyViT's convolutional stage-0 output ``V4 [B, Cv4, H, H]``, already at the maps' resolution, added
+through same-resolution projections ``compress_stage0_feat*`` (``(16, 4)``: both are added). At a
+small input (256 px: a 16 x 16 embedding, ~3 cells across a tabletop object) the S/16 feature holds
+little detail to place a grasp with, and the S/4 one has about as many cells per object as the
+paper's S/16 feature has at 1024 px.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import torch
 from torch import nn
@@ -64,6 +67,15 @@ def _project(in_dim: int, mid_dim: int, out_dim: int = 32) -> nn.Sequential:
 
 
 EARLY_STRIDES = (16, 4)
+
+
+def check_early_strides(strides: Sequence[int]) -> tuple[int, ...]:
+    """``strides`` as the canonical tuple (S/16 first), or a ValueError naming what is wrong."""
+    values = tuple(strides)
+    if not values or len(set(values)) != len(values) or any(v not in EARLY_STRIDES for v in values):
+        raise ValueError(f"early_strides must be distinct values of {EARLY_STRIDES}, e.g. (16,) or "
+                         f"(16, 4); got {strides!r}")
+    return tuple(v for v in EARLY_STRIDES if v in values)
 
 
 def _refine(dim: int = 32, mid_dim: int = 64) -> nn.Sequential:
@@ -141,50 +153,68 @@ class GraspDecoder(nn.Module):
     """New decoder parts: HQ mask token, 4 grasp tokens, their MLPs, G.S. fusion, grasp header.
 
     Args:
-        early_dim: channels ``Cv`` of the early encoder feature.
+        early_dims: channels of each early encoder feature, in ``early_strides`` order.
         fusion_dim: middle width of ``compress_vit_feat*`` (128 for TinyViT and ViT-t, 256 for ViT-s:
             the dimensions behind the paper's trainable-parameter figures).
         transformer_dim: SAM's token width (256).
-        early_stride: input pixels per cell of the early feature: 16 (the paper) or 4 (see the
-            module docstring).
+        early_strides: input pixels per cell of each early feature: ``(16,)`` (the paper), ``(4,)``
+            or ``(16, 4)`` (see the module docstring).
     """
 
     def __init__(
-        self, early_dim: int, fusion_dim: int = 128, transformer_dim: int = 256, early_stride: int = 16
+        self,
+        early_dims: Sequence[int],
+        fusion_dim: int = 128,
+        transformer_dim: int = 256,
+        early_strides: Sequence[int] = (16,),
     ) -> None:
         super().__init__()
-        if early_stride not in EARLY_STRIDES:
-            raise ValueError(f"early_stride must be one of {EARLY_STRIDES}, got {early_stride!r}")
+        strides = check_early_strides(early_strides)
+        if tuple(early_strides) != strides or len(early_dims) != len(strides):
+            raise ValueError(f"early_dims {tuple(early_dims)} must match early_strides {strides} "
+                             "(S/16 first)")
         d = transformer_dim
         self.hf_token = nn.Embedding(1, d)
         self.hf_mlp = SamMLP(d, d, 32, 3)
         self.grasp_token = nn.Embedding(NUM_GRASP_TOKENS, d)
         self.grasp_mlp = nn.ModuleList(SamMLP(d, d, 32, 3) for _ in range(NUM_GRASP_TOKENS))
-        compress = _upscale4 if early_stride == 16 else _project
-        self.compress_vit_feat = compress(early_dim, fusion_dim)
-        self.compress_vit_feat_g = compress(early_dim, fusion_dim)
+        dims = dict(zip(strides, early_dims))
+        if 16 in dims:
+            self.compress_vit_feat = _upscale4(dims[16], fusion_dim)
+            self.compress_vit_feat_g = _upscale4(dims[16], fusion_dim)
+        if 4 in dims:
+            self.compress_stage0_feat = _project(dims[4], fusion_dim)
+            self.compress_stage0_feat_g = _project(dims[4], fusion_dim)
         self.embedding_encoder_mask = _upscale4(d, d // 4)
         self.embedding_encoder_grasp = _upscale4(d, d // 4)
         self.embedding_maskfeature = _refine()
         self.embedding_graspfeature = _refine()
         self.grasp_header = GraspHeader()
-        self.early_dim, self.fusion_dim, self.transformer_dim = early_dim, fusion_dim, d
-        self.early_stride = early_stride
+        self.early_dims, self.fusion_dim, self.transformer_dim = tuple(early_dims), fusion_dim, d
+        self.early_strides = strides
 
     def image_features(
-        self, embedding: torch.Tensor, early: torch.Tensor
+        self, embedding: torch.Tensor, early: Sequence[torch.Tensor]
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Prompt-independent fusion of the image embedding ``[B,256,h,h]`` and early feature
-        (``[B,Cv,h,h]``, or ``[B,Cv,4h,4h]`` at ``early_stride=4``): ``(F_mask, F_grasp)``, each
-        ``[B, 32, 4h, 4h]``."""
-        if early.shape[1] != self.early_dim:
-            raise ValueError(f"early feature has {early.shape[1]} channels, decoder expects {self.early_dim}")
-        side = embedding.shape[-1] * 16 // self.early_stride
-        if tuple(early.shape[-2:]) != (side, side):
-            raise ValueError(f"early feature is {tuple(early.shape[-2:])}; at early_stride="
-                             f"{self.early_stride} and a {embedding.shape[-1]}² embedding it must be {side}²")
-        mask = self.embedding_encoder_mask(embedding) + self.compress_vit_feat(early)
-        grasp = self.embedding_encoder_grasp(embedding) + self.compress_vit_feat_g(early)
+        """Prompt-independent fusion of the image embedding ``[B,256,h,h]`` and the early features
+        (one per ``early_strides`` entry: ``[B,Cv,h,h]`` at 16, ``[B,Cv4,4h,4h]`` at 4):
+        ``(F_mask, F_grasp)``, each ``[B, 32, 4h, 4h]``."""
+        if len(early) != len(self.early_strides):
+            raise ValueError(f"{len(early)} early features given, decoder expects one per stride "
+                             f"{self.early_strides}")
+        mask = self.embedding_encoder_mask(embedding)
+        grasp = self.embedding_encoder_grasp(embedding)
+        for stride, dim, feat in zip(self.early_strides, self.early_dims, early):
+            side = embedding.shape[-1] * 16 // stride
+            if feat.ndim != 4 or feat.shape[1] != dim or tuple(feat.shape[-2:]) != (side, side):
+                raise ValueError(f"the stride-{stride} early feature must be [B, {dim}, {side}, {side}] "
+                                 f"for a {embedding.shape[-1]}² embedding, got {tuple(feat.shape)}")
+            if stride == 16:
+                mask = mask + self.compress_vit_feat(feat)
+                grasp = grasp + self.compress_vit_feat_g(feat)
+            else:
+                mask = mask + self.compress_stage0_feat(feat)
+                grasp = grasp + self.compress_stage0_feat_g(feat)
         return mask, grasp
 
     def forward(

@@ -35,7 +35,7 @@ import torch
 from torch import nn
 
 from .adapters import ADAPTER_KINDS, EncoderAdapter, block_width, build_adapter, encoder_block_groups
-from .grasp_decoder import EARLY_STRIDES, GraspDecoder
+from .grasp_decoder import GraspDecoder, check_early_strides
 
 __all__ = [
     "GraspOutput",
@@ -58,9 +58,9 @@ class GraspSAMConfig:
     ``width_scale``: predicted ``width`` = opening in input pixels / ``width_scale``; ``None`` at
     build time means ``img_size / 2`` (512 at 1024, as in the official code). ``img_size`` is filled
     in from the backbone. ``fusion_dim`` is the middle width of the early-feature upsamplers.
-    ``early_stride``: which early encoder feature the G.S. block fuses: 16, the paper's
-    ``interm[0]`` at S/16; or 4, TinyViT's convolutional stage-0 output at S/4 (MobileSAM family
-    only; see :mod:`graspsam.modeling.grasp_decoder` for why a small input wants it).
+    ``early_strides``: which early encoder features the G.S. block adds: 16, the paper's
+    ``interm[0]`` at S/16; 4, TinyViT's convolutional stage-0 output at S/4 (MobileSAM family only;
+    :mod:`graspsam.modeling.grasp_decoder` says why a small input wants it); ``(16, 4)``: both.
     ``sam_overrides`` go to ``build_sam`` (used by the tiny test configurations).
     ``zoom`` (0: off): the model was trained on crops around the prompted object (``data.zoom``), and
     :class:`graspsam.inference.predictor.GraspPredictor` refines each prompt on such a crop, a square
@@ -75,7 +75,7 @@ class GraspSAMConfig:
     lora_rank: int = 4
     lora_alpha: float = 4.0
     fusion_dim: int = 128
-    early_stride: int = 16
+    early_strides: tuple[int, ...] = (16,)
     width_scale: float | None = None
     img_size: int | None = None
     sam_overrides: dict[str, Any] = field(default_factory=dict)
@@ -91,8 +91,7 @@ class GraspSAMConfig:
         if self.zoom < 0 or (self.zoom and self.zoom < 1) or self.zoom_min_side < 1:
             raise ValueError(f"zoom must be 0 (off) or >= 1 and zoom_min_side >= 1, got "
                              f"{self.zoom}, {self.zoom_min_side}")
-        if self.early_stride not in EARLY_STRIDES:
-            raise ValueError(f"early_stride must be one of {EARLY_STRIDES}, got {self.early_stride!r}")
+        self.early_strides = check_early_strides(self.early_strides)  # JSON gives a list
         for key in ("rein_rank", "rein_tokens", "lora_rank", "fusion_dim"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -117,9 +116,10 @@ class GraspSAMConfig:
 class ImageFeatures:
     """What the decoder needs from an image, computed once and shared by all its prompts.
 
-    ``embedding [B, 256, S/16, S/16]``; ``interm``: ``[early]``, the encoder's early feature fused by
-    the G.S. block, channels-last (``[B, S/16, S/16, Cv]``, or ``[B, S/4, S/4, Cv]`` at
-    ``early_stride=4``; the encoder's other intermediate features are not kept);
+    ``embedding [B, 256, S/16, S/16]``; ``interm``: the encoder's early features fused by the G.S.
+    block, one per ``early_strides`` entry, channels-last (``[B, S/16, S/16, Cv]`` for the paper's
+    ``interm[0]``, ``[B, S/4, S/4, Cv4]`` for stride 4; the encoder's other intermediate features
+    are not kept);
     ``mask_features``/``grasp_features [B, 32, S/4, S/4]``: the prompt-independent half of the G.S.
     block.
     """
@@ -164,10 +164,10 @@ class GraspOutput:
         return 0.5 * torch.atan2(self.angle_sin, self.angle_cos)
 
 
-def early_feature_dim(sam: nn.Module, early_stride: int = 16) -> int:
+def early_feature_dim(sam: nn.Module, stride: int = 16) -> int:
     """Channels ``Cv`` of the early feature, read from the module structure (no forward pass)."""
     encoder = sam.image_encoder
-    if early_stride == 4:
+    if stride == 4:
         return int(_stage0_merge(sam).conv1.c.in_channels)
     declared = getattr(encoder, "interm_dim", None)
     if isinstance(declared, int):
@@ -186,7 +186,7 @@ def _stage0_merge(sam: nn.Module) -> nn.Module:
     layers = getattr(sam.image_encoder, "layers", None)
     merge = getattr(layers[0], "downsample", None) if layers is not None and len(layers) else None
     if sam.family != "mobile_sam" or merge is None:
-        raise ValueError("early_stride=4 needs a MobileSAM (TinyViT) encoder, whose convolutional "
+        raise ValueError("early stride 4 needs a MobileSAM (TinyViT) encoder, whose convolutional "
                          f"stage 0 gives an S/4 feature; this backbone is {sam.family!r}")
     return merge
 
@@ -219,30 +219,33 @@ class GraspSAM(nn.Module):
             lora_alpha=config.lora_alpha,
         )
         transformer_dim = sam.mask_decoder.iou_token.weight.shape[1]
-        early_dim = early_feature_dim(sam, config.early_stride)
-        self.decoder = GraspDecoder(early_dim, config.fusion_dim, transformer_dim, config.early_stride)
+        strides = self.config.early_strides
+        early_dims = [early_feature_dim(sam, stride) for stride in strides]
+        self.decoder = GraspDecoder(early_dims, config.fusion_dim, transformer_dim, strides)
 
         self.sam_source: str | None = None  # set by the builders: where SAM's weights came from
-        # EfficientSAM: the official code records interm[0] before block 0's adapter runs, so the
-        # early feature is the frozen block-0 output. A hook placed ahead of the adapter's keeps that.
-        self._early: torch.Tensor | None = None
+        # Early features the encoder does not return are taken by hooks, per stride, only while
+        # encode_backbone runs (direct encoder calls keep nothing alive).
+        self._captured: dict[int, torch.Tensor] = {}
         self._capturing = False
-        self._early_handle = None
-        if config.early_stride == 4:
-            # The stage-0 output is the input of its merge, [B, Cv, S/4, S/4]; no adapter reaches it.
-            self._early_handle = _stage0_merge(sam).register_forward_pre_hook(self._capture_early_input)
-        elif sam.family == "efficient_sam" and self.adapter is not None:
-            self._early_handle = sam.image_encoder.blocks[0].register_forward_hook(
-                self._capture_early, prepend=True
-            )
+        self._hooked: set[int] = set()
+        if 4 in strides:
+            # The stage-0 output is the input of its merge, [B, Cv4, S/4, S/4]; no adapter reaches it.
+            _stage0_merge(sam).register_forward_pre_hook(self._capture_stage0)
+            self._hooked.add(4)
+        if 16 in strides and sam.family == "efficient_sam" and self.adapter is not None:
+            # EfficientSAM: the official code records interm[0] before block 0's adapter runs, so the
+            # early feature is the frozen block-0 output. A hook placed ahead of the adapter's keeps that.
+            sam.image_encoder.blocks[0].register_forward_hook(self._capture_block0, prepend=True)
+            self._hooked.add(16)
 
-    def _capture_early(self, module: nn.Module, inputs: Any, output: torch.Tensor) -> None:
-        if self._capturing:  # only inside encode_image: direct encoder calls keep nothing alive
-            self._early = output
-
-    def _capture_early_input(self, module: nn.Module, inputs: tuple[torch.Tensor, ...]) -> None:
+    def _capture_block0(self, module: nn.Module, inputs: Any, output: torch.Tensor) -> None:
         if self._capturing:
-            self._early = inputs[0]
+            self._captured[16] = output
+
+    def _capture_stage0(self, module: nn.Module, inputs: tuple[torch.Tensor, ...]) -> None:
+        if self._capturing:
+            self._captured[4] = inputs[0]
 
     # -- properties ---------------------------------------------------------------------------
     @property
@@ -275,32 +278,37 @@ class GraspSAM(nn.Module):
         return [(n, p) for n, p in self.named_parameters() if p.requires_grad]
 
     # -- forward ------------------------------------------------------------------------------
-    def encode_backbone(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The SAM image encoder (and adapter): ``(embedding [B, 256, S/16, S/16], early feature
-        [B, Cv, h, h])``, ``h = S/16`` or ``S/4`` by ``early_stride``. Frozen without an adapter."""
+    def encode_backbone(self, images: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """The SAM image encoder (and adapter): ``(embedding [B, 256, S/16, S/16], early features)``,
+        one ``[B, C, h, h]`` map per ``early_strides`` entry. Frozen without an adapter."""
         s = self.img_size
         if images.ndim != 4 or images.shape[1] != 3 or tuple(images.shape[2:]) != (s, s):
             raise ValueError(f"images must be [B, 3, {s}, {s}] (preprocessed), got {tuple(images.shape)}")
-        self._early, self._capturing = None, True
+        self._captured, self._capturing = {}, True
         try:
             embedding, interm = self.sam.image_encoder(images)
         finally:
             self._capturing = False
-        if self._early_handle is None:
-            return embedding, interm[0].permute(0, 3, 1, 2)
-        early, self._early = self._early, None
-        if early is None:
-            raise RuntimeError("the image encoder's early-feature hook did not run")
-        if early.ndim == 3:  # EfficientSAM's block-0 output, tokens [B, h*h, C]
-            early = early.reshape(interm[0].shape).permute(0, 3, 1, 2)
-        return embedding, early  # TinyViT's stage-0 output is a [B, C, S/4, S/4] map already
+        captured, self._captured = self._captured, {}
+        missing = sorted(self._hooked - set(captured))
+        if missing:
+            raise RuntimeError(f"the image encoder's early-feature hooks for strides {missing} did not run")
+        early = []
+        for stride in self.config.early_strides:
+            if stride == 4:  # TinyViT's stage-0 output, a [B, C, S/4, S/4] map already
+                early.append(captured[4])
+            elif 16 in captured:  # EfficientSAM's block-0 output, tokens [B, h*h, C]
+                early.append(captured[16].reshape(interm[0].shape).permute(0, 3, 1, 2))
+            else:
+                early.append(interm[0].permute(0, 3, 1, 2))
+        return embedding, early
 
-    def complete_backbone_features(self, embedding: torch.Tensor, early: torch.Tensor) -> ImageFeatures:
+    def complete_backbone_features(self, embedding: torch.Tensor, early: list[torch.Tensor]) -> ImageFeatures:
         """``encode_backbone``'s output -> :class:`ImageFeatures` (runs the trainable G.S. half)."""
         mask_features, grasp_features = self.decoder.image_features(embedding, early)
-        # Only the early feature is kept; dropping ViT's other 11 block outputs frees ~37 MB per
-        # image at 1024.
-        return ImageFeatures(embedding, [early.permute(0, 2, 3, 1)], mask_features, grasp_features)
+        # Only the fused early features are kept; dropping ViT's other 11 block outputs frees ~37 MB
+        # per image at 1024.
+        return ImageFeatures(embedding, [e.permute(0, 2, 3, 1) for e in early], mask_features, grasp_features)
 
     def encode_image(self, images: torch.Tensor) -> ImageFeatures:
         """Encode preprocessed images ``[B, 3, S, S]`` once; reuse the result for any prompts."""

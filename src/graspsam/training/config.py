@@ -34,9 +34,9 @@ class ModelConfig:
     # GraspSAM only: the middle width of the grasp decoder's early-feature upsamplers (None: the
     # registered model's, e.g. 128 for MobileSAM). The exported config carries it.
     fusion_dim: int | None = None
-    # GraspSAM only: the stride of the early feature the decoder fuses, 16 (the paper) or 4 (TinyViT's
-    # stage-0 map; None: the registered model's, 16). The exported config carries it.
-    early_stride: int | None = None
+    # GraspSAM only: the strides of the early features the decoder adds, [16] (the paper), [4] (TinyViT's
+    # stage-0 map) or [16, 4] (None: the registered model's, [16]). The exported config carries it.
+    early_strides: list[int] | None = None
     # Baselines only: their published input resolution (GG-CNN 300, GR-ConvNet 224) and channels.
     baseline_input_size: int | None = None
     baseline_modality: str = "rgb"  # rgb | depth | rgbd
@@ -177,8 +177,15 @@ class TrainConfig:
             raise ValueError("data.zoom_min_side must be >= 1 and data.zoom_prob in [0, 1]")
         if m.fusion_dim is not None and (m.arch != "graspsam" or m.fusion_dim < 1):
             raise ValueError(f"model.fusion_dim is a GraspSAM option and must be >= 1, got {m.fusion_dim}")
-        if m.early_stride is not None and (m.arch != "graspsam" or m.early_stride not in (4, 16)):
-            raise ValueError(f"model.early_stride is a GraspSAM option, 16 or 4, got {m.early_stride}")
+        if m.early_strides is not None:
+            from graspsam.modeling.grasp_decoder import check_early_strides
+
+            if m.arch != "graspsam":
+                raise ValueError("model.early_strides is a GraspSAM option")
+            try:
+                check_early_strides(m.early_strides)
+            except ValueError as err:
+                raise ValueError(f"model.{err}") from None
         if self.data.zoom and m.arch != "graspsam":
             raise ValueError("data.zoom is a GraspSAM option (its predictor refines on the crop)")
         if self.data.map_overlap not in MAP_OVERLAPS:

@@ -86,8 +86,8 @@ def build_model(config: ModelConfig, zoom: float = 0.0, zoom_min_side: int = 64)
         extra = {"zoom": float(zoom), "zoom_min_side": int(zoom_min_side)} if zoom else {}
         if config.fusion_dim is not None:
             extra["fusion_dim"] = int(config.fusion_dim)
-        if config.early_stride is not None:
-            extra["early_stride"] = int(config.early_stride)
+        if config.early_strides is not None:
+            extra["early_strides"] = tuple(int(v) for v in config.early_strides)
         return build_graspsam_at(config.graspsam_name, config.img_size, config.sam_checkpoint, **extra)
     from graspsam.training.baselines.detectors import BASELINE_INPUT_SIZE, modality_channels
 
