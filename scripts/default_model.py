@@ -440,8 +440,10 @@ Issue 8's goals: {goals}.
   parts narrower than ~8 px are where masks and grasps fail first.
 * Physical success in clutter (sim-eval, {100 * phys:.0f} % pooled) is below the paper's robot (86 %);
   the failure table above says how its attempts failed. Angles: {lean_text}. The grasp features
-  come from a 16 x 16 SAM embedding at this resolution; denser grasp labels (more simulated trials
-  per object), a larger input and longer training are the next steps.
+  come from a 16 x 16 SAM embedding at this resolution; a finer S/4 encoder feature in the decoder
+  (`model.early_strides`) gave better masks and single-object grasps but not better clutter or
+  physical results (`docs/default_model.md`). Denser grasp labels (more simulated trials per
+  object), more cluttered training scenes, a larger input and longer training are the next steps.
 * Deviations from the paper: our own SAM instead of SA-1B weights; lr 1e-3 instead of 1e-5; the
   official code's Dice + BCE mask loss instead of MSE; few epochs; angle and width supervised on the
   ground-truth grasp pixels only, the narrowest grasp kept where rectangles overlap, seeded dihedral
