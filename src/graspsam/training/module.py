@@ -234,9 +234,8 @@ class GraspModule(L.LightningModule):
         m = self.model
         if callable(getattr(m, "encode_frozen", None)) and callable(getattr(m, "complete_features", None)):
             return m.encode_frozen, m.complete_features
-        sam, decoder = getattr(m, "sam", None), getattr(m, "decoder", None)
-        if (sam is None or not hasattr(decoder, "image_features") or not hasattr(m, "encode_backbone")
-                or getattr(m, "adapter", None) is not None):
+        sam = getattr(m, "sam", None)
+        if sam is None or not hasattr(m, "encode_backbone") or getattr(m, "adapter", None) is not None:
             return None
         if any(p.requires_grad for p in sam.image_encoder.parameters()):
             return None
