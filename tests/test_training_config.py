@@ -176,6 +176,46 @@ def test_width_under_weight_counts_too_narrow_openings_more():
         load_config(None, ["loss.width_under_weight=0"])
 
 
+def test_quality_rank_term_asks_the_top_pixel_to_be_a_grasp_pixel():
+    from graspsam.training.config import LossConfig
+    from graspsam.training.losses import quality_rank_loss
+
+    positive = torch.zeros(1, 4, 4)
+    positive[0, 0, :2] = 1  # two grasp pixels
+    # The value is -log(softmax mass on the positives): log(16 / 2) when the map is flat.
+    flat = quality_rank_loss(torch.zeros(1, 4, 4), positive, 0.1)
+    assert flat.item() == pytest.approx(torch.log(torch.tensor(8.0)).item(), abs=1e-6)
+    # A negative pixel above the positives costs more than the reverse order of the same values.
+    wrong, right = torch.full((1, 4, 4), 0.5), torch.full((1, 4, 4), 0.5)
+    wrong[0, 3, 3], right[0, 0, 0] = 1.0, 1.0
+    assert quality_rank_loss(wrong, positive, 0.1) > 4 * quality_rank_loss(right, positive, 0.1)
+    # Descending it moves the top of the map onto a positive; MSE on the same flat target does not
+    # care which of two equal plateaus is higher.
+    q = wrong.clone().requires_grad_(True)
+    opt = torch.optim.SGD([q], lr=0.05)
+    for _ in range(50):
+        opt.zero_grad()
+        quality_rank_loss(q, positive, 0.1).sum().backward()
+        opt.step()
+    assert positive.flatten()[q.detach().flatten().argmax()] == 1
+    # No positive pixel: 0 and a zero, finite gradient (not NaN).
+    p = torch.rand(2, 4, 4, requires_grad=True)
+    none = quality_rank_loss(p, torch.zeros(2, 4, 4), 0.1)
+    none.sum().backward()
+    assert none.tolist() == [0.0, 0.0] and torch.equal(p.grad, torch.zeros_like(p))
+
+    mask = torch.ones(1, 1, 4, 4)
+    target = {**_target(mask), "quality": positive.view(1, 1, 4, 4)}
+    pred = Out(wrong.view(1, 1, 4, 4), mask, mask * 0, mask * 0)
+    off = GraspLoss(LossConfig())(pred, target).terms
+    on = GraspLoss(LossConfig(quality_rank_weight=0.5))(pred, target).terms
+    assert "grasp_rank" not in off
+    assert on["grasp"].item() == pytest.approx(off["grasp"].item() + 0.5 * on["grasp_rank"].item(), rel=1e-6)
+    for bad in ("loss.quality_rank_weight=-1", "loss.quality_rank_temperature=0"):
+        with pytest.raises(ValueError, match=r"loss\.quality_rank"):
+            load_config(None, [bad])
+
+
 def test_losses_never_nan_on_empty_or_full_masks():
     for mask in (torch.zeros(2, 1, 4, 4), torch.ones(2, 1, 4, 4)):
         p = torch.rand(2, 1, 4, 4, requires_grad=True)

@@ -103,6 +103,13 @@ class LossConfig:
     # The maps hold angle 0 / width 0 on every other pixel, so with "object" most object pixels teach
     # "horizontal, closed" and the predicted angles and openings shrink towards those values.
     geometry_region: str = "object"
+    # Weight of a listwise ranking term on the quality map (0: off, the paper). The decoder executes the
+    # highest peak, which MSE on a flat 0/1 target does not ask to be a positive: with several
+    # near-equal peaks on an object, which one comes first is left to chance. The term is the
+    # cross-entropy of "the top pixel is a ground-truth grasp pixel" under a softmax of
+    # quality / rank_temperature over the whole map.
+    quality_rank_weight: float = 0.0
+    quality_rank_temperature: float = 0.1
 
 
 @dataclass
@@ -195,6 +202,9 @@ class TrainConfig:
         if self.loss.geometry_region not in GEOMETRY_REGIONS:
             raise ValueError(f"loss.geometry_region must be one of {GEOMETRY_REGIONS}, "
                              f"got {self.loss.geometry_region!r}")
+        if self.loss.quality_rank_weight < 0 or self.loss.quality_rank_temperature <= 0:
+            raise ValueError("loss.quality_rank_weight must be >= 0 and loss.quality_rank_temperature > 0, "
+                             f"got {self.loss.quality_rank_weight} and {self.loss.quality_rank_temperature}")
         if self.optim.scheduler not in ("cosine", "constant"):
             raise ValueError(f"optim.scheduler must be cosine or constant, got {self.optim.scheduler!r}")
         if str(t.precision) not in PRECISIONS:

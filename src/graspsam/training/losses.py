@@ -8,6 +8,8 @@ the ground-truth object mask, lambda_3 = 1, lambda_4 = 0.01.
 ground-truth grasp fills (quality target >= 0.5), weighted lambda_3; quality keeps the mask weighting.
 ``loss.width_under_weight=k`` (not the paper's) counts a width error k times where the predicted
 opening is narrower than the target's.
+``loss.quality_rank_weight=r`` (not the paper's) adds ``r * L_rank``, a listwise ranking term on the
+quality map (:func:`quality_rank_loss`).
 
 Deviations from the official code, on purpose: the weights follow the paper (the code put 2 on the grasp
 term and 1 on the mask term); ``L_mask`` is MSE between sigmoid(logits) and the mask as the paper says,
@@ -39,6 +41,24 @@ def masked_mse(
         se = torch.where(pred < target, under_weight * se, se)
     count = weight.flatten(1).sum(1)
     return se.flatten(1).sum(1) / count.clamp_min(1.0)
+
+
+def quality_rank_loss(quality: torch.Tensor, positive: torch.Tensor, temperature: float) -> torch.Tensor:
+    """Per-item ``-log P(top pixel is a positive)`` under ``softmax(quality / temperature)`` over the map.
+
+    ``quality`` and ``positive`` are ``[N, H, W]``; returns ``[N]``, 0 for an item with no positive pixel
+    (nothing to rank towards). The decoder executes the highest quality peak; the MSE on a flat 0/1 target
+    asks every grasp pixel for 1 but does not ask the top one to be a grasp pixel.
+    """
+    scores = quality.flatten(1).float() / temperature
+    pos = positive.flatten(1) > 0.5
+    has_pos = pos.any(1, keepdim=True)
+    # An item without positives ranks over the whole map against itself: exactly 0, gradient included
+    # (a -inf fill there would send NaN through logsumexp's backward).
+    pos = pos | ~has_pos
+    log_all = torch.logsumexp(scores, dim=1)
+    log_pos = torch.logsumexp(scores.masked_fill(~pos, float("-inf")), dim=1)
+    return log_all - log_pos
 
 
 def dice_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -123,6 +143,11 @@ class GraspLoss(torch.nn.Module):
             term = per_item.mean()
             terms[f"grasp_{key}"] = term.detach()
             grasp = grasp + weights[key] * term
+        if cfg.quality_rank_weight > 0:
+            positive = flat(target["quality"], "bilinear").float() >= 0.5
+            rank = quality_rank_loss(quality.reshape(-1, *size), positive, cfg.quality_rank_temperature)
+            terms["grasp_rank"] = rank.mean().detach()
+            grasp = grasp + cfg.quality_rank_weight * rank.mean()
         total = cfg.grasp_weight * grasp
         terms["grasp"] = grasp.detach()
 
