@@ -216,35 +216,6 @@ def test_quality_rank_term_asks_the_top_pixel_to_be_a_grasp_pixel():
             load_config(None, [bad])
 
 
-def test_quality_angle_gate_keeps_only_grasp_pixels_whose_predicted_angle_is_right():
-    import math
-
-    from graspsam.training.config import LossConfig
-    from graspsam.training.losses import angle_within
-
-    def doubled(deg: float) -> tuple[torch.Tensor, torch.Tensor]:
-        return torch.tensor(math.cos(math.radians(2 * deg))), torch.tensor(math.sin(math.radians(2 * deg)))
-
-    # Grasp angles are modulo 180 degrees: 89 and -89 are 2 apart.
-    for pred_deg, target_deg, within in ((10, 35, True), (10, 45, False), (89, -89, True), (0, 60, False)):
-        assert angle_within(*doubled(pred_deg), *doubled(target_deg), 30.0).item() is within
-    assert not angle_within(torch.tensor(0.0), torch.tensor(0.0), *doubled(0), 30.0).item()
-
-    mask = torch.ones(1, 1, 1, 2)
-    q = torch.ones(1, 1, 1, 2)  # two grasp pixels, both at angle 0
-    target = {"mask": mask, "quality": q, "angle_cos": q, "angle_sin": q * 0, "width": q * 0.5}
-    cos, sin = doubled(60)
-    pred = Out(q, torch.tensor([1.0, float(cos)]).view(1, 1, 1, 2),
-               torch.tensor([0.0, float(sin)]).view(1, 1, 1, 2), q * 0.5)  # pixel 2's angle is 60 deg off
-    plain = GraspLoss(LossConfig(geometry_region="grasp"))(pred, target).terms
-    gated = GraspLoss(LossConfig(geometry_region="grasp", quality_angle_gate_deg=30.0))(pred, target).terms
-    assert plain["grasp_quality"].item() == 0.0
-    assert gated["grasp_quality"].item() == pytest.approx(0.5)  # pixel 2's target is now 0, predicted 1
-    assert gated["grasp_angle_cos"].item() == plain["grasp_angle_cos"].item() > 0  # angle still taught
-    with pytest.raises(ValueError, match=r"loss\.quality_angle_gate_deg"):
-        load_config(None, ["loss.quality_angle_gate_deg=90"])
-
-
 def test_losses_never_nan_on_empty_or_full_masks():
     for mask in (torch.zeros(2, 1, 4, 4), torch.ones(2, 1, 4, 4)):
         p = torch.rand(2, 1, 4, 4, requires_grad=True)

@@ -110,11 +110,6 @@ class LossConfig:
     # quality / rank_temperature over the whole map.
     quality_rank_weight: float = 0.0
     quality_rank_temperature: float = 0.1
-    # > 0 (degrees; not the paper): the quality target keeps a grasp pixel only where the model's own
-    # predicted angle there is within this many degrees of the target's (the metric's gate is 30), so
-    # quality learns where the grasp the decoder would read off is right, as SAM's IoU head scores
-    # its own masks. 0: the plain 0/1 target.
-    quality_angle_gate_deg: float = 0.0
 
 
 @dataclass
@@ -210,9 +205,6 @@ class TrainConfig:
         if self.loss.quality_rank_weight < 0 or self.loss.quality_rank_temperature <= 0:
             raise ValueError("loss.quality_rank_weight must be >= 0 and loss.quality_rank_temperature > 0, "
                              f"got {self.loss.quality_rank_weight} and {self.loss.quality_rank_temperature}")
-        if not 0 <= self.loss.quality_angle_gate_deg < 90:
-            raise ValueError("loss.quality_angle_gate_deg must be in [0, 90), "
-                             f"got {self.loss.quality_angle_gate_deg}")
         if self.optim.scheduler not in ("cosine", "constant"):
             raise ValueError(f"optim.scheduler must be cosine or constant, got {self.optim.scheduler!r}")
         if str(t.precision) not in PRECISIONS:

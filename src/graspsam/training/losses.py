@@ -8,8 +8,6 @@ the ground-truth object mask, lambda_3 = 1, lambda_4 = 0.01.
 ground-truth grasp fills (quality target >= 0.5), weighted lambda_3; quality keeps the mask weighting.
 ``loss.width_under_weight=k`` (not the paper's) counts a width error k times where the predicted
 opening is narrower than the target's.
-``loss.quality_angle_gate_deg=a`` (not the paper's) drops a pixel from the quality target where the
-predicted angle there is more than ``a`` degrees off the target's (:func:`angle_within`).
 ``loss.quality_rank_weight=r`` (not the paper's) adds ``r * L_rank``, a listwise ranking term on the
 quality map (:func:`quality_rank_loss`).
 
@@ -20,7 +18,6 @@ with the code's Dice + BCE selectable; a mean over an empty selection counts 0 i
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -44,17 +41,6 @@ def masked_mse(
         se = torch.where(pred < target, under_weight * se, se)
     count = weight.flatten(1).sum(1)
     return se.flatten(1).sum(1) / count.clamp_min(1.0)
-
-
-def angle_within(
-    pred_cos: torch.Tensor, pred_sin: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor, degrees: float
-) -> torch.Tensor:
-    """Bool map: is the grasp angle of (pred_cos, pred_sin) = (cos 2θ, sin 2θ) within ``degrees`` of
-    (cos, sin)'s? Grasp angles are modulo 180°, so the doubled-angle vectors differ by 2Δ, and
-    Δ <= a  <=>  cos 2Δ >= cos 2a. A zero-length vector is within nothing."""
-    dot = pred_cos * cos + pred_sin * sin
-    norms = torch.sqrt((pred_cos.square() + pred_sin.square()) * (cos.square() + sin.square()))
-    return (dot >= math.cos(math.radians(2 * degrees)) * norms) & (norms > 0)
 
 
 def quality_rank_loss(quality: torch.Tensor, positive: torch.Tensor, temperature: float) -> torch.Tensor:
@@ -144,20 +130,9 @@ class GraspLoss(torch.nn.Module):
             # >= 0.5: where targets come resized, edge pixels blend a grasp's angle with the fill value
             # (angle 0, width 0); only pixels mostly inside a grasp teach its geometry.
             on_grasp = (flat(target["quality"], "bilinear").float() >= 0.5).float()
-        quality_target = flat(target["quality"], "bilinear").float()
-        if cfg.quality_angle_gate_deg > 0:
-            with torch.no_grad():
-                right = angle_within(
-                    pred.angle_cos.reshape(-1, *size).float(),
-                    pred.angle_sin.reshape(-1, *size).float(),
-                    flat(target["angle_cos"], "bilinear").float(),
-                    flat(target["angle_sin"], "bilinear").float(),
-                    cfg.quality_angle_gate_deg,
-                )
-            quality_target = quality_target * right
         for key in GRASP_KEYS:
             p = getattr(pred, key).reshape(-1, *size).float()
-            t = quality_target if key == "quality" else flat(target[key], "bilinear").float()
+            t = flat(target[key], "bilinear").float()
             under = cfg.width_under_weight if key == "width" else 1.0
             if key != "quality" and on_grasp is not None:
                 per_item = cfg.fg_weight * masked_mse(p, t, on_grasp, under)
@@ -169,7 +144,7 @@ class GraspLoss(torch.nn.Module):
             terms[f"grasp_{key}"] = term.detach()
             grasp = grasp + weights[key] * term
         if cfg.quality_rank_weight > 0:
-            positive = quality_target >= 0.5
+            positive = flat(target["quality"], "bilinear").float() >= 0.5
             rank = quality_rank_loss(quality.reshape(-1, *size), positive, cfg.quality_rank_temperature)
             terms["grasp_rank"] = rank.mean().detach()
             grasp = grasp + cfg.quality_rank_weight * rank.mean()
