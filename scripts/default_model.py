@@ -297,7 +297,8 @@ def stage_card(args: argparse.Namespace) -> None:
     adapter_name = {"rein": "Rein", "lora": "LoRA"}.get(adapter, adapter)
     parts = "grasp decoder" if adapter == "none" else f"{adapter_name} adapter + grasp decoder"
     data_rows = "\n".join(
-        f"| `{name}` | {spec['kind']} | {spec['split']} | {spec['seed']} | {spec['scenes']} |"
+        f"| `{name}` | {spec['kind']} | {spec['split']} | {spec['seed']} | {spec['scenes']} | "
+        f"{spec['candidates']} |"
         for name, spec in data["sets"].items()
     )
     clearance = results.get("sim_eval_clearance") or {}
@@ -373,9 +374,13 @@ float32, self-contained: frozen SAM + {parts}; config in `config.json`). Built b
 Simulated only: Bullet scenes of `pybullet_data`'s procedural `random_urdfs` objects, 256 px, grasp
 rectangles from simulated parallel-jaw trials (`graspsam sim generate`).
 
-| set | kind | objects | seed | scenes |
-|---|---|---|---|---|
+| set | kind | objects | seed | scenes | candidate grasps per object |
+|---|---|---|---|---|---|
 {data_rows}
+
+`test_clutter_dense` holds the same scenes, images and objects as `test_clutter` (same seed), each
+object given 24 candidate grasps to try instead of 8, so more of its good grasps are labelled (and
+objects whose 8 candidates gave no positive are in it too).
 
 ## Training (seed 0)
 
@@ -442,8 +447,12 @@ Issue 8's goals: {goals}.
   the failure table above says how its attempts failed. Angles: {lean_text}. The grasp features
   come from a 16 x 16 SAM embedding at this resolution; a finer S/4 encoder feature in the decoder
   (`model.early_strides`) gave better masks and single-object grasps but not better clutter or
-  physical results (`docs/default_model.md`). Denser grasp labels (more simulated trials per
-  object), more cluttered training scenes, a larger input and longer training are the next steps.
+  physical results (`docs/default_model.md`). More simulated trials per training object (denser
+  labels), more cluttered training scenes, a larger input and longer training are the next steps.
+* Grasp success in clutter depends on how densely the test objects are labelled: with 8 trials per
+  object (`clutter`) a grasp on a part of the object nobody tried counts as a miss, for every model;
+  `clutter_dense` judges the same scenes against 24 trials per object. The rectangle metric is a
+  proxy either way; sim-eval executes the grasp.
 * Deviations from the paper: our own SAM instead of SA-1B weights; lr 1e-3 instead of 1e-5; the
   official code's Dice + BCE mask loss instead of MSE; few epochs; angle and width supervised on the
   ground-truth grasp pixels only, the narrowest grasp kept where rectangles overlap, seeded dihedral

@@ -10,3 +10,7 @@ sets:
   test_single_base: {out: data_sim/test_single_base, kind: single, split: base, scenes: 200, seed: 3000, candidates: 24}
   test_single_new: {out: data_sim/test_single_new, kind: single, split: new, scenes: 200, seed: 3001, candidates: 24}
   test_clutter: {out: data_sim/test_clutter, kind: clutter, split: all, scenes: 200, seed: 4000, candidates: 8}
+  # The same 200 cluttered scenes (same seed: the same images, objects and prompts), each object tried
+  # with 24 candidates like the single-object sets instead of 8: with 8, an object ends with ~4.7
+  # positives and a good grasp elsewhere on it counts as a miss (tenth session).
+  test_clutter_dense: {out: data_sim/test_clutter_dense, kind: clutter, split: all, scenes: 200, seed: 4000, candidates: 24}

@@ -12,9 +12,13 @@ sam_checkpoint: runs/default_model/pretrain/sam.safetensors
 test_sets:
   single: {format: jacquard, base: data_sim/test_single_base, new: data_sim/test_single_new}
   clutter: {format: grasp-anything, root: data_sim/test_clutter}
+  # The same scenes, images and prompts with each object tried 24 times instead of 8 (data.yaml): a
+  # grasp on an object is judged against ~3x as many trial-verified rectangles.
+  clutter_dense: {format: grasp-anything, root: data_sim/test_clutter_dense}
 sim_scenes: 100  # the paper: 100 scenarios (5 attempts per object of the 20)
 # Each seed is its own set of scenarios (another 20-object draw and other scenes); the table pools them
-# with a 95 % interval. The stage-2 variants were chosen on seed 0's; seed 1's were never used for a choice.
+# with a 95 % interval. The stage-2 variants were chosen on seed 0's; since the seventh session seed 1's
+# were looked at before some choices too (docs/default_model.md).
 sim_seeds: [0, 1]
 sim_image_size: 256
 # A second sim-eval per model with this many metres added to every predicted opening (a robot's
