@@ -449,10 +449,10 @@ Issue 8's goals: {goals}.
   (`model.early_strides`) gave better masks and single-object grasps but not better clutter or
   physical results (`docs/default_model.md`). More simulated trials per training object (denser
   labels), more cluttered training scenes, a larger input and longer training are the next steps.
-* Grasp success in clutter depends on how densely the test objects are labelled: with 8 trials per
-  object (`clutter`) a grasp on a part of the object nobody tried counts as a miss, for every model;
-  `clutter_dense` judges the same scenes against 24 trials per object. The rectangle metric is a
-  proxy either way; sim-eval executes the grasp.
+* Grasp success in clutter depends on how densely the test objects are labelled: with 8 candidate
+  grasps tried per object (`clutter`) a grasp on a part of the object no trial covered counts as a
+  miss, for every model; `clutter_dense` judges the same scenes against 24 candidates per object.
+  The rectangle metric is a proxy either way; sim-eval executes the grasp.
 * Deviations from the paper: our own SAM instead of SA-1B weights; lr 1e-3 instead of 1e-5; the
   official code's Dice + BCE mask loss instead of MSE; few epochs; angle and width supervised on the
   ground-truth grasp pixels only, the narrowest grasp kept where rectangles overlap, seeded dihedral
