@@ -126,10 +126,13 @@ class GraspLoss(torch.nn.Module):
         }
         grasp = quality.new_zeros(())
         on_grasp = None
-        if cfg.geometry_region == "grasp":
+        grasp_pixels = None
+        if cfg.geometry_region == "grasp" or cfg.quality_rank_weight > 0:
             # >= 0.5: where targets come resized, edge pixels blend a grasp's angle with the fill value
-            # (angle 0, width 0); only pixels mostly inside a grasp teach its geometry.
-            on_grasp = (flat(target["quality"], "bilinear").float() >= 0.5).float()
+            # (angle 0, width 0); only pixels mostly inside a grasp teach its geometry or its rank.
+            grasp_pixels = flat(target["quality"], "bilinear").float() >= 0.5
+        if cfg.geometry_region == "grasp":
+            on_grasp = grasp_pixels.float()
         for key in GRASP_KEYS:
             p = getattr(pred, key).reshape(-1, *size).float()
             t = flat(target[key], "bilinear").float()
@@ -144,8 +147,7 @@ class GraspLoss(torch.nn.Module):
             terms[f"grasp_{key}"] = term.detach()
             grasp = grasp + weights[key] * term
         if cfg.quality_rank_weight > 0:
-            positive = flat(target["quality"], "bilinear").float() >= 0.5
-            rank = quality_rank_loss(quality.reshape(-1, *size), positive, cfg.quality_rank_temperature)
+            rank = quality_rank_loss(quality.reshape(-1, *size), grasp_pixels, cfg.quality_rank_temperature)
             terms["grasp_rank"] = rank.mean().detach()
             grasp = grasp + cfg.quality_rank_weight * rank.mean()
         total = cfg.grasp_weight * grasp
