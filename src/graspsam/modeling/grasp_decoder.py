@@ -23,6 +23,15 @@ Data flow for ``K = B * P`` (image, prompt) pairs at input size S (``h = S/16``,
 ``[B, Cv, h, h]`` (TinyViT stage-1 output, or ViT block-0 output). Grasp channels are ordered
 (quality, width, cos, sin) as in the official code. Module names follow the official code.
 
+``angle_bins = A`` (not in the paper; 0 is the paper's decoder) adds one angle token whose MLP gives
+``A`` vectors: ``L = angle_mlp(hs[angle]) . U_grasp`` ``[K, A, H, H]`` are logits over ``A`` equal bins of
+the grasp angle in ``[-pi/2, pi/2)``, and ``angle_cos``/``angle_sin`` become the unit vector of the
+most likely bin refined by its two neighbours (:func:`angle_from_bins`); the regression channels
+(grasp tokens 2 and 3) are then unused. Why: where an object's valid grasps take two angles (a
+cube's two faces, an object's short axis and a wide grasp along it), a regression of (cos 2t,
+sin 2t) learns their mean, an angle neither grasp had; a classifier keeps both modes and the
+decoder takes one of them.
+
 ``early_strides`` picks the early features (not in the paper unless ``(16,)``): 16 is ``V``; 4 is
 TinyViT's convolutional stage-0 output ``V4 [B, Cv4, H, H]``, already at the maps' resolution, added
 through same-resolution projections ``compress_stage0_feat*`` (``(16, 4)``: both are added). At a
@@ -67,6 +76,40 @@ def _project(in_dim: int, mid_dim: int, out_dim: int = 32) -> nn.Sequential:
 
 
 EARLY_STRIDES = (16, 4)
+
+
+def check_angle_bins(bins: int) -> int:
+    """``bins`` if it is 0 (the paper's angle regression) or at least 4, else a ValueError."""
+    if isinstance(bins, bool) or not isinstance(bins, int) or not (bins == 0 or bins >= 4):
+        raise ValueError(f"angle_bins must be 0 (regress cos 2t, sin 2t as the paper) or an integer >= 4, "
+                         f"got {bins!r}")
+    return bins
+
+
+def angle_bin_centers(bins: int, device: torch.device | None = None) -> torch.Tensor:
+    """Centres of ``bins`` equal bins over ``[-pi/2, pi/2)``: ``-pi/2 + (k + 0.5) * pi / bins``."""
+    k = torch.arange(bins, device=device, dtype=torch.float32)
+    return -torch.pi / 2 + (k + 0.5) * torch.pi / bins
+
+
+def angle_from_bins(logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(cos 2t, sin 2t)`` of the angle the bin logits ``[..., A, H, W]`` pick (dim -3 is the bins).
+
+    The most likely bin and its two circular neighbours, weighted by their probabilities, averaged as
+    doubled-angle unit vectors: sub-bin precision without the averaging over distant modes that a
+    mean over all bins would bring back. Returns unit vectors ``[..., H, W]`` each.
+    """
+    bins = logits.shape[-3]
+    probs = logits.float().softmax(dim=-3)
+    top = probs.argmax(dim=-3, keepdim=True)
+    idx = torch.arange(bins, device=logits.device).view(*([1] * (logits.ndim - 3)), bins, 1, 1)
+    near = (idx - top).remainder(bins)
+    weight = probs * ((near <= 1) | (near == bins - 1)).to(probs.dtype)
+    theta = angle_bin_centers(bins, logits.device).view(bins, 1, 1)
+    c = (weight * torch.cos(2 * theta)).sum(-3)
+    s = (weight * torch.sin(2 * theta)).sum(-3)
+    norm = torch.sqrt(c * c + s * s).clamp_min(1e-12)
+    return (c / norm).to(logits.dtype), (s / norm).to(logits.dtype)
 
 
 def check_early_strides(strides: Sequence[int]) -> tuple[int, ...]:
@@ -159,6 +202,8 @@ class GraspDecoder(nn.Module):
         transformer_dim: SAM's token width (256).
         early_strides: input pixels per cell of each early feature: ``(16,)`` (the paper), ``(4,)``
             or ``(16, 4)`` (see the module docstring).
+        angle_bins: 0 (the paper: the angle regressed as cos 2t, sin 2t) or the number of angle bins
+            classified per pixel (see the module docstring).
     """
 
     def __init__(
@@ -167,9 +212,11 @@ class GraspDecoder(nn.Module):
         fusion_dim: int = 128,
         transformer_dim: int = 256,
         early_strides: Sequence[int] = (16,),
+        angle_bins: int = 0,
     ) -> None:
         super().__init__()
         strides = check_early_strides(early_strides)
+        self.angle_bins = check_angle_bins(angle_bins)
         if tuple(early_strides) != strides or len(early_dims) != len(strides):
             raise ValueError(f"early_dims {tuple(early_dims)} must match early_strides {strides} "
                              "(S/16 first)")
@@ -178,6 +225,9 @@ class GraspDecoder(nn.Module):
         self.hf_mlp = SamMLP(d, d, 32, 3)
         self.grasp_token = nn.Embedding(NUM_GRASP_TOKENS, d)
         self.grasp_mlp = nn.ModuleList(SamMLP(d, d, 32, 3) for _ in range(NUM_GRASP_TOKENS))
+        if self.angle_bins:
+            self.angle_token = nn.Embedding(1, d)
+            self.angle_mlp = SamMLP(d, d, 32 * self.angle_bins, 3)
         dims = dict(zip(strides, early_dims))
         if 16 in dims:
             self.compress_vit_feat = _upscale4(dims[16], fusion_dim)
@@ -237,14 +287,18 @@ class GraspDecoder(nn.Module):
                 ``K = B * P`` ordered image-major (all prompts of image 0 first).
 
         Returns:
-            ``mask`` logits and ``quality``/``width``/``angle_cos``/``angle_sin``, each ``[K, 1, H, H]``.
+            ``mask`` logits and ``quality``/``width``/``angle_cos``/``angle_sin``, each ``[K, 1, H, H]``;
+            with ``angle_bins`` also ``angle_logits`` ``[K, A, H, H]``.
         """
         k = src.shape[0]
         b = mask_features.shape[0]
         if k % b:
             raise ValueError(f"{k} (image, prompt) pairs do not split evenly over {b} images")
         sam_tokens = torch.cat([sam_decoder.iou_token.weight, sam_decoder.mask_tokens.weight], dim=0)
-        learned = torch.cat([self.hf_token.weight, self.grasp_token.weight], dim=0)
+        learned = [self.hf_token.weight, self.grasp_token.weight]
+        if self.angle_bins:
+            learned.append(self.angle_token.weight)
+        learned = torch.cat(learned, dim=0)
         tokens = torch.cat([sam_tokens, learned.to(sam_tokens.dtype)], dim=0)
         tokens = torch.cat([tokens.unsqueeze(0).expand(k, -1, -1), sparse.to(tokens.dtype)], dim=1)
         pos = image_pe if image_pe.shape[0] == k else image_pe.expand(k, -1, -1, -1)
@@ -259,6 +313,10 @@ class GraspDecoder(nn.Module):
         h_grasp = torch.stack(
             [mlp(hs[:, hq_index + 1 + i]) for i, mlp in enumerate(self.grasp_mlp)], dim=1
         )  # [K, 4, 32]
+        if self.angle_bins:
+            # The angle vectors ride along with the grasp ones: the same fused grasp features.
+            h_angle = self.angle_mlp(hs[:, hq_index + 1 + NUM_GRASP_TOKENS]).view(k, self.angle_bins, -1)
+            h_grasp = torch.cat([h_grasp, h_angle], dim=1)  # [K, 4 + A, 32]
         if fast_paths_enabled():
             # h . (refine(U) + F) = h . refine(U) + h . F; the image term is one matmul per image
             # over all of its prompts' vectors.
@@ -279,7 +337,11 @@ class GraspDecoder(nn.Module):
                           + grasp_features[:, None])
             mask_feat, grasp_feat = mask_feat.flatten(0, 1).flatten(2), grasp_feat.flatten(0, 1).flatten(2)
             mask = (h_mask @ mask_feat).view(k, 1, *out_hw)
-            grasp = (h_grasp @ grasp_feat).view(k, NUM_GRASP_TOKENS, *out_hw)
-        out = self.grasp_header(grasp)
+            grasp = (h_grasp @ grasp_feat).view(k, h_grasp.shape[1], *out_hw)
+        out = self.grasp_header(grasp[:, :NUM_GRASP_TOKENS])
+        if self.angle_bins:
+            logits = grasp[:, NUM_GRASP_TOKENS:]
+            cos, sin = angle_from_bins(logits)
+            out["angle_cos"], out["angle_sin"], out["angle_logits"] = cos[:, None], sin[:, None], logits
         out["mask"] = mask
         return out

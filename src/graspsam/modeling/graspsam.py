@@ -35,7 +35,7 @@ import torch
 from torch import nn
 
 from .adapters import ADAPTER_KINDS, EncoderAdapter, block_width, build_adapter, encoder_block_groups
-from .grasp_decoder import GraspDecoder, check_early_strides
+from .grasp_decoder import GraspDecoder, check_angle_bins, check_early_strides
 
 __all__ = [
     "GraspOutput",
@@ -61,6 +61,8 @@ class GraspSAMConfig:
     ``early_strides``: which early encoder features the G.S. block adds: 16, the paper's
     ``interm[0]`` at S/16; 4, TinyViT's convolutional stage-0 output at S/4 (MobileSAM family only;
     :mod:`graspsam.modeling.grasp_decoder` says why a small input wants it); ``(16, 4)``: both.
+    ``angle_bins`` (0: the paper's regression of cos 2θ, sin 2θ): classify the grasp angle over that many
+    bins instead (:mod:`graspsam.modeling.grasp_decoder` says why).
     ``sam_overrides`` go to ``build_sam`` (used by the tiny test configurations).
     ``zoom`` (0: off): the model was trained on crops around the prompted object (``data.zoom``), and
     :class:`graspsam.inference.predictor.GraspPredictor` refines each prompt on such a crop, a square
@@ -76,6 +78,7 @@ class GraspSAMConfig:
     lora_alpha: float = 4.0
     fusion_dim: int = 128
     early_strides: tuple[int, ...] = (16,)
+    angle_bins: int = 0
     width_scale: float | None = None
     img_size: int | None = None
     sam_overrides: dict[str, Any] = field(default_factory=dict)
@@ -92,6 +95,7 @@ class GraspSAMConfig:
             raise ValueError(f"zoom must be 0 (off) or >= 1 and zoom_min_side >= 1, got "
                              f"{self.zoom}, {self.zoom_min_side}")
         self.early_strides = check_early_strides(self.early_strides)  # JSON gives a list
+        check_angle_bins(self.angle_bins)
         for key in ("rein_rank", "rein_tokens", "lora_rank", "fusion_dim"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -148,13 +152,16 @@ class ImageFeatures:
 @dataclass
 class GraspOutput:
     """Model outputs, each ``[B, P, S/4, S/4]``: mask logits, quality (>= 0), cos 2θ, sin 2θ, and
-    width (opening / ``width_scale``, >= 0)."""
+    width (opening / ``width_scale``, >= 0). A model with ``angle_bins = A`` also gives the bin logits
+    ``angle_logits`` ``[B, P, A, S/4, S/4]`` (the loss trains them), and cos 2θ, sin 2θ are the
+    unit vector of the angle they pick."""
 
     mask: torch.Tensor
     quality: torch.Tensor
     angle_cos: torch.Tensor
     angle_sin: torch.Tensor
     width: torch.Tensor
+    angle_logits: torch.Tensor | None = None
 
     def as_dict(self) -> dict[str, torch.Tensor]:
         return {k: getattr(self, k) for k in OUTPUT_FIELDS}
@@ -221,7 +228,9 @@ class GraspSAM(nn.Module):
         transformer_dim = sam.mask_decoder.iou_token.weight.shape[1]
         strides = self.config.early_strides
         early_dims = [early_feature_dim(sam, stride) for stride in strides]
-        self.decoder = GraspDecoder(early_dims, config.fusion_dim, transformer_dim, strides)
+        self.decoder = GraspDecoder(
+            early_dims, config.fusion_dim, transformer_dim, strides, config.angle_bins
+        )
 
         self.sam_source: str | None = None  # set by the builders: where SAM's weights came from
         # Early features the encoder does not return are taken by hooks, per stride, only while
@@ -339,7 +348,10 @@ class GraspSAM(nn.Module):
         out = self.decoder(
             self.sam.mask_decoder, src, image_pe, sparse, features.mask_features, features.grasp_features
         )
-        return GraspOutput(**{k: out[k].view(b, p, *out[k].shape[-2:]) for k in OUTPUT_FIELDS})
+        fields = {k: out[k].view(b, p, *out[k].shape[-2:]) for k in OUTPUT_FIELDS}
+        if "angle_logits" in out:
+            fields["angle_logits"] = out["angle_logits"].view(b, p, *out["angle_logits"].shape[-3:])
+        return GraspOutput(**fields)
 
     def forward(
         self,

@@ -37,6 +37,9 @@ class ModelConfig:
     # GraspSAM only: the strides of the early features the decoder adds, [16] (the paper), [4] (TinyViT's
     # stage-0 map) or [16, 4] (None: the registered model's, [16]). The exported config carries it.
     early_strides: list[int] | None = None
+    # GraspSAM only: classify the grasp angle over this many bins instead of regressing cos 2t, sin 2t
+    # (0: the paper; modeling/grasp_decoder.py). The loss then trains the bins with loss.angle_bin_weight.
+    angle_bins: int = 0
     # Baselines only: their published input resolution (GG-CNN 300, GR-ConvNet 224) and channels.
     baseline_input_size: int | None = None
     baseline_modality: str = "rgb"  # rgb | depth | rgbd
@@ -110,6 +113,9 @@ class LossConfig:
     # quality / rank_temperature over the whole map.
     quality_rank_weight: float = 0.0
     quality_rank_temperature: float = 0.1
+    # Models with model.angle_bins: weight of the angle-bin cross-entropy on the ground-truth grasp pixels,
+    # which replaces the cos and sin terms (losses.angle_bin_loss).
+    angle_bin_weight: float = 1.0
 
 
 @dataclass
@@ -202,6 +208,17 @@ class TrainConfig:
         if self.loss.geometry_region not in GEOMETRY_REGIONS:
             raise ValueError(f"loss.geometry_region must be one of {GEOMETRY_REGIONS}, "
                              f"got {self.loss.geometry_region!r}")
+        if m.angle_bins:
+            from graspsam.modeling.grasp_decoder import check_angle_bins
+
+            if m.arch != "graspsam":
+                raise ValueError("model.angle_bins is a GraspSAM option")
+            try:
+                check_angle_bins(m.angle_bins)
+            except ValueError as err:
+                raise ValueError(f"model.{err}") from None
+        if self.loss.angle_bin_weight < 0:
+            raise ValueError(f"loss.angle_bin_weight must be >= 0, got {self.loss.angle_bin_weight}")
         if self.loss.quality_rank_weight < 0 or self.loss.quality_rank_temperature <= 0:
             raise ValueError("loss.quality_rank_weight must be >= 0 and loss.quality_rank_temperature > 0, "
                              f"got {self.loss.quality_rank_weight} and {self.loss.quality_rank_temperature}")

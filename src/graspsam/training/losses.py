@@ -10,6 +10,9 @@ ground-truth grasp fills (quality target >= 0.5), weighted lambda_3; quality kee
 opening is narrower than the target's.
 ``loss.quality_rank_weight=r`` (not the paper's) adds ``r * L_rank``, a listwise ranking term on the
 quality map (:func:`quality_rank_loss`).
+A model with ``model.angle_bins`` (not the paper's) has its angle trained by
+``loss.angle_bin_weight * L_bins`` (:func:`angle_bin_loss`) on the ground-truth grasp pixels whatever
+``geometry_region`` says, in place of the cos and sin terms.
 
 Deviations from the official code, on purpose: the weights follow the paper (the code put 2 on the grasp
 term and 1 on the mask term); ``L_mask`` is MSE between sigmoid(logits) and the mask as the paper says,
@@ -59,6 +62,31 @@ def quality_rank_loss(quality: torch.Tensor, positive: torch.Tensor, temperature
     log_all = torch.logsumexp(scores, dim=1)
     log_pos = torch.logsumexp(scores.masked_fill(~pos, float("-inf")), dim=1)
     return log_all - log_pos
+
+
+ANGLE_BIN_SIGMA = 1.0  # target spread, in bins: a 9° label error near a bin edge costs little
+
+
+def angle_bin_loss(
+    logits: torch.Tensor, angle_cos: torch.Tensor, angle_sin: torch.Tensor, weight: torch.Tensor
+) -> torch.Tensor:
+    """Per-item cross-entropy of angle-bin logits ``[N, A, H, W]`` against the target angle, on the
+    pixels where ``weight`` ``[N, H, W]`` is 1; 0 for an item with none. Returns ``[N]``.
+
+    The target angle ``t = atan2(sin, cos) / 2`` becomes a circular Gaussian over the bins (σ
+    :data:`ANGLE_BIN_SIGMA` bins around its continuous bin position), so neighbouring bins share the
+    label and a 1° change never flips it from one bin to the next; bins follow
+    :func:`graspsam.modeling.grasp_decoder.angle_bin_centers`.
+    """
+    bins = logits.shape[1]
+    theta = 0.5 * torch.atan2(angle_sin.float(), angle_cos.float())  # [N, H, W] in (-pi/2, pi/2]
+    pos = (theta + torch.pi / 2) / (torch.pi / bins) - 0.5  # continuous bin index
+    k = torch.arange(bins, device=logits.device, dtype=torch.float32).view(1, bins, 1, 1)
+    d = torch.remainder(k - pos[:, None] + bins / 2, bins) - bins / 2  # circular distance in bins
+    target = torch.softmax(-0.5 * (d / ANGLE_BIN_SIGMA) ** 2, dim=1)
+    ce = -(target * torch.log_softmax(logits.float(), dim=1)).sum(1)  # [N, H, W]
+    w = weight.float()
+    return (ce * w).flatten(1).sum(1) / w.flatten(1).sum(1).clamp_min(1.0)
 
 
 def dice_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -127,13 +155,16 @@ class GraspLoss(torch.nn.Module):
         grasp = quality.new_zeros(())
         on_grasp = None
         grasp_pixels = None
-        if cfg.geometry_region == "grasp" or cfg.quality_rank_weight > 0:
+        angle_logits = getattr(pred, "angle_logits", None)
+        if cfg.geometry_region == "grasp" or cfg.quality_rank_weight > 0 or angle_logits is not None:
             # >= 0.5: where targets come resized, edge pixels blend a grasp's angle with the fill value
             # (angle 0, width 0); only pixels mostly inside a grasp teach its geometry or its rank.
             grasp_pixels = flat(target["quality"], "bilinear").float() >= 0.5
         if cfg.geometry_region == "grasp":
             on_grasp = grasp_pixels.float()
         for key in GRASP_KEYS:
+            if angle_logits is not None and key in ("angle_cos", "angle_sin"):
+                continue  # the bins carry the angle (below)
             p = getattr(pred, key).reshape(-1, *size).float()
             t = flat(target[key], "bilinear").float()
             under = cfg.width_under_weight if key == "width" else 1.0
@@ -146,6 +177,15 @@ class GraspLoss(torch.nn.Module):
             term = per_item.mean()
             terms[f"grasp_{key}"] = term.detach()
             grasp = grasp + weights[key] * term
+        if angle_logits is not None:
+            bins = angle_bin_loss(
+                angle_logits.reshape(-1, angle_logits.shape[-3], *size),
+                flat(target["angle_cos"], "bilinear"),
+                flat(target["angle_sin"], "bilinear"),
+                grasp_pixels.float(),
+            ).mean()
+            terms["grasp_angle_bins"] = bins.detach()
+            grasp = grasp + cfg.angle_bin_weight * bins
         if cfg.quality_rank_weight > 0:
             rank = quality_rank_loss(quality.reshape(-1, *size), grasp_pixels, cfg.quality_rank_temperature)
             terms["grasp_rank"] = rank.mean().detach()
