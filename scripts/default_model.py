@@ -139,7 +139,9 @@ def stage_eval(args: argparse.Namespace) -> None:
     for key in selected:
         spec, kwargs = models[key]
         grasp_file = out / f"grasp_{key}.json"
-        if not (args.reuse and grasp_file.is_file()):
+        if args.dry_run:
+            print(f"+ grasp success of {key} on {', '.join(cfg['test_sets'])} -> {grasp_file}")
+        elif not (args.reuse and grasp_file.is_file()):
             det = build_detector(spec, **kwargs)
             fresh, per_set = [], {}
             for set_name, set_spec in cfg["test_sets"].items():
@@ -159,6 +161,8 @@ def stage_eval(args: argparse.Namespace) -> None:
             for name, value in kwargs.items():
                 cmd += ["--predictor-arg", f"{name}={json.dumps(value)}"]
             _run(cmd, args.dry_run)
+    if args.dry_run:
+        return
 
     grasp_results: dict[str, Any] = {}
     sim_results: dict[float, dict[str, Any]] = {}  # opening margin -> row -> pooled report
@@ -296,6 +300,14 @@ def stage_card(args: argparse.Namespace) -> None:
     adapter = header["config"]["adapter"]
     adapter_name = {"rein": "Rein", "lora": "LoRA"}.get(adapter, adapter)
     parts = "grasp decoder" if adapter == "none" else f"{adapter_name} adapter + grasp decoder"
+    conf = header["config"]
+    # The decoder options that are not the paper's, so the card says what the weights are.
+    options = [text for on, text in (
+        (conf.get("mask_shape"), "`mask_shape` (the grasp maps also see the prompt's predicted mask)"),
+        (conf.get("angle_bins"), f"`angle_bins` {conf.get('angle_bins')} (the angle classified over bins)"),
+        (list(conf.get("early_strides") or [16]) != [16], f"`early_strides` {conf.get('early_strides')}"),
+    ) if on]
+    decoder_options = (" Not the paper's: " + "; ".join(options) + ".") if options else ""
     data_rows = "\n".join(
         f"| `{name}` | {spec['kind']} | {spec['split']} | {spec['seed']} | {spec['scenes']} | "
         f"{spec['candidates']} |"
@@ -367,7 +379,7 @@ float32, self-contained: frozen SAM + {parts}; config in `config.json`). Built b
 * SAM backbone `{pre['backbone']}` (MobileSAM family, TinyViT 32/64/96/128) at {pre['img_size']} px,
   trained by us from random initialisation (stage 1, promptable segmentation).
 * GraspSAM `{header['config']['name']}`: adapter `{header['config']['adapter']}`, SAM frozen; {parts}
-  trained in stage 2. `width_scale` {header['config']['width_scale']}.
+  trained in stage 2. `width_scale` {header['config']['width_scale']}.{decoder_options}
 
 ## Data
 

@@ -115,3 +115,20 @@ def test_follows_the_prompt_on_the_bundled_example(model, offline):
             assert np.mean((xs >= x0) & (xs <= x1) & (ys >= y0) & (ys <= y1)) > 0.7, obj["name"]
             centres.append((cx, cy))
     assert len({(round(x), round(y)) for x, y in centres}) >= len(scene["objects"])
+
+
+def test_recipe_eval_dry_run_prints_and_writes_nothing(tmp_path, monkeypatch, capsys):
+    """``scripts/default_model.py eval --dry-run`` lists the work and leaves the results alone."""
+    import argparse
+    import importlib.util
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "default_model.py"
+    spec = importlib.util.spec_from_file_location("default_model_script", script)
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    monkeypatch.setattr(recipe, "RUNS", tmp_path)
+    args = argparse.Namespace(dry_run=True, models="oracle", reuse=False, skip_sim=False)
+    recipe.stage_eval(args)
+    printed = capsys.readouterr().out
+    assert "grasp success of oracle" in printed and "sim-eval --predictor oracle" in printed
+    assert [p for p in tmp_path.rglob("*") if p.is_file()] == []

@@ -32,6 +32,14 @@ cube's two faces, an object's short axis and a wide grasp along it), a regressio
 sin 2t) learns their mean, an angle neither grasp had; a classifier keeps both modes and the
 decoder takes one of them.
 
+``mask_shape`` (not in the paper; off in it) adds the prompt's own predicted mask to the grasp
+branch: ``U_grasp += mask_shape_net(sigmoid(mask))``, a dilated-convolution stack (receptive field 29
+cells at S/4, ~116 input pixels) over the detached mask, so every grasp pixel sees the object's
+outline around it. Why: at a small input an object spans ~3 cells of the 16 x 16 embedding, too few
+to tell its orientation from, while the S/4 mask draws it; closing across the mask's minor axis
+alone scores 98 % on the single-object test set against the angle head's 94
+(``docs/default_model.md``). The mask is detached: the grasp loss does not reshape the mask.
+
 ``early_strides`` picks the early features (not in the paper unless ``(16,)``): 16 is ``V``; 4 is
 TinyViT's convolutional stage-0 output ``V4 [B, Cv4, H, H]``, already at the maps' resolution, added
 through same-resolution projections ``compress_stage0_feat*`` (``(16, 4)``: both are added). At a
@@ -204,6 +212,7 @@ class GraspDecoder(nn.Module):
             or ``(16, 4)`` (see the module docstring).
         angle_bins: 0 (the paper: the angle regressed as cos 2t, sin 2t) or the number of angle bins
             classified per pixel (see the module docstring).
+        mask_shape: let the grasp branch see the predicted mask (see the module docstring).
     """
 
     def __init__(
@@ -213,6 +222,7 @@ class GraspDecoder(nn.Module):
         transformer_dim: int = 256,
         early_strides: Sequence[int] = (16,),
         angle_bins: int = 0,
+        mask_shape: bool = False,
     ) -> None:
         super().__init__()
         strides = check_early_strides(early_strides)
@@ -228,6 +238,15 @@ class GraspDecoder(nn.Module):
         if self.angle_bins:
             self.angle_token = nn.Embedding(1, d)
             self.angle_mlp = SamMLP(d, d, 32 * self.angle_bins, 3)
+        self.mask_shape = bool(mask_shape)
+        if self.mask_shape:
+            self.mask_shape_net = nn.Sequential(
+                nn.Conv2d(1, 16, 5, padding=2),
+                nn.GELU(),
+                nn.Conv2d(16, 16, 5, padding=4, dilation=2),
+                nn.GELU(),
+                nn.Conv2d(16, 32, 5, padding=8, dilation=4),
+            )
         dims = dict(zip(strides, early_dims))
         if 16 in dims:
             self.compress_vit_feat = _upscale4(dims[16], fusion_dim)
@@ -338,6 +357,9 @@ class GraspDecoder(nn.Module):
             mask_feat, grasp_feat = mask_feat.flatten(0, 1).flatten(2), grasp_feat.flatten(0, 1).flatten(2)
             mask = (h_mask @ mask_feat).view(k, 1, *out_hw)
             grasp = (h_grasp @ grasp_feat).view(k, h_grasp.shape[1], *out_hw)
+        if self.mask_shape:
+            shape = self.mask_shape_net(mask.detach().sigmoid().to(h_grasp.dtype))  # [K, 32, H, W]
+            grasp = grasp + (h_grasp @ shape.flatten(2)).view_as(grasp)
         out = self.grasp_header(grasp[:, :NUM_GRASP_TOKENS])
         if self.angle_bins:
             logits = grasp[:, NUM_GRASP_TOKENS:]

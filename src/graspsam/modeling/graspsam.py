@@ -62,7 +62,8 @@ class GraspSAMConfig:
     ``interm[0]`` at S/16; 4, TinyViT's convolutional stage-0 output at S/4 (MobileSAM family only;
     :mod:`graspsam.modeling.grasp_decoder` says why a small input wants it); ``(16, 4)``: both.
     ``angle_bins`` (0: the paper's regression of cos 2θ, sin 2θ): classify the grasp angle over that many
-    bins instead (:mod:`graspsam.modeling.grasp_decoder` says why).
+    bins instead (:mod:`graspsam.modeling.grasp_decoder` says why). ``mask_shape``: the grasp branch
+    also sees the prompt's predicted mask (same module).
     ``sam_overrides`` go to ``build_sam`` (used by the tiny test configurations).
     ``zoom`` (0: off): the model was trained on crops around the prompted object (``data.zoom``), and
     :class:`graspsam.inference.predictor.GraspPredictor` refines each prompt on such a crop, a square
@@ -79,6 +80,7 @@ class GraspSAMConfig:
     fusion_dim: int = 128
     early_strides: tuple[int, ...] = (16,)
     angle_bins: int = 0
+    mask_shape: bool = False
     width_scale: float | None = None
     img_size: int | None = None
     sam_overrides: dict[str, Any] = field(default_factory=dict)
@@ -96,6 +98,8 @@ class GraspSAMConfig:
                              f"{self.zoom}, {self.zoom_min_side}")
         self.early_strides = check_early_strides(self.early_strides)  # JSON gives a list
         check_angle_bins(self.angle_bins)
+        if not isinstance(self.mask_shape, bool):
+            raise ValueError(f"mask_shape must be true or false, got {self.mask_shape!r}")
         for key in ("rein_rank", "rein_tokens", "lora_rank", "fusion_dim"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -229,7 +233,7 @@ class GraspSAM(nn.Module):
         strides = self.config.early_strides
         early_dims = [early_feature_dim(sam, stride) for stride in strides]
         self.decoder = GraspDecoder(
-            early_dims, config.fusion_dim, transformer_dim, strides, config.angle_bins
+            early_dims, config.fusion_dim, transformer_dim, strides, config.angle_bins, config.mask_shape
         )
 
         self.sam_source: str | None = None  # set by the builders: where SAM's weights came from

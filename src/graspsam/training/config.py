@@ -40,6 +40,8 @@ class ModelConfig:
     # GraspSAM only: classify the grasp angle over this many bins instead of regressing cos 2t, sin 2t
     # (0: the paper; modeling/grasp_decoder.py). The loss then trains the bins with loss.angle_bin_weight.
     angle_bins: int = 0
+    # GraspSAM only: the grasp branch also sees the prompt's predicted mask (modeling/grasp_decoder.py).
+    mask_shape: bool = False
     # Baselines only: their published input resolution (GG-CNN 300, GR-ConvNet 224) and channels.
     baseline_input_size: int | None = None
     baseline_modality: str = "rgb"  # rgb | depth | rgbd
@@ -156,6 +158,18 @@ class TrainerConfig:
     reuse_cpu_memory: bool = True
 
 
+def _check_graspsam_option(m: ModelConfig, name: str, check: Any = None) -> None:
+    """A set ``model.<name>``: refused for the baselines, and checked by the modeling's own ``check``
+    with the error named as the config key."""
+    if m.arch != "graspsam":
+        raise ValueError(f"model.{name} is a GraspSAM option")
+    if check is not None:
+        try:
+            check(getattr(m, name))
+        except ValueError as err:
+            raise ValueError(f"model.{err}") from None
+
+
 @dataclass
 class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -190,15 +204,10 @@ class TrainConfig:
             raise ValueError("data.zoom_min_side must be >= 1 and data.zoom_prob in [0, 1]")
         if m.fusion_dim is not None and (m.arch != "graspsam" or m.fusion_dim < 1):
             raise ValueError(f"model.fusion_dim is a GraspSAM option and must be >= 1, got {m.fusion_dim}")
-        if m.early_strides is not None:
-            from graspsam.modeling.grasp_decoder import check_early_strides
+        from graspsam.modeling.grasp_decoder import check_angle_bins, check_early_strides
 
-            if m.arch != "graspsam":
-                raise ValueError("model.early_strides is a GraspSAM option")
-            try:
-                check_early_strides(m.early_strides)
-            except ValueError as err:
-                raise ValueError(f"model.{err}") from None
+        if m.early_strides is not None:
+            _check_graspsam_option(m, "early_strides", check_early_strides)
         if self.data.zoom and m.arch != "graspsam":
             raise ValueError("data.zoom is a GraspSAM option (its predictor refines on the crop)")
         if self.data.map_overlap not in MAP_OVERLAPS:
@@ -209,14 +218,9 @@ class TrainConfig:
             raise ValueError(f"loss.geometry_region must be one of {GEOMETRY_REGIONS}, "
                              f"got {self.loss.geometry_region!r}")
         if m.angle_bins:
-            from graspsam.modeling.grasp_decoder import check_angle_bins
-
-            if m.arch != "graspsam":
-                raise ValueError("model.angle_bins is a GraspSAM option")
-            try:
-                check_angle_bins(m.angle_bins)
-            except ValueError as err:
-                raise ValueError(f"model.{err}") from None
+            _check_graspsam_option(m, "angle_bins", check_angle_bins)
+        if m.mask_shape:
+            _check_graspsam_option(m, "mask_shape")
         if self.loss.angle_bin_weight < 0:
             raise ValueError(f"loss.angle_bin_weight must be >= 0, got {self.loss.angle_bin_weight}")
         if self.loss.quality_rank_weight < 0 or self.loss.quality_rank_temperature <= 0:
