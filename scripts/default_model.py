@@ -304,7 +304,10 @@ def stage_card(args: argparse.Namespace) -> None:
     # The decoder options that are not the paper's, so the card says what the weights are.
     options = [text for on, text in (
         (conf.get("mask_shape"), "`mask_shape` (the grasp maps also see the prompt's predicted mask)"),
-        (conf.get("angle_bins"), f"`angle_bins` {conf.get('angle_bins')} (the angle classified over bins)"),
+        (conf.get("angle_bins") and not conf.get("angle_quality"),
+         f"`angle_bins` {conf.get('angle_bins')} (the angle classified over bins)"),
+        (conf.get("angle_quality"),
+         f"`angle_bins` {conf.get('angle_bins')} with `angle_quality` (a quality and an opening per angle bin)"),
         (list(conf.get("early_strides") or [16]) != [16], f"`early_strides` {conf.get('early_strides')}"),
     ) if on]
     decoder_options = (" Not the paper's: " + "; ".join(options) + ".") if options else ""

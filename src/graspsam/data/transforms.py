@@ -22,7 +22,7 @@ import torch
 from torch.utils.data import Dataset
 
 from graspsam.data.prompts import PromptSampler
-from graspsam.structures.grasp_maps import draw_grasp_maps
+from graspsam.structures.grasp_maps import draw_angle_bin_maps, draw_grasp_maps
 from graspsam.structures.grasps import Grasps
 
 # SAM's ImageNet statistics on the 0-255 scale; EfficientSAM's (0-1 scale) are the same numbers.
@@ -220,6 +220,8 @@ class GraspSampleTransform:
     (S, S) float {0, 1}; ``mask_lowres`` (S/4, S/4); ``quality``, ``angle_cos``, ``angle_sin``,
     ``width`` (S/4, S/4); ``point_coords`` (N, 2) / ``point_labels`` (N,) and/or ``box`` (4,) in
     input pixels; plus ``grasps`` (input pixels), ``geometry``, ``key``, ``id``, ``split``, ``text``.
+    ``angle_bins = A > 0`` adds the per-angle targets ``bin_quality`` and ``bin_width`` (A, S/4, S/4)
+    of :func:`graspsam.structures.grasp_maps.draw_angle_bin_maps`.
     """
 
     def __init__(
@@ -234,6 +236,7 @@ class GraspSampleTransform:
         crop: str | None = None,
         mask_targets: bool = False,
         map_overlap: str = "last",
+        angle_bins: int = 0,
     ) -> None:
         if size % stride:
             raise ValueError(f"input size {size} must be a multiple of the output stride {stride}")
@@ -248,6 +251,7 @@ class GraspSampleTransform:
         self.crop = crop
         self.mask_targets = mask_targets
         self.map_overlap = map_overlap
+        self.angle_bins = int(angle_bins)
 
     def __call__(self, sample: dict[str, Any], index: int) -> dict[str, Any]:
         h, w = sample["image"].shape[:2]
@@ -271,6 +275,12 @@ class GraspSampleTransform:
         out["mask"] = torch.from_numpy(s["mask"].astype(np.float32))
         out["mask_lowres"] = torch.from_numpy(mask_low.astype(np.float32))
         out.update(maps.as_tensors())
+        if self.angle_bins:
+            bin_q, bin_w = draw_angle_bin_maps(
+                s["grasps"], (low, low), self.angle_bins, width_scale=self.width_scale, stride=self.stride,
+                mask=mask_low if self.mask_targets else None, overlap=self.map_overlap,
+            )
+            out["bin_quality"], out["bin_width"] = torch.from_numpy(bin_q), torch.from_numpy(bin_w)
         prompt = self.prompt(s["mask"], index)
         if prompt.point_coords is not None:
             out["point_coords"] = torch.from_numpy(prompt.point_coords)

@@ -32,6 +32,17 @@ cube's two faces, an object's short axis and a wide grasp along it), a regressio
 sin 2t) learns their mean, an angle neither grasp had; a classifier keeps both modes and the
 decoder takes one of them.
 
+``angle_quality`` (with ``angle_bins = A``; not in the paper) makes the bins per-angle grasps: a second
+MLP on the angle token gives A more vectors, and ``L_a`` (sigmoid) is the quality of a grasp at that
+pixel *and angle bin*, ``W_a`` (ReLU) its opening. ``quality = max_a sigmoid(L_a)``, the angle is
+that bin's (refined by its neighbours) and the width that bin's ``W_a``; the regressed quality,
+width and angle channels are then unused. Why: the bins of ``angle_bins`` alone are trained as
+one distribution per pixel against the one angle the target maps keep, while many pixels are
+covered by valid grasps at several angles (a cube's two faces; an object's short axis and a wide
+grasp along it): per-angle targets are the set of valid angles, a deterministic function of the
+labels, and the ranking then picks a (pixel, angle) pair with its own opening, not a pixel whose
+angle and opening are averaged over its grasps.
+
 ``mask_shape`` (not in the paper; off in it) adds the prompt's own predicted mask to the grasp
 branch: ``U_grasp += mask_shape_net(sigmoid(mask))``, a dilated-convolution stack (receptive field 29
 cells at S/4, ~116 input pixels) over the detached mask, so every grasp pixel sees the object's
@@ -100,15 +111,16 @@ def angle_bin_centers(bins: int, device: torch.device | None = None) -> torch.Te
     return -torch.pi / 2 + (k + 0.5) * torch.pi / bins
 
 
-def angle_from_bins(logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def angle_from_bins(logits: torch.Tensor, multilabel: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """``(cos 2t, sin 2t)`` of the angle the bin logits ``[..., A, H, W]`` pick (dim -3 is the bins).
 
     The most likely bin and its two circular neighbours, weighted by their probabilities, averaged as
     doubled-angle unit vectors: sub-bin precision without the averaging over distant modes that a
-    mean over all bins would bring back. Returns unit vectors ``[..., H, W]`` each.
+    mean over all bins would bring back. Returns unit vectors ``[..., H, W]`` each. ``multilabel``:
+    the bins are independent per-angle grasp qualities (sigmoid), not one distribution (softmax).
     """
     bins = logits.shape[-3]
-    probs = logits.float().softmax(dim=-3)
+    probs = logits.float().sigmoid() if multilabel else logits.float().softmax(dim=-3)
     top = probs.argmax(dim=-3, keepdim=True)
     idx = torch.arange(bins, device=logits.device).view(*([1] * (logits.ndim - 3)), bins, 1, 1)
     near = (idx - top).remainder(bins)
@@ -213,6 +225,8 @@ class GraspDecoder(nn.Module):
         angle_bins: 0 (the paper: the angle regressed as cos 2t, sin 2t) or the number of angle bins
             classified per pixel (see the module docstring).
         mask_shape: let the grasp branch see the predicted mask (see the module docstring).
+        angle_quality: the angle bins carry their own grasp quality and opening (needs
+            ``angle_bins``; see the module docstring).
     """
 
     def __init__(
@@ -223,10 +237,14 @@ class GraspDecoder(nn.Module):
         early_strides: Sequence[int] = (16,),
         angle_bins: int = 0,
         mask_shape: bool = False,
+        angle_quality: bool = False,
     ) -> None:
         super().__init__()
         strides = check_early_strides(early_strides)
         self.angle_bins = check_angle_bins(angle_bins)
+        if angle_quality and not self.angle_bins:
+            raise ValueError("angle_quality needs angle_bins >= 4: the per-angle qualities live on the bins")
+        self.angle_quality = bool(angle_quality)
         if tuple(early_strides) != strides or len(early_dims) != len(strides):
             raise ValueError(f"early_dims {tuple(early_dims)} must match early_strides {strides} "
                              "(S/16 first)")
@@ -238,6 +256,8 @@ class GraspDecoder(nn.Module):
         if self.angle_bins:
             self.angle_token = nn.Embedding(1, d)
             self.angle_mlp = SamMLP(d, d, 32 * self.angle_bins, 3)
+        if self.angle_quality:
+            self.bin_width_mlp = SamMLP(d, d, 32 * self.angle_bins, 3)
         self.mask_shape = bool(mask_shape)
         if self.mask_shape:
             self.mask_shape_net = nn.Sequential(
@@ -307,7 +327,8 @@ class GraspDecoder(nn.Module):
 
         Returns:
             ``mask`` logits and ``quality``/``width``/``angle_cos``/``angle_sin``, each ``[K, 1, H, H]``;
-            with ``angle_bins`` also ``angle_logits`` ``[K, A, H, H]``.
+            with ``angle_bins`` also ``angle_logits`` ``[K, A, H, H]``, and with ``angle_quality``
+            ``width_bins`` ``[K, A, H, H]`` (``quality``, ``width`` and the angle then come from the bins).
         """
         k = src.shape[0]
         b = mask_features.shape[0]
@@ -334,8 +355,11 @@ class GraspDecoder(nn.Module):
         )  # [K, 4, 32]
         if self.angle_bins:
             # The angle vectors ride along with the grasp ones: the same fused grasp features.
-            h_angle = self.angle_mlp(hs[:, hq_index + 1 + NUM_GRASP_TOKENS]).view(k, self.angle_bins, -1)
-            h_grasp = torch.cat([h_grasp, h_angle], dim=1)  # [K, 4 + A, 32]
+            h_token = hs[:, hq_index + 1 + NUM_GRASP_TOKENS]
+            h_extra = [self.angle_mlp(h_token).view(k, self.angle_bins, -1)]
+            if self.angle_quality:
+                h_extra.append(self.bin_width_mlp(h_token).view(k, self.angle_bins, -1))
+            h_grasp = torch.cat([h_grasp, *h_extra], dim=1)  # [K, 4 + A (+ A), 32]
         if fast_paths_enabled():
             # h . (refine(U) + F) = h . refine(U) + h . F; the image term is one matmul per image
             # over all of its prompts' vectors.
@@ -362,8 +386,12 @@ class GraspDecoder(nn.Module):
             grasp = grasp + (h_grasp @ shape.flatten(2)).view_as(grasp)
         out = self.grasp_header(grasp[:, :NUM_GRASP_TOKENS])
         if self.angle_bins:
-            logits = grasp[:, NUM_GRASP_TOKENS:]
-            cos, sin = angle_from_bins(logits)
+            logits = grasp[:, NUM_GRASP_TOKENS : NUM_GRASP_TOKENS + self.angle_bins]
+            cos, sin = angle_from_bins(logits, multilabel=self.angle_quality)
             out["angle_cos"], out["angle_sin"], out["angle_logits"] = cos[:, None], sin[:, None], logits
+        if self.angle_quality:
+            widths = F.relu(grasp[:, NUM_GRASP_TOKENS + self.angle_bins :])
+            quality, top = logits.sigmoid().max(dim=1, keepdim=True)
+            out["quality"], out["width"], out["width_bins"] = quality, widths.gather(1, top), widths
         out["mask"] = mask
         return out

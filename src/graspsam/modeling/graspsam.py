@@ -62,8 +62,9 @@ class GraspSAMConfig:
     ``interm[0]`` at S/16; 4, TinyViT's convolutional stage-0 output at S/4 (MobileSAM family only;
     :mod:`graspsam.modeling.grasp_decoder` says why a small input wants it); ``(16, 4)``: both.
     ``angle_bins`` (0: the paper's regression of cos 2θ, sin 2θ): classify the grasp angle over that many
-    bins instead (:mod:`graspsam.modeling.grasp_decoder` says why). ``mask_shape``: the grasp branch
-    also sees the prompt's predicted mask (same module).
+    bins instead (:mod:`graspsam.modeling.grasp_decoder` says why); with ``angle_quality`` each bin
+    carries its own grasp quality and opening (same module). ``mask_shape``: the grasp branch also
+    sees the prompt's predicted mask (same module).
     ``sam_overrides`` go to ``build_sam`` (used by the tiny test configurations).
     ``zoom`` (0: off): the model was trained on crops around the prompted object (``data.zoom``), and
     :class:`graspsam.inference.predictor.GraspPredictor` refines each prompt on such a crop, a square
@@ -80,6 +81,7 @@ class GraspSAMConfig:
     fusion_dim: int = 128
     early_strides: tuple[int, ...] = (16,)
     angle_bins: int = 0
+    angle_quality: bool = False
     mask_shape: bool = False
     width_scale: float | None = None
     img_size: int | None = None
@@ -100,6 +102,10 @@ class GraspSAMConfig:
         check_angle_bins(self.angle_bins)
         if not isinstance(self.mask_shape, bool):
             raise ValueError(f"mask_shape must be true or false, got {self.mask_shape!r}")
+        if not isinstance(self.angle_quality, bool):
+            raise ValueError(f"angle_quality must be true or false, got {self.angle_quality!r}")
+        if self.angle_quality and not self.angle_bins:
+            raise ValueError("angle_quality needs angle_bins >= 4: the per-angle qualities live on the bins")
         for key in ("rein_rank", "rein_tokens", "lora_rank", "fusion_dim"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -158,7 +164,8 @@ class GraspOutput:
     """Model outputs, each ``[B, P, S/4, S/4]``: mask logits, quality (>= 0), cos 2θ, sin 2θ, and
     width (opening / ``width_scale``, >= 0). A model with ``angle_bins = A`` also gives the bin logits
     ``angle_logits`` ``[B, P, A, S/4, S/4]`` (the loss trains them), and cos 2θ, sin 2θ are the
-    unit vector of the angle they pick."""
+    unit vector of the angle they pick. With ``angle_quality`` also ``width_bins`` ``[B, P, A, S/4, S/4]``,
+    the opening per angle bin; ``angle_logits`` are then per-angle quality logits (sigmoid)."""
 
     mask: torch.Tensor
     quality: torch.Tensor
@@ -166,6 +173,7 @@ class GraspOutput:
     angle_sin: torch.Tensor
     width: torch.Tensor
     angle_logits: torch.Tensor | None = None
+    width_bins: torch.Tensor | None = None
 
     def as_dict(self) -> dict[str, torch.Tensor]:
         return {k: getattr(self, k) for k in OUTPUT_FIELDS}
@@ -233,7 +241,8 @@ class GraspSAM(nn.Module):
         strides = self.config.early_strides
         early_dims = [early_feature_dim(sam, stride) for stride in strides]
         self.decoder = GraspDecoder(
-            early_dims, config.fusion_dim, transformer_dim, strides, config.angle_bins, config.mask_shape
+            early_dims, config.fusion_dim, transformer_dim, strides, config.angle_bins, config.mask_shape,
+            config.angle_quality,
         )
 
         self.sam_source: str | None = None  # set by the builders: where SAM's weights came from
@@ -353,8 +362,9 @@ class GraspSAM(nn.Module):
             self.sam.mask_decoder, src, image_pe, sparse, features.mask_features, features.grasp_features
         )
         fields = {k: out[k].view(b, p, *out[k].shape[-2:]) for k in OUTPUT_FIELDS}
-        if "angle_logits" in out:
-            fields["angle_logits"] = out["angle_logits"].view(b, p, *out["angle_logits"].shape[-3:])
+        for key in ("angle_logits", "width_bins"):
+            if key in out:
+                fields[key] = out[key].view(b, p, *out[key].shape[-3:])
         return GraspOutput(**fields)
 
     def forward(

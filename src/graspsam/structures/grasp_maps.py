@@ -14,6 +14,11 @@ An object usually has positives across its short axis *and* wide ones along its 
 mixes the two at random, and a regression trained on that mix predicts their average: an angle and
 opening that neither positive had.
 
+**Per-angle targets** (:func:`draw_angle_bin_maps`, for a model whose angle bins carry their own
+quality, ``GraspSAMConfig.angle_quality``): the same centre thirds, drawn into every angle bin within a
+tolerance of the rectangle's angle, so a pixel that rectangles at several angles cover keeps all of
+them, each with its own opening.
+
 **Decoding** (:func:`decode_grasp_maps`) follows the field's post-processing (GG-CNN's
 ``post_process_output`` + ``detect_grasps``, used by GraspSAM's ``eval.py``), in torch and batched:
 Gaussian smoothing (σ 2 on quality, 2 on the angle, 1 on the width; ``scipy.ndimage`` 'nearest'
@@ -69,6 +74,28 @@ class GraspMaps:
         return np.stack([getattr(self, k) for k in MAP_NAMES])
 
 
+def _filled_region(
+    center: np.ndarray, axis: np.ndarray, half_len: float, half_jaw: float, shape: tuple[int, int]
+) -> tuple[tuple[slice, slice], np.ndarray] | None:
+    """The map pixels a rectangle's filled part covers: ``(slices, inside)`` over its bounding box,
+    or None when it lies off the map. Everything in map pixels."""
+    h, w = shape
+    cx, cy = center
+    ax, ay = axis
+    ext_x = abs(ax) * half_len + abs(ay) * half_jaw
+    ext_y = abs(ay) * half_len + abs(ax) * half_jaw
+    x0, x1 = max(0, int(np.ceil(cx - ext_x - 1e-9))), min(w - 1, int(np.floor(cx + ext_x + 1e-9)))
+    y0, y1 = max(0, int(np.ceil(cy - ext_y - 1e-9))), min(h - 1, int(np.floor(cy + ext_y + 1e-9)))
+    if x1 < x0 or y1 < y0:
+        return None
+    yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
+    dx, dy = xx - cx, yy - cy
+    along = dx * ax + dy * ay
+    across = -dx * ay + dy * ax
+    inside = (np.abs(along) <= half_len + 1e-6) & (np.abs(across) <= half_jaw + 1e-6)
+    return (slice(y0, y1 + 1), slice(x0, x1 + 1)), inside
+
+
 def draw_grasp_maps(
     grasps: Grasps,
     shape: tuple[int, int],
@@ -104,21 +131,10 @@ def draw_grasp_maps(
     # Stable, so equal openings keep their file order.
     order = np.argsort(-grasps.width, kind="stable") if overlap == "narrowest" else range(len(grasps))
     for k in order:
-        cx, cy = centers[k]
-        ax, ay = axes[k]
-        hl, hj = half_len[k], half_jaw[k]
-        ext_x = abs(ax) * hl + abs(ay) * hj
-        ext_y = abs(ay) * hl + abs(ax) * hj
-        x0, x1 = max(0, int(np.ceil(cx - ext_x - 1e-9))), min(w - 1, int(np.floor(cx + ext_x + 1e-9)))
-        y0, y1 = max(0, int(np.ceil(cy - ext_y - 1e-9))), min(h - 1, int(np.floor(cy + ext_y + 1e-9)))
-        if x1 < x0 or y1 < y0:
+        region = _filled_region(centers[k], axes[k], half_len[k], half_jaw[k], (h, w))
+        if region is None:
             continue
-        yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
-        dx, dy = xx - cx, yy - cy
-        along = dx * ax + dy * ay
-        across = -dx * ay + dy * ax
-        inside = (np.abs(along) <= hl + 1e-6) & (np.abs(across) <= hj + 1e-6)
-        sl = (slice(y0, y1 + 1), slice(x0, x1 + 1))
+        sl, inside = region
         q[sl][inside] = 1.0
         ang[sl][inside] = grasps.angle[k]
         wid[sl][inside] = grasps.width[k]
@@ -139,6 +155,70 @@ def draw_grasp_maps(
         maps.width[outside] = 0.0
     return maps
 
+
+
+ANGLE_BIN_TOLERANCE = 1.0  # in bins: a positive labels every bin whose centre lies this close to its angle
+
+
+def draw_angle_bin_maps(
+    grasps: Grasps,
+    shape: tuple[int, int],
+    bins: int,
+    *,
+    width_scale: float,
+    stride: float = 1.0,
+    mask: np.ndarray | None = None,
+    fraction: float = 1.0 / 3.0,
+    overlap: str = "last",
+    tolerance: float = ANGLE_BIN_TOLERANCE,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-angle targets ``(quality, width)``, each ``(bins, H, W)`` float32, for a model whose angle bins
+    carry their own grasp quality (``GraspSAMConfig.angle_quality``).
+
+    Bin ``k`` covers angles around ``-pi/2 + (k + 0.5) * pi / bins`` (the decoder's bins). Each rectangle
+    fills its centre third (as :func:`draw_grasp_maps`) in every bin whose centre is within
+    ``tolerance`` bins of its angle, modulo pi: 2 or 3 bins at tolerance 1. Where rectangles of one bin
+    overlap, ``overlap`` picks the opening as in :func:`draw_grasp_maps`. A pixel that two positives at
+    different angles cover keeps both: the target is a set of valid angles, not one of them.
+    """
+    h, w = int(shape[0]), int(shape[1])
+    if h <= 0 or w <= 0:
+        raise ValueError(f"map shape must be positive, got {shape}")
+    if isinstance(bins, bool) or not isinstance(bins, int) or bins < 2:
+        raise ValueError(f"bins must be an integer >= 2, got {bins!r}")
+    if width_scale <= 0:
+        raise ValueError(f"width_scale must be positive, got {width_scale}")
+    if overlap not in MAP_OVERLAPS:
+        raise ValueError(f"overlap must be one of {MAP_OVERLAPS}, got {overlap!r}")
+    if not tolerance >= 0.5:
+        # Below half a bin an angle midway between two centres would label no bin at all.
+        raise ValueError(f"tolerance must be >= 0.5 bins, got {tolerance}")
+    q = np.zeros((bins, h, w), np.float32)
+    wid = np.zeros((bins, h, w), np.float32)
+    centers = (grasps.center + 0.5) / stride - 0.5
+    half_len = grasps.width * fraction / 2 / stride
+    half_jaw = grasps.jaw / 2 / stride
+    axes = grasps.axis
+    bin_pos = (np.asarray(grasps.angle, np.float64) + np.pi / 2) / (np.pi / bins) - 0.5
+    k = np.arange(bins)
+    order = np.argsort(-grasps.width, kind="stable") if overlap == "narrowest" else range(len(grasps))
+    opening = np.clip(grasps.width, 0.0, width_scale) / width_scale
+    for i in order:
+        region = _filled_region(centers[i], axes[i], half_len[i], half_jaw[i], (h, w))
+        if region is None:
+            continue
+        (sy, sx), inside = region
+        near = np.abs(np.remainder(k - bin_pos[i] + bins / 2, bins) - bins / 2) <= tolerance + 1e-9
+        for b in np.flatnonzero(near):
+            q[b, sy, sx][inside] = 1.0
+            wid[b, sy, sx][inside] = opening[i]
+    if mask is not None:
+        m = np.asarray(mask, bool)
+        if m.shape != (h, w):
+            raise ValueError(f"mask shape {m.shape} does not match the map shape {(h, w)}")
+        q[:, ~m] = 0.0
+        wid[:, ~m] = 0.0
+    return q, wid
 
 # --- decoding -----------------------------------------------------------------------------------
 

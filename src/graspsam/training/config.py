@@ -40,6 +40,9 @@ class ModelConfig:
     # GraspSAM only: classify the grasp angle over this many bins instead of regressing cos 2t, sin 2t
     # (0: the paper; modeling/grasp_decoder.py). The loss then trains the bins with loss.angle_bin_weight.
     angle_bins: int = 0
+    # GraspSAM only, with angle_bins: each angle bin carries its own grasp quality and opening, trained on
+    # per-angle targets (modeling/grasp_decoder.py; the loss: losses.angle_quality_loss).
+    angle_quality: bool = False
     # GraspSAM only: the grasp branch also sees the prompt's predicted mask (modeling/grasp_decoder.py).
     mask_shape: bool = False
     # Baselines only: their published input resolution (GG-CNN 300, GR-ConvNet 224) and channels.
@@ -116,7 +119,8 @@ class LossConfig:
     quality_rank_weight: float = 0.0
     quality_rank_temperature: float = 0.1
     # Models with model.angle_bins: weight of the angle-bin cross-entropy on the ground-truth grasp pixels,
-    # which replaces the cos and sin terms (losses.angle_bin_loss).
+    # which replaces the cos and sin terms (losses.angle_bin_loss); with model.angle_quality, of the
+    # per-angle quality BCE, which replaces the quality and angle terms (losses.angle_quality_loss).
     angle_bin_weight: float = 1.0
 
 
@@ -221,6 +225,11 @@ class TrainConfig:
             _check_graspsam_option(m, "angle_bins", check_angle_bins)
         if m.mask_shape:
             _check_graspsam_option(m, "mask_shape")
+        if m.angle_quality:
+            _check_graspsam_option(m, "angle_quality")
+            if not m.angle_bins:
+                raise ValueError("model.angle_quality needs model.angle_bins >= 4 (the per-angle qualities "
+                                 "live on the bins), e.g. model.angle_bins=18")
         if self.loss.angle_bin_weight < 0:
             raise ValueError(f"loss.angle_bin_weight must be >= 0, got {self.loss.angle_bin_weight}")
         if self.loss.quality_rank_weight < 0 or self.loss.quality_rank_temperature <= 0:

@@ -315,8 +315,10 @@ def default_transform(config: TrainConfig, model: Any = None) -> Callable[..., d
         return baseline_transform(config)
     if model is None:
         raise ValueError("the GraspSAM transform needs the model (input size, family, width_scale)")
+    cfg = getattr(model, "config", None)
+    bins = int(cfg.angle_bins) if cfg is not None and getattr(cfg, "angle_quality", False) else 0
     return graspsam_transform(int(model.img_size), str(model.family), float(model.width_scale),
-                              map_overlap=config.data.map_overlap)
+                              map_overlap=config.data.map_overlap, angle_quality_bins=bins)
 
 
 _SAMPLER_MODES = {
@@ -328,8 +330,8 @@ _SAMPLER_MODES = {
 }
 
 
-def graspsam_transform(img_size: int, family: str, width_scale: float,
-                       map_overlap: str = "last") -> Callable[..., dict[str, Any]]:
+def graspsam_transform(img_size: int, family: str, width_scale: float, map_overlap: str = "last",
+                       angle_quality_bins: int = 0) -> Callable[..., dict[str, Any]]:
     from graspsam.data.prompts import PromptSampler
     from graspsam.data.transforms import GraspSampleTransform
 
@@ -338,6 +340,7 @@ def graspsam_transform(img_size: int, family: str, width_scale: float,
         kind: GraspSampleTransform(
             img_size, mode=mode, stride=4, width_scale=width_scale,
             prompt=PromptSampler(sampler_mode, seed=0), map_overlap=map_overlap,
+            angle_bins=angle_quality_bins,
         )
         for kind, sampler_mode in _SAMPLER_MODES.items()
     }
@@ -348,8 +351,9 @@ def graspsam_transform(img_size: int, family: str, width_scale: float,
         # The PromptSampler seeds from an index: draw that index from our (seed, epoch, sample) stream.
         t = per_kind[prompt](sample, int(rng.integers(0, 2**31 - 1)))
         out = {"image": t["image"], "mask": t["mask_lowres"][None]}
-        for k in ("quality", "angle_cos", "angle_sin", "width"):
-            out[k] = t[k][None]  # one prompt per image: [P=1, h, w]
+        for k in ("quality", "angle_cos", "angle_sin", "width", "bin_quality", "bin_width"):
+            if k in t:
+                out[k] = t[k][None]  # one prompt per image: [P=1, (A,) h, w]
         if "point_coords" in t:
             out["point_coords"] = t["point_coords"][None]
             out["point_labels"] = t["point_labels"][None]

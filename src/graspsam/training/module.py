@@ -92,6 +92,8 @@ def build_model(config: ModelConfig, zoom: float = 0.0, zoom_min_side: int = 64)
             extra["angle_bins"] = int(config.angle_bins)
         if config.mask_shape:
             extra["mask_shape"] = True
+        if config.angle_quality:
+            extra["angle_quality"] = True
         return build_graspsam_at(config.graspsam_name, config.img_size, config.sam_checkpoint, **extra)
     from graspsam.training.baselines.detectors import BASELINE_INPUT_SIZE, modality_channels
 
