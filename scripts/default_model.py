@@ -307,7 +307,7 @@ def stage_card(args: argparse.Namespace) -> None:
         (conf.get("angle_bins") and not conf.get("angle_quality"),
          f"`angle_bins` {conf.get('angle_bins')} (the angle classified over bins)"),
         (conf.get("angle_quality"),
-         f"`angle_bins` {conf.get('angle_bins')} with `angle_quality` (a quality and an opening per angle bin)"),
+         f"`angle_bins` {conf.get('angle_bins')} with `angle_quality` (a quality and an opening per bin)"),
         (list(conf.get("early_strides") or [16]) != [16], f"`early_strides` {conf.get('early_strides')}"),
     ) if on]
     decoder_options = (" Not the paper's: " + "; ".join(options) + ".") if options else ""
