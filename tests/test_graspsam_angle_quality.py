@@ -249,3 +249,23 @@ def test_training_config_and_transform_give_the_per_angle_targets() -> None:
     with pytest.raises(ValueError, match=r"model\.angle_quality is a GraspSAM option"):
         load_config(None, ["model.arch=ggcnn", "model.angle_quality=true"])
     assert math.isclose(float(out["bin_width"].max()), 70.0 / model.width_scale, rel_tol=1e-6)
+
+
+@pytest.mark.parametrize("options", [{}, {"angle_bins": 8}, {"angle_bins": 8, "angle_quality": True}])
+def test_every_trainable_parameter_gets_a_gradient(options: dict) -> None:
+    """DDP all-reduces every parameter that requires a gradient: a head whose maps the bins replace
+    must not be left waiting for one (it is frozen instead)."""
+    torch.manual_seed(0)
+    model = build_graspsam("graspsam_tiny_rein", **options).train()
+    x = torch.randn(1, 3, model.img_size, model.img_size)
+    out = model(x, point_coords=torch.rand(1, 2, 1, 2) * model.img_size)
+    target = _target(out.quality.shape[-1], 8)
+    GraspLoss(LossConfig(geometry_region="grasp"))(out, target).total.backward()
+    idle = [n for n, p in model.named_parameters() if p.requires_grad and p.grad is None]
+    assert not idle
+    frozen = {n for n, p in model.decoder.named_parameters() if not p.requires_grad}
+    if not options:
+        assert not frozen
+    else:
+        assert "grasp_header.angle_cos.weight" in frozen and ("grasp_header.quality.weight" in frozen) == (
+            "angle_quality" in options)

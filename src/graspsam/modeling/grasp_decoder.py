@@ -281,6 +281,14 @@ class GraspDecoder(nn.Module):
         self.grasp_header = GraspHeader()
         self.early_dims, self.fusion_dim, self.transformer_dim = tuple(early_dims), fusion_dim, d
         self.early_strides = strides
+        # Heads whose maps the bins replace stay in the state dict (one layout for every decoder) but do
+        # not train: a parameter that never gets a gradient stalls DDP's all-reduce.
+        replaced = (2, 3) if self.angle_bins else ()
+        if self.angle_quality:
+            replaced = (0, 1, 2, 3)
+        for i in replaced:
+            self.grasp_mlp[i].requires_grad_(False)
+            getattr(self.grasp_header, GRASP_CHANNELS[i]).requires_grad_(False)
 
     def image_features(
         self, embedding: torch.Tensor, early: Sequence[torch.Tensor]
