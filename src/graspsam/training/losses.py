@@ -186,6 +186,7 @@ class GraspLoss(torch.nn.Module):
             grasp_pixels = flat(target["quality"], "bilinear").float() >= 0.5
         if cfg.geometry_region == "grasp":
             on_grasp = grasp_pixels.float()
+        # Per-angle bins carry quality, angle and width themselves (_angle_quality_terms).
         for key in GRASP_KEYS if width_bins is None else ():
             if angle_logits is not None and key in ("angle_cos", "angle_sin"):
                 continue  # the bins carry the angle (below)
