@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from graspsam.modeling.fast_paths import fast_paths
+from decoder_paths import outputs_both_paths
 from graspsam.modeling.grasp_decoder import angle_bin_centers, angle_from_bins
 from graspsam.modeling.graspsam import GraspSAMConfig, build_graspsam
 from graspsam.modeling.serialization import CONFIG_NAME, WEIGHTS_NAME, load_graspsam, save_graspsam
@@ -74,12 +74,7 @@ def test_angle_bin_loss_is_lowest_at_the_target_bin_and_wraps() -> None:
 def test_bins_model_outputs_logits_and_the_angle_they_pick() -> None:
     torch.manual_seed(0)
     model = build_graspsam("graspsam_tiny_rein", angle_bins=12).eval()
-    x = torch.randn(2, 3, model.img_size, model.img_size)
-    coords = torch.rand(2, 3, 1, 2) * model.img_size
-    with torch.no_grad():
-        out = model(x, point_coords=coords)
-        with fast_paths(False):
-            slow = model(x, point_coords=coords)
+    out, slow = outputs_both_paths(model)
     s4 = model.img_size // 4
     assert out.angle_logits.shape == (2, 3, 12, s4, s4)
     assert out.angle_cos.shape == (2, 3, s4, s4)
@@ -88,8 +83,7 @@ def test_bins_model_outputs_logits_and_the_angle_they_pick() -> None:
     assert torch.allclose(out.angle_logits, slow.angle_logits, atol=1e-4)
     paper = build_graspsam("graspsam_tiny_rein")
     assert paper.config.angle_bins == 0 and not hasattr(paper.decoder, "angle_token")
-    with torch.no_grad():
-        assert paper(x, point_coords=coords).angle_logits is None
+    assert outputs_both_paths(paper.eval())[0].angle_logits is None
     # A bins model's weights are not a paper model's, and the error says which keys.
     with pytest.raises(RuntimeError, match="angle_"):
         paper.load_state_dict(model.state_dict())

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from graspsam.modeling.fast_paths import fast_paths
+from decoder_paths import outputs_both_paths
 from graspsam.modeling.grasp_decoder import angle_bin_centers, angle_from_bins
 from graspsam.modeling.graspsam import GraspSAMConfig, build_graspsam
 from graspsam.modeling.serialization import CONFIG_NAME, WEIGHTS_NAME, load_graspsam, save_graspsam
@@ -99,12 +99,7 @@ def test_angle_quality_model_takes_quality_angle_and_width_from_one_bin() -> Non
     with torch.no_grad():
         for p in model.decoder.bin_width_mlp.parameters():
             p.normal_(0, 0.05)
-    x = torch.randn(2, 3, model.img_size, model.img_size)
-    coords = torch.rand(2, 3, 1, 2) * model.img_size
-    with torch.no_grad():
-        out = model(x, point_coords=coords)
-        with fast_paths(False):
-            slow = model(x, point_coords=coords)
+    out, slow = outputs_both_paths(model)
     s4 = model.img_size // 4
     assert out.angle_logits.shape == out.width_bins.shape == (2, 3, 12, s4, s4)
     probs = out.angle_logits.sigmoid()
