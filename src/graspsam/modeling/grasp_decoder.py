@@ -27,17 +27,17 @@ Data flow for ``K = B * P`` (image, prompt) pairs at input size S (``h = S/16``,
 ``A`` vectors: ``L = angle_mlp(hs[angle]) . U_grasp`` ``[K, A, H, H]`` are logits over ``A`` equal bins of
 the grasp angle in ``[-pi/2, pi/2)``, and ``angle_cos``/``angle_sin`` become the unit vector of the
 most likely bin refined by its two neighbours (:func:`angle_from_bins`); the regression channels
-(grasp tokens 2 and 3) are then unused. Why: where an object's valid grasps take two angles (a
-cube's two faces, an object's short axis and a wide grasp along it), a regression of (cos 2t,
-sin 2t) learns their mean, an angle neither grasp had; a classifier keeps both modes and the
-decoder takes one of them.
+(grasp tokens 2 and 3) are then unused, their MLPs and gains frozen. Why: where an object's valid
+grasps take two angles (a cube's two faces, an object's short axis and a wide grasp along it), a
+regression of (cos 2t, sin 2t) learns their mean, an angle neither grasp had; a classifier keeps
+both modes and the decoder takes one of them.
 
 ``angle_quality`` (with ``angle_bins = A``; not in the paper) makes the bins per-angle grasps: a second
 MLP on the angle token gives A more vectors, and ``L_a`` (sigmoid) is the quality of a grasp at that
 pixel *and angle bin*, ``W_a`` (ReLU) its opening. ``quality = max_a sigmoid(L_a)``, the angle is
 that bin's (refined by its neighbours) and the width that bin's ``W_a``; the regressed quality,
-width and angle channels are then unused. Why: the bins of ``angle_bins`` alone are trained as
-one distribution per pixel against the one angle the target maps keep, while many pixels are
+width and angle channels are then unused (frozen). Why: the bins of ``angle_bins`` alone are trained
+as one distribution per pixel against the one angle the target maps keep, while many pixels are
 covered by valid grasps at several angles (a cube's two faces; an object's short axis and a wide
 grasp along it): per-angle targets are the set of valid angles, a deterministic function of the
 labels, and the ranking then picks a (pixel, angle) pair with its own opening, not a pixel whose
