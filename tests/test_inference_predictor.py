@@ -270,6 +270,21 @@ def test_postprocess_at_input_resolution_agrees() -> None:
         PostprocessConfig(resolution="full")
 
 
+def test_postprocess_settings_from_a_mapping() -> None:
+    img = _image()
+    plain = GraspPredictor(StandInGraspSAM(img_size=256))
+    strict = GraspPredictor(StandInGraspSAM(img_size=256),
+                           postprocess={"threshold": 0.999, "min_distance": 8})
+    assert strict.postprocess_config.threshold == 0.999 and strict.postprocess_config.min_distance == 8
+    for p in (plain, strict):
+        p.set_image(img)
+    # Nothing of the stand-in's map reaches 0.999: the threshold took effect.
+    assert len(plain.predict(point_coords=[[120, 40]]).grasps) > 0
+    assert len(strict.predict(point_coords=[[120, 40]]).grasps) == 0
+    with pytest.raises(ValueError, match=r"unknown post-processing setting\(s\) \['sigma'\]"):
+        GraspPredictor(StandInGraspSAM(img_size=256), postprocess={"sigma": 1.0})
+
+
 def test_object_zoom_refines_on_a_crop_around_the_first_mask() -> None:
     from graspsam.inference.results import GraspResult
 

@@ -143,6 +143,16 @@ def test_predictor_args_are_parsed():
         "model": "graspsam_tiny_rein", "seed": 3, "half": True}
 
 
+def test_a_predictor_arg_sets_the_decoding_threshold():
+    from graspsam.apps.commands.sim import _predictor_kwargs
+
+    kwargs = _predictor_kwargs(["model=graspsam_tiny_rein", 'postprocess={"threshold": 0.05}'])
+    detector = build_detector("graspsam", **kwargs)
+    assert detector.predictor.postprocess_config.threshold == 0.05
+    with pytest.raises(ValueError, match="unknown post-processing setting"):
+        build_detector("graspsam", model="graspsam_tiny_rein", postprocess={"treshold": 0.05})
+
+
 def test_opening_margin_widens_every_executed_grasp():
     config = SimEvalConfig(seed=3, **TINY)
     plain = sim_eval(CornerDetector(), config)

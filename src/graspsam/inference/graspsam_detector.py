@@ -10,6 +10,7 @@ are decoded in one batched call.
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -76,7 +77,7 @@ def build_graspsam_detector(
     precision: str = "float32",
     mask_gate: bool = False,
     tta: bool = False,
-    postprocess: PostprocessConfig | None = None,
+    postprocess: PostprocessConfig | Mapping[str, Any] | None = None,
     grounding_model: str | Path | None = None,
     box_threshold: float = 0.35,
     **shared: Any,

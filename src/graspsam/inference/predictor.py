@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +73,16 @@ class PostprocessConfig:
             raise ValueError(f"resolution must be 'map' or 'input', got {self.resolution!r}")
         if self.jaw_ratio <= 0:
             raise ValueError(f"jaw_ratio must be > 0, got {self.jaw_ratio}")
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> PostprocessConfig:
+        """From a mapping of field values (e.g. JSON from ``--predictor-arg 'postprocess={...}'``); an
+        unknown key is an error that names the fields."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"unknown post-processing setting(s) {unknown}; choose from {sorted(names)}")
+        return cls(**values)
 
 
 @dataclass
@@ -143,7 +153,8 @@ class GraspPredictor:
         device: where to run; default: the model's device.
         text_detector: a text -> boxes grounder (e.g. :class:`graspsam.inference.language.GroundingDINO`)
             for ``text=`` prompts; built lazily with default weights on the first text prompt if None.
-        postprocess: :class:`PostprocessConfig`.
+        postprocess: :class:`PostprocessConfig`, or a mapping of its fields (for configs and the CLI's
+            ``--predictor-arg 'postprocess={"threshold": 0.1}'``).
         mask_threshold: mask logit threshold (SAM: 0.0).
         mask_gate: keep only grasp peaks inside the predicted mask.
         precision: ``"float32"`` or ``"bfloat16"`` (autocast; on CPUs with AVX512-BF16/AMX and GPUs).
@@ -169,7 +180,7 @@ class GraspPredictor:
         *,
         device: str | torch.device | None = None,
         text_detector: Any | None = None,
-        postprocess: PostprocessConfig | None = None,
+        postprocess: PostprocessConfig | Mapping[str, Any] | None = None,
         mask_threshold: float = 0.0,
         mask_gate: bool = False,
         precision: str = "float32",
@@ -189,6 +200,8 @@ class GraspPredictor:
         if device is not None:
             self.model.to(device)
         self.text_detector = text_detector
+        if isinstance(postprocess, Mapping):
+            postprocess = PostprocessConfig.from_mapping(postprocess)
         self.postprocess_config = postprocess or PostprocessConfig()
         self.mask_threshold = float(mask_threshold)
         self.mask_gate = mask_gate
