@@ -44,6 +44,7 @@ Map pixel (i, j) samples the input point ``x = (j + 0.5) * stride - 0.5``, ``y =
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -74,26 +75,50 @@ class GraspMaps:
         return np.stack([getattr(self, k) for k in MAP_NAMES])
 
 
-def _filled_region(
-    center: np.ndarray, axis: np.ndarray, half_len: float, half_jaw: float, shape: tuple[int, int]
-) -> tuple[tuple[slice, slice], np.ndarray] | None:
-    """The map pixels a rectangle's filled part covers: ``(slices, inside)`` over its bounding box,
-    or None when it lies off the map. Everything in map pixels."""
-    h, w = shape
-    cx, cy = center
-    ax, ay = axis
-    ext_x = abs(ax) * half_len + abs(ay) * half_jaw
-    ext_y = abs(ay) * half_len + abs(ax) * half_jaw
-    x0, x1 = max(0, int(np.ceil(cx - ext_x - 1e-9))), min(w - 1, int(np.floor(cx + ext_x + 1e-9)))
-    y0, y1 = max(0, int(np.ceil(cy - ext_y - 1e-9))), min(h - 1, int(np.floor(cy + ext_y + 1e-9)))
-    if x1 < x0 or y1 < y0:
+def _filled_regions(
+    grasps: Grasps, shape: tuple[int, int], width_scale: float, stride: float, fraction: float, overlap: str
+) -> Iterator[tuple[int, tuple[slice, slice], np.ndarray]]:
+    """``(index, slices, inside)`` of each rectangle's filled part on the map, in drawing order (later
+    ones overwrite earlier ones; ``overlap``, module docstring); rectangles off the map are skipped.
+    ``inside`` is a boolean mask over the bounding box ``slices``. Checks the arguments both target
+    drawers share."""
+    h, w = int(shape[0]), int(shape[1])
+    if h <= 0 or w <= 0:
+        raise ValueError(f"map shape must be positive, got {shape}")
+    if width_scale <= 0:
+        raise ValueError(f"width_scale must be positive, got {width_scale}")
+    if overlap not in MAP_OVERLAPS:
+        raise ValueError(f"overlap must be one of {MAP_OVERLAPS}, got {overlap!r}")
+    # Work in map pixels: centre of map pixel j is input x = (j + 0.5) * stride - 0.5.
+    centers = (grasps.center + 0.5) / stride - 0.5
+    half_lens = grasps.width * fraction / 2 / stride
+    half_jaws = grasps.jaw / 2 / stride
+    # Stable, so equal openings keep their file order.
+    order = np.argsort(-grasps.width, kind="stable") if overlap == "narrowest" else range(len(grasps))
+    for k in order:
+        (cx, cy), (ax, ay), half_len, half_jaw = centers[k], grasps.axis[k], half_lens[k], half_jaws[k]
+        ext_x = abs(ax) * half_len + abs(ay) * half_jaw
+        ext_y = abs(ay) * half_len + abs(ax) * half_jaw
+        x0, x1 = max(0, int(np.ceil(cx - ext_x - 1e-9))), min(w - 1, int(np.floor(cx + ext_x + 1e-9)))
+        y0, y1 = max(0, int(np.ceil(cy - ext_y - 1e-9))), min(h - 1, int(np.floor(cy + ext_y + 1e-9)))
+        if x1 < x0 or y1 < y0:
+            continue
+        yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
+        dx, dy = xx - cx, yy - cy
+        along = dx * ax + dy * ay
+        across = -dx * ay + dy * ax
+        inside = (np.abs(along) <= half_len + 1e-6) & (np.abs(across) <= half_jaw + 1e-6)
+        yield int(k), (slice(y0, y1 + 1), slice(x0, x1 + 1)), inside
+
+
+def _outside(mask: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray | None:
+    """The map pixels outside the object ``mask`` (None without one), shape-checked."""
+    if mask is None:
         return None
-    yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
-    dx, dy = xx - cx, yy - cy
-    along = dx * ax + dy * ay
-    across = -dx * ay + dy * ax
-    inside = (np.abs(along) <= half_len + 1e-6) & (np.abs(across) <= half_jaw + 1e-6)
-    return (slice(y0, y1 + 1), slice(x0, x1 + 1)), inside
+    m = np.asarray(mask, bool)
+    if m.shape != tuple(shape):
+        raise ValueError(f"mask shape {m.shape} does not match the map shape {tuple(shape)}")
+    return ~m
 
 
 def draw_grasp_maps(
@@ -114,27 +139,12 @@ def draw_grasp_maps(
     rectangle a pixel covered by several keeps (module docstring).
     """
     h, w = int(shape[0]), int(shape[1])
-    if h <= 0 or w <= 0:
-        raise ValueError(f"map shape must be positive, got {shape}")
-    if width_scale <= 0:
-        raise ValueError(f"width_scale must be positive, got {width_scale}")
-    if overlap not in MAP_OVERLAPS:
-        raise ValueError(f"overlap must be one of {MAP_OVERLAPS}, got {overlap!r}")
+    regions = list(_filled_regions(grasps, (h, w), width_scale, stride, fraction, overlap))
+    outside = _outside(mask, (h, w))
     q = np.zeros((h, w), np.float32)
     ang = np.zeros((h, w), np.float32)
     wid = np.zeros((h, w), np.float32)
-    # Work in map pixels: centre of map pixel j is input x = (j + 0.5) * stride - 0.5.
-    centers = (grasps.center + 0.5) / stride - 0.5
-    half_len = grasps.width * fraction / 2 / stride
-    half_jaw = grasps.jaw / 2 / stride
-    axes = grasps.axis
-    # Stable, so equal openings keep their file order.
-    order = np.argsort(-grasps.width, kind="stable") if overlap == "narrowest" else range(len(grasps))
-    for k in order:
-        region = _filled_region(centers[k], axes[k], half_len[k], half_jaw[k], (h, w))
-        if region is None:
-            continue
-        sl, inside = region
+    for k, sl, inside in regions:
         q[sl][inside] = 1.0
         ang[sl][inside] = grasps.angle[k]
         wid[sl][inside] = grasps.width[k]
@@ -144,17 +154,12 @@ def draw_grasp_maps(
         angle_sin=np.sin(2 * ang).astype(np.float32),
         width=(np.clip(wid, 0.0, width_scale) / width_scale).astype(np.float32),
     )
-    if mask is not None:
-        m = np.asarray(mask, bool)
-        if m.shape != (h, w):
-            raise ValueError(f"mask shape {m.shape} does not match the map shape {(h, w)}")
-        outside = ~m
+    if outside is not None:
         maps.quality[outside] = 0.0
         maps.angle_cos[outside] = 1.0
         maps.angle_sin[outside] = 0.0
         maps.width[outside] = 0.0
     return maps
-
 
 
 ANGLE_BIN_TOLERANCE = 1.0  # in bins: a positive labels every bin whose centre lies this close to its angle
@@ -182,42 +187,26 @@ def draw_angle_bin_maps(
     different angles cover keeps both: the target is a set of valid angles, not one of them.
     """
     h, w = int(shape[0]), int(shape[1])
-    if h <= 0 or w <= 0:
-        raise ValueError(f"map shape must be positive, got {shape}")
     if isinstance(bins, bool) or not isinstance(bins, int) or bins < 2:
         raise ValueError(f"bins must be an integer >= 2, got {bins!r}")
-    if width_scale <= 0:
-        raise ValueError(f"width_scale must be positive, got {width_scale}")
-    if overlap not in MAP_OVERLAPS:
-        raise ValueError(f"overlap must be one of {MAP_OVERLAPS}, got {overlap!r}")
     if not tolerance >= 0.5:
         # Below half a bin an angle midway between two centres would label no bin at all.
         raise ValueError(f"tolerance must be >= 0.5 bins, got {tolerance}")
+    regions = list(_filled_regions(grasps, (h, w), width_scale, stride, fraction, overlap))
+    outside = _outside(mask, (h, w))
     q = np.zeros((bins, h, w), np.float32)
     wid = np.zeros((bins, h, w), np.float32)
-    centers = (grasps.center + 0.5) / stride - 0.5
-    half_len = grasps.width * fraction / 2 / stride
-    half_jaw = grasps.jaw / 2 / stride
-    axes = grasps.axis
     bin_pos = (np.asarray(grasps.angle, np.float64) + np.pi / 2) / (np.pi / bins) - 0.5
     k = np.arange(bins)
-    order = np.argsort(-grasps.width, kind="stable") if overlap == "narrowest" else range(len(grasps))
     opening = np.clip(grasps.width, 0.0, width_scale) / width_scale
-    for i in order:
-        region = _filled_region(centers[i], axes[i], half_len[i], half_jaw[i], (h, w))
-        if region is None:
-            continue
-        (sy, sx), inside = region
+    for i, (sy, sx), inside in regions:
         near = np.abs(np.remainder(k - bin_pos[i] + bins / 2, bins) - bins / 2) <= tolerance + 1e-9
         for b in np.flatnonzero(near):
             q[b, sy, sx][inside] = 1.0
             wid[b, sy, sx][inside] = opening[i]
-    if mask is not None:
-        m = np.asarray(mask, bool)
-        if m.shape != (h, w):
-            raise ValueError(f"mask shape {m.shape} does not match the map shape {(h, w)}")
-        q[:, ~m] = 0.0
-        wid[:, ~m] = 0.0
+    if outside is not None:
+        q[:, outside] = 0.0
+        wid[:, outside] = 0.0
     return q, wid
 
 # --- decoding -----------------------------------------------------------------------------------
