@@ -239,7 +239,7 @@ def test_training_config_and_transform_give_the_per_angle_targets() -> None:
     out = transform(sample, np.random.default_rng(0), "box")
     assert out["bin_quality"].shape == out["bin_width"].shape == (1, 18, size // 4, size // 4)
     assert torch.equal(out["bin_quality"].amax(1), out["quality"])
-    with pytest.raises(ValueError, match=r"model\.angle_quality needs model\.angle_bins"):
+    with pytest.raises(ValueError, match=r"model\.angle_quality needs angle_bins"):
         load_config(None, ["model.angle_quality=true"])
     with pytest.raises(ValueError, match=r"model\.angle_quality is a GraspSAM option"):
         load_config(None, ["model.arch=ggcnn", "model.angle_quality=true"])

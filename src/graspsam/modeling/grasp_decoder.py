@@ -105,6 +105,17 @@ def check_angle_bins(bins: int) -> int:
     return bins
 
 
+def check_angle_quality(angle_quality: bool, bins: int) -> bool:
+    """``angle_quality`` if it is a bool that ``bins`` allows (the per-angle qualities live on the bins),
+    else a ValueError."""
+    if not isinstance(angle_quality, bool):
+        raise ValueError(f"angle_quality must be true or false, got {angle_quality!r}")
+    if angle_quality and not bins:
+        raise ValueError("angle_quality needs angle_bins >= 4 (the per-angle qualities live on the bins), "
+                         "e.g. angle_bins=18")
+    return angle_quality
+
+
 def angle_bin_centers(bins: int, device: torch.device | None = None) -> torch.Tensor:
     """Centres of ``bins`` equal bins over ``[-pi/2, pi/2)``: ``-pi/2 + (k + 0.5) * pi / bins``."""
     k = torch.arange(bins, device=device, dtype=torch.float32)
@@ -242,9 +253,7 @@ class GraspDecoder(nn.Module):
         super().__init__()
         strides = check_early_strides(early_strides)
         self.angle_bins = check_angle_bins(angle_bins)
-        if angle_quality and not self.angle_bins:
-            raise ValueError("angle_quality needs angle_bins >= 4: the per-angle qualities live on the bins")
-        self.angle_quality = bool(angle_quality)
+        self.angle_quality = check_angle_quality(angle_quality, self.angle_bins)
         if tuple(early_strides) != strides or len(early_dims) != len(strides):
             raise ValueError(f"early_dims {tuple(early_dims)} must match early_strides {strides} "
                              "(S/16 first)")

@@ -35,7 +35,7 @@ import torch
 from torch import nn
 
 from .adapters import ADAPTER_KINDS, EncoderAdapter, block_width, build_adapter, encoder_block_groups
-from .grasp_decoder import GraspDecoder, check_angle_bins, check_early_strides
+from .grasp_decoder import GraspDecoder, check_angle_bins, check_angle_quality, check_early_strides
 
 __all__ = [
     "GraspOutput",
@@ -102,10 +102,7 @@ class GraspSAMConfig:
         check_angle_bins(self.angle_bins)
         if not isinstance(self.mask_shape, bool):
             raise ValueError(f"mask_shape must be true or false, got {self.mask_shape!r}")
-        if not isinstance(self.angle_quality, bool):
-            raise ValueError(f"angle_quality must be true or false, got {self.angle_quality!r}")
-        if self.angle_quality and not self.angle_bins:
-            raise ValueError("angle_quality needs angle_bins >= 4: the per-angle qualities live on the bins")
+        check_angle_quality(self.angle_quality, self.angle_bins)
         for key in ("rein_rank", "rein_tokens", "lora_rank", "fusion_dim"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:

@@ -208,7 +208,7 @@ class TrainConfig:
             raise ValueError("data.zoom_min_side must be >= 1 and data.zoom_prob in [0, 1]")
         if m.fusion_dim is not None and (m.arch != "graspsam" or m.fusion_dim < 1):
             raise ValueError(f"model.fusion_dim is a GraspSAM option and must be >= 1, got {m.fusion_dim}")
-        from graspsam.modeling.grasp_decoder import check_angle_bins, check_early_strides
+        from graspsam.modeling.grasp_decoder import check_angle_bins, check_angle_quality, check_early_strides
 
         if m.early_strides is not None:
             _check_graspsam_option(m, "early_strides", check_early_strides)
@@ -226,10 +226,7 @@ class TrainConfig:
         if m.mask_shape:
             _check_graspsam_option(m, "mask_shape")
         if m.angle_quality:
-            _check_graspsam_option(m, "angle_quality")
-            if not m.angle_bins:
-                raise ValueError("model.angle_quality needs model.angle_bins >= 4 (the per-angle qualities "
-                                 "live on the bins), e.g. model.angle_bins=18")
+            _check_graspsam_option(m, "angle_quality", lambda v: check_angle_quality(v, m.angle_bins))
         if self.loss.angle_bin_weight < 0:
             raise ValueError(f"loss.angle_bin_weight must be >= 0, got {self.loss.angle_bin_weight}")
         if self.loss.quality_rank_weight < 0 or self.loss.quality_rank_temperature <= 0:
