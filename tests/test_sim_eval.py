@@ -13,6 +13,7 @@ from graspsam.inference.detector import GraspPrediction, build_detector
 from graspsam.sim.evaluate import (
     FAILURE_MODES,
     SimEvalConfig,
+    build_scenario,
     failure_mode,
     make_prompt,
     object_set_for_eval,
@@ -63,6 +64,26 @@ def test_oracle_is_deterministic_and_succeeds(tmp_path):
     c = sim_eval(build_detector("oracle"), SimEvalConfig(seed=4, **TINY))
     assert [r["target"] for r in c["attempt_log"]] != [r["target"] for r in a["attempt_log"]] or \
         c["attempt_log"][0]["prompt"] != a["attempt_log"][0]["prompt"]
+
+
+def test_scenarios_are_the_ones_sim_eval_runs():
+    from graspsam.sim.world import World
+
+    config = SimEvalConfig(seed=5, **TINY)
+    objects = object_set_for_eval(config)
+    log = sim_eval(CornerDetector(), config)["attempt_log"]
+    with World() as world:
+        first = [build_scenario(world, config, objects, i) for i in range(2)]
+        again = build_scenario(world, config, objects, 1)
+    for s, r in zip(first, log):
+        assert s.target_spec.name == r["target"] == s.scene.objects[s.target].name
+        assert [o.name for o in s.scene.objects] == r["objects"]
+        assert s.prompt.to_dict() == r["prompt"]
+        # the clicks fall on the target's true mask
+        cols, rows = np.floor(s.prompt.point_coords).astype(int).T
+        assert s.scene.mask(s.target)[rows, cols].all()
+    assert again.prompt.to_dict() == first[1].prompt.to_dict()
+    assert np.array_equal(again.scene.rgb, first[1].scene.rgb)
 
 
 def test_a_bad_detector_fails_every_attempt():

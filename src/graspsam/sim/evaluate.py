@@ -115,8 +115,6 @@ def sim_eval(
     from graspsam.sim.world import World
 
     objects = object_set_for_eval(config)
-    order = np.random.default_rng([config.seed, 12]).permutation(len(objects))
-    scene_cfg = SceneConfig(kind="clutter", image_size=config.image_size)
     needs_gt = _needs_ground_truth(detector)
     attempts: list[dict[str, Any]] = []
     t_detect = t_sim = 0.0
@@ -124,15 +122,10 @@ def sim_eval(
         Path(pictures).mkdir(parents=True, exist_ok=True)
     with World() as world:
         for i in range(config.scenes):
-            target_spec = objects[int(order[i % len(objects)])]
-            rng = np.random.default_rng([config.seed, i])
-            others = [o for o in objects if o.name != target_spec.name]
-            picked = [others[j] for j in rng.choice(len(others), size=config.objects_per_scene - 1,
-                                                    replace=False)]
             t0 = time.perf_counter()
-            scene, target = _scene_with_target(world, [target_spec, *picked], target_spec, scene_cfg,
-                                               config.seed, i)
-            prompt = make_prompt(scene, target, config.prompt, rng)
+            scenario = build_scenario(world, config, objects, i)
+            scene, target, target_spec, prompt = (scenario.scene, scenario.target, scenario.target_spec,
+                                                  scenario.prompt)
             gripper = Gripper(world)
             gt = None
             if needs_gt:
@@ -203,6 +196,32 @@ def on_pose_grid(grasp: WorldGrasp) -> WorldGrasp:
     return replace(grasp, x=snap(grasp.x, POSE_GRID_M), y=snap(grasp.y, POSE_GRID_M),
                    surface_z=snap(grasp.surface_z, POSE_GRID_M), yaw=snap(grasp.yaw, POSE_GRID_RAD),
                    opening=snap(grasp.opening, POSE_GRID_M))
+
+
+@dataclass
+class Scenario:
+    """One sim-eval attempt before the detector sees it: the settled scene, its target and prompt."""
+
+    index: int
+    scene: Scene
+    target: int  # index into scene.objects
+    target_spec: ObjectSpec
+    prompt: Prompt
+
+
+def build_scenario(world: Any, config: SimEvalConfig, objects: list[ObjectSpec], index: int) -> Scenario:
+    """Scenario ``index`` of the protocol on ``objects`` (:func:`object_set_for_eval`): the target is
+    ``objects[order[index % n]]`` for a seeded order, among ``objects_per_scene - 1`` others drawn
+    with ``rng([seed, index])``, which then draws the prompt. Leaves the world settled in the scene."""
+    order = np.random.default_rng([config.seed, 12]).permutation(len(objects))
+    target_spec = objects[int(order[index % len(objects)])]
+    rng = np.random.default_rng([config.seed, index])
+    others = [o for o in objects if o.name != target_spec.name]
+    picked = [others[j] for j in rng.choice(len(others), size=config.objects_per_scene - 1, replace=False)]
+    scene_cfg = SceneConfig(kind="clutter", image_size=config.image_size)
+    scene, target = _scene_with_target(world, [target_spec, *picked], target_spec, scene_cfg, config.seed,
+                                       index)
+    return Scenario(index, scene, target, target_spec, make_prompt(scene, target, config.prompt, rng))
 
 
 def _scene_with_target(world: Any, objects: list[ObjectSpec], target: ObjectSpec, cfg: SceneConfig,
@@ -324,4 +343,7 @@ def print_progress(k: int, n: int, record: dict[str, Any]) -> None:
           f"{'success' if record['success'] else 'failure'} ({record['reason']})", file=sys.stderr)
 
 
-__all__ = ["PROMPTS", "SimEvalConfig", "make_prompt", "object_set_for_eval", "sim_eval", "summarize"]
+__all__ = [
+    "PROMPTS", "Scenario", "SimEvalConfig", "build_scenario", "make_prompt", "object_set_for_eval",
+    "sim_eval", "summarize",
+]
