@@ -462,8 +462,12 @@ Issue 8's goals: {goals}.
   the failure table above says how its attempts failed. Angles: {lean_text}. The grasp features
   come from a 16 x 16 SAM embedding at this resolution; a finer S/4 encoder feature in the decoder
   (`model.early_strides`) gave better masks and single-object grasps but not better clutter or
-  physical results (`docs/default_model.md`). More simulated trials per training object (denser
-  labels), more cluttered training scenes, a larger input and longer training are the next steps.
+  physical results (`docs/default_model.md`); neither did three times the trials per cluttered
+  training object, and twice the cluttered training scenes raised grasp success on every test set
+  for two training seeds but not the physical count. The annotator's grasp sampler given the
+  target's true mask and a collision check on the rendered height map, with no model and no trial,
+  also stays below 86 % on the same attempts (`benchmarks/sim_grasp_choice.py`): the goal takes a
+  detector that predicts a trial's outcome better than that geometry does.
 * Grasp success in clutter depends on how densely the test objects are labelled: with 8 candidate
   grasps tried per object (`clutter`) a grasp on a part of the object no trial covered counts as a
   miss, for every model; `clutter_dense` judges the same scenes against 24 candidates per object.
