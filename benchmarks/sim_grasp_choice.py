@@ -67,14 +67,11 @@ def _map_value(result: Any, key: str, xy: np.ndarray) -> float:
 
 
 def _on_mask_extent(grasp: Any, mask: np.ndarray, scene: Any, max_opening: float) -> Any:
-    from graspsam.sim.annotate import extent_along
+    from graspsam.sim.annotate import extent_along, pixels_per_metre
     from graspsam.structures.grasps import Grasps
 
     c, a = grasp.center[0].copy(), float(grasp.angle[0])
-    h, w = scene.depth.shape
-    d = float(scene.depth[min(int(c[1]), h - 1), min(int(c[0]), w - 1)])
-    f = scene.camera.intrinsics[0, 0]
-    px_per_m = f / d if np.isfinite(d) and d > 0 else f / 0.7
+    px_per_m = pixels_per_metre(scene.depth, scene.camera.intrinsics[0, 0], c)
     extent, mid = extent_along(mask, c, a, max_opening * px_per_m)
     if extent <= 0:  # the axis misses the mask: keep the grasp as predicted
         return grasp

@@ -99,6 +99,13 @@ def extent_along(mask: np.ndarray, center: np.ndarray, angle: float, max_len: fl
     return hi - lo + 1.0, (hi + lo) / 2
 
 
+def pixels_per_metre(depth: np.ndarray, focal: float, pixel: np.ndarray) -> float:
+    """Image pixels per metre at ``pixel`` (x, y) for a focal length in pixels, from the depth there
+    (0.7 m, about the camera's distance to the table, where the depth is missing)."""
+    d = float(depth[min(int(pixel[1]), depth.shape[0] - 1), min(int(pixel[0]), depth.shape[1] - 1)])
+    return focal / d if np.isfinite(d) and d > 0 else focal / 0.7
+
+
 def sample_candidates(
     scene: Scene,
     index: int,
@@ -132,8 +139,7 @@ def sample_candidates(
             a = minor + math.radians(rng.normal(0.0, cfg.angle_noise_deg))
         else:
             a = rng.uniform(-math.pi / 2, math.pi / 2)
-        d = float(depth[min(int(c[1]), depth.shape[0] - 1), min(int(c[0]), depth.shape[1] - 1)])
-        px_per_m = f / d if np.isfinite(d) and d > 0 else f / 0.7
+        px_per_m = pixels_per_metre(depth, f, c)
         max_px = g.max_opening * px_per_m
         ext, mid = extent_along(mask, c, a, max_px)
         # Centre the fingers on the object's extent along the axis, not on the sampled pixel.
