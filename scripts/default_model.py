@@ -465,10 +465,10 @@ Issue 8's goals: {goals}.
   physical results (`docs/default_model.md`); neither did three times the trials per cluttered
   training object, and twice the cluttered training scenes raised grasp success on every test set
   for two training seeds (as much, in clutter, as training as long on the original scenes) but not
-  the physical count. The annotator's grasp sampler given the
-  target's true mask and a collision check on the rendered height map, with no model and no trial,
-  also stays below 86 % on the same attempts (`benchmarks/sim_grasp_choice.py`): the goal takes a
-  detector that predicts a trial's outcome better than that geometry does.
+  the physical count. The annotator's grasp sampler given the target's true mask and a collision
+  check on the rendered height map, with no model and no trial, also stays below 86 % on the same
+  attempts (`benchmarks/sim_grasp_choice.py`): the goal takes a detector that predicts a trial's
+  outcome better than that geometry does.
 * Grasp success in clutter depends on how densely the test objects are labelled: with 8 candidate
   grasps tried per object (`clutter`) a grasp on a part of the object no trial covered counts as a
   miss, for every model; `clutter_dense` judges the same scenes against 24 candidates per object.

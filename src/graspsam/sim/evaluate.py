@@ -123,9 +123,8 @@ def sim_eval(
     with World() as world:
         for i in range(config.scenes):
             t0 = time.perf_counter()
-            scenario = build_scenario(world, config, objects, i)
-            scene, target, target_spec, prompt = (scenario.scene, scenario.target, scenario.target_spec,
-                                                  scenario.prompt)
+            sc = build_scenario(world, config, objects, i)
+            scene, target, target_spec, prompt = sc.scene, sc.target, sc.target_spec, sc.prompt
             gripper = Gripper(world)
             gt = None
             if needs_gt:
