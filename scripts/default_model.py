@@ -48,10 +48,43 @@ def _data_config() -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- stages
+def link_scenes(src: Path, dst: Path) -> int:
+    """Hard-link into ``dst`` every file of the generated set ``src`` that ``dst`` lacks, except its
+    ``splits/`` lists; returns the files linked.
+
+    ``sim generate`` makes scene ``i`` from the seed alone and never rewrites a finished scene's files
+    (the splits it rewrites by renaming a new file over them), so a set that extends another with the
+    same seed starts as links to it and then generates only the scenes beyond: the stage-1 SAM's
+    450-scene set stays as it was trained on, and the 900-scene set costs 450 new scenes.
+    """
+    import os
+
+    if not src.is_dir():
+        raise SystemExit(f"data: {src} (to extend) does not exist; generate it first")
+    linked = 0
+    for path in src.rglob("*"):
+        rel = path.relative_to(src)
+        if path.is_dir() or rel.parts[0] == "splits":
+            continue
+        target = dst / rel
+        if not target.exists():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.link(path, target)
+            linked += 1
+    return linked
+
+
 def stage_data(args: argparse.Namespace) -> None:
     cfg = _data_config()
     common = ["--image-size", str(cfg["image_size"]), "--workers", str(args.workers or cfg["workers"])]
     for name, spec in cfg["sets"].items():
+        if spec.get("extends"):
+            base = cfg["sets"][spec["extends"]]
+            if base["seed"] != spec["seed"] or base["kind"] != spec["kind"]:
+                raise SystemExit(f"data: {name} extends {spec['extends']} but their seed or kind differ")
+            print(f"+ link {base['out']} -> {spec['out']}", flush=True)
+            if not args.dry_run:
+                print(f"  {link_scenes(Path(base['out']), Path(spec['out']))} files linked", flush=True)
         cmd = [*_graspsam_cli(), "sim", "generate", spec["out"], "--kind", spec["kind"],
                "--scenes", str(spec["scenes"]), "--seed", str(spec["seed"]), "--split", spec["split"],
                "--candidates", str(spec["candidates"]), *common,
@@ -351,8 +384,15 @@ def stage_card(args: argparse.Namespace) -> None:
             for key in ("graspsam", "oracle")}
     lean_text = (f"{lean['graspsam']} of GraspSAM's executed sim-eval grasps lie within 30 deg of "
                  f"horizontal, against {lean['oracle']} of the oracle's (trial-verified) ones")
-    epochs = {name: yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())["trainer"]["epochs"]
-              for name in ("graspsam", *BASELINES)}
+    trainers = {name: yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())["trainer"]
+                for name in ("graspsam", *BASELINES)}
+    epochs = {name: t["epochs"] for name, t in trainers.items()}
+    precisions = {name: str(t.get("precision", "32")) for name, t in trainers.items()}
+    precision_names = {"32": "float32", "32-true": "float32", "bf16-mixed": "bfloat16 mixed precision"}
+    if len(set(precisions.values())) == 1:
+        precision = f"all three in {precision_names.get(precisions['graspsam'], precisions['graspsam'])}"
+    else:
+        precision = ", ".join(f"{name} {precision_names.get(p, p)}" for name, p in precisions.items())
     if len(set(epochs.values())) == 1:
         budget = f"the same {epochs['graspsam']} epochs as GraspSAM"
     else:
@@ -371,6 +411,8 @@ def stage_card(args: argparse.Namespace) -> None:
     sim_attempts = next(iter(results["sim_eval"].values()), {}).get("attempts", "?")
     seeds_text = " and ".join(str(x) for x in seeds)
     miou = ", ".join(f"{k} {v:.3f}" for k, v in pre["val_miou"].items())
+    restored = ("\n  (The stage's record was restored after it was lost; the mIoU re-measured on the same"
+                "\n  weights, `docs/default_model.md`.)" if pre.get("restored") else "")
     text = f"""# Model card: graspsam_default
 
 The GraspSAM model bundled with the `graspsam` package (`{BUNDLE_NAME}.safetensors`, {size_mb:.1f} MB,
@@ -402,9 +444,11 @@ objects whose 8 candidates gave no positive are in it too).
 * Stage 1 (SAM segmentation): {fit_samples} training samples, {pre['global_step']} optimiser steps of
   batch 8 (~{pre['global_step'] / -(-fit_samples // 8):.1f} epochs; {stopped}, {pre['minutes']} min),
   then BatchNorm recalibration; validation mIoU of the mask at input resolution
-  ({pre['val_samples']} samples, per prompt): {miou}.
+  ({pre['val_samples']} samples, per prompt): {miou}.{restored}
 * Stage 2 (GraspSAM, SAM frozen): {int(stage2['epoch']) + 1} epochs, {int(stage2['step']) + 1}
   optimiser steps of batch 8, final val/loss {float(stage2['val/loss']):.4f}.
+* Precision of stage 2 and the baselines' training (`trainer.precision`):
+  {precision}; the weights are kept and shipped in float32.
 
 ## Results (held-out simulated scenes)
 
@@ -463,9 +507,9 @@ Issue 8's goals: {goals}.
   come from a 16 x 16 SAM embedding at this resolution; a finer S/4 encoder feature in the decoder
   (`model.early_strides`) gave better masks and single-object grasps but not better clutter or
   physical results (`docs/default_model.md`); neither did three times the trials per cluttered
-  training object, and twice the cluttered training scenes raised grasp success on every test set
-  for two training seeds (as much, in clutter, as training as long on the original scenes) but not
-  the physical count. The annotator's grasp sampler given the target's true mask and a collision
+  training object, and twice the cluttered training scenes (900, the recipe since the fourteenth
+  session) raised grasp success on every test set for two training seeds but not the physical
+  count. The annotator's grasp sampler given the target's true mask and a collision
   check on the rendered height map, with no model and no trial, also stays below 86 % on the same
   attempts (`benchmarks/sim_grasp_choice.py`): the goal takes a detector that predicts a trial's
   outcome better than that geometry does.

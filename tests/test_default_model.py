@@ -120,15 +120,54 @@ def test_follows_the_prompt_on_the_bundled_example(model, offline):
 def test_recipe_eval_dry_run_prints_and_writes_nothing(tmp_path, monkeypatch, capsys):
     """``scripts/default_model.py eval --dry-run`` lists the work and leaves the results alone."""
     import argparse
-    import importlib.util
 
-    script = Path(__file__).resolve().parents[1] / "scripts" / "default_model.py"
-    spec = importlib.util.spec_from_file_location("default_model_script", script)
-    recipe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(recipe)
+    recipe = _recipe_script()
     monkeypatch.setattr(recipe, "RUNS", tmp_path)
     args = argparse.Namespace(dry_run=True, models="oracle", reuse=False, skip_sim=False)
     recipe.stage_eval(args)
     printed = capsys.readouterr().out
     assert "grasp success of oracle" in printed and "sim-eval --predictor oracle" in printed
     assert [p for p in tmp_path.rglob("*") if p.is_file()] == []
+
+
+def _recipe_script():
+    import importlib.util
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "default_model.py"
+    spec = importlib.util.spec_from_file_location("default_model_script", script)
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    return recipe
+
+
+def test_an_extending_set_starts_as_links_to_the_set_it_extends(tmp_path):
+    """``extends`` in data.yaml: the finished scenes are shared (hard links), the split lists are not,
+    and what the extending set already has is left alone."""
+    link_scenes = _recipe_script().link_scenes
+    src, dst = tmp_path / "c450", tmp_path / "c900"
+    for rel, text in {"image/a.jpg": "a", "mask/a_0.npy": "m", ".graspsam_sim/done/0000000.json": "{}",
+                      "splits/seen.txt": "a_0\n"}.items():
+        (src / rel).parent.mkdir(parents=True, exist_ok=True)
+        (src / rel).write_text(text)
+    (dst / "image").mkdir(parents=True)
+    (dst / "image" / "a.jpg").write_text("kept")
+    assert link_scenes(src, dst) == 2
+    assert (dst / "mask/a_0.npy").stat().st_ino == (src / "mask/a_0.npy").stat().st_ino
+    assert (dst / ".graspsam_sim/done/0000000.json").is_file()
+    assert not (dst / "splits").exists() and (dst / "image/a.jpg").read_text() == "kept"
+    assert link_scenes(src, dst) == 0  # a rerun links nothing more
+    with pytest.raises(SystemExit, match="does not exist"):
+        link_scenes(tmp_path / "missing", dst)
+
+
+def test_shipped_data_recipe_extends_only_a_set_of_the_same_seed_and_kind():
+    import yaml
+
+    recipe = Path(__file__).resolve().parents[1] / "configs" / "default_model" / "data.yaml"
+    sets = yaml.safe_load(recipe.read_text())["sets"]
+    extending = [spec for spec in sets.values() if "extends" in spec]
+    assert extending  # the 900-scene training clutter extends the stage-1 SAM's 450 scenes
+    for spec in extending:
+        base = sets[spec["extends"]]
+        assert (base["seed"], base["kind"]) == (spec["seed"], spec["kind"])
+        assert base["scenes"] < spec["scenes"]
