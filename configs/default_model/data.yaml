@@ -6,7 +6,11 @@ image_size: 256
 workers: 2
 sets:
   train_single: {out: data_sim/train_single, kind: single, split: base, scenes: 400, seed: 1000, candidates: 24}
-  train_clutter: {out: data_sim/train_clutter, kind: clutter, split: base, scenes: 450, seed: 2000, candidates: 8}
+  # The stage-1 SAM's cluttered scenes (pretrain.yaml); stage 2 and the baselines train on all 900 of
+  # train_clutter, whose first 450 are these (same seed: hard links, then 450 more scenes; fourteenth session).
+  train_clutter450: {out: data_sim/train_clutter450, kind: clutter, split: base, scenes: 450, seed: 2000, candidates: 8}
+  train_clutter: {out: data_sim/train_clutter, kind: clutter, split: base, scenes: 900, seed: 2000, candidates: 8,
+                  extends: train_clutter450}
   test_single_base: {out: data_sim/test_single_base, kind: single, split: base, scenes: 200, seed: 3000, candidates: 24}
   test_single_new: {out: data_sim/test_single_new, kind: single, split: new, scenes: 200, seed: 3001, candidates: 24}
   test_clutter: {out: data_sim/test_clutter, kind: clutter, split: all, scenes: 200, seed: 4000, candidates: 8}

@@ -1,9 +1,9 @@
 # Two-stage ggcnn baseline for the bundled model's table: same simulated training data and batch size
 # as configs/default_model/graspsam.yaml; trained on ground-truth-masked RGB; at test time the stage-1
 # SAM (runs/default_model/pretrain/sam.safetensors) segments the object.
-# Budget: 12 epochs (2340 steps), as GraspSAM's. At 300 px this full-resolution CNN costs ~2 s per
-# batch of 8 on one CPU core, against ~0.3 s for GraspSAM's cached-feature decoder on two: 83 min on
-# one core (the previous table's 6 epochs took 42 min).
+# Budget: 12 epochs (4128 steps on the 900 cluttered scenes since the fourteenth session), as GraspSAM's,
+# in bfloat16 mixed precision like it: 78 min on one thread beside the GraspSAM and GR-ConvNet runs
+# (in float32 its 2340 steps on the 450 scenes had taken 83 min on one core).
 # Run: python scripts/default_model.py baselines
 model: {arch: ggcnn, baseline_modality: rgb, baseline_input_size: 300}
 data:
@@ -20,6 +20,7 @@ trainer:
   accelerator: cpu
   seed: 0
   output_dir: runs/default_model/ggcnn
-  checkpoint_every_n_steps: 0
+  checkpoint_every_n_steps: 100  # last.ckpt for a resume
+  precision: bf16-mixed
   loggers: [csv]
   progress_bar: false

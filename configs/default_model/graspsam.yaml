@@ -10,6 +10,9 @@
 # weight 1 the openings' error (~2.3 cm) was as large as the labels' margin and many grasps closed on
 # the object's top (docs/default_model.md). Too-narrow openings count 4x in the width loss (an expectile
 # loss, loss.width_under_weight): the width head opens wider where it is unsure (seventh session).
+# Since the fourteenth session: the 900 cluttered training scenes of data.yaml (12 epochs = 4128 steps),
+# and bfloat16 mixed precision (trainer.precision; this CPU's AMX units; weights kept in float32),
+# as the two baselines: 65 min on one thread beside both baselines' training (docs/default_model.md).
 # Run: python scripts/default_model.py train
 model:
   arch: graspsam
@@ -32,7 +35,8 @@ trainer:
   accelerator: cpu
   seed: 0
   output_dir: runs/default_model/graspsam
-  checkpoint_every_n_steps: 0
+  checkpoint_every_n_steps: 100  # last.ckpt for a resume
+  precision: bf16-mixed
   loggers: [csv]
   progress_bar: false
   cache_features: true

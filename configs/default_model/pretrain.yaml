@@ -5,7 +5,7 @@
 # Run: python scripts/default_model.py pretrain   (docs/default_model.md)
 datasets:
   - jacquard:data_sim/train_single
-  - grasp-anything:data_sim/train_clutter
+  - grasp-anything:data_sim/train_clutter450  # the first 450 scenes of train_clutter (data.yaml)
 backbone: mobile_sam_sim
 train_split: train
 val_split: val
