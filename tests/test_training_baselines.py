@@ -50,8 +50,13 @@ def _samples(n: int, seed: int) -> list[dict]:
     return out
 
 
-@pytest.mark.parametrize("arch", ["ggcnn", pytest.param("grconvnet", marks=pytest.mark.slow)])
-def test_baseline_trains_and_runs_two_stage(arch, tmp_path):
+@pytest.mark.parametrize(
+    "arch, precision",
+    [("ggcnn", "32"), ("ggcnn", "bf16-mixed"), pytest.param("grconvnet", "32", marks=pytest.mark.slow)],
+)
+def test_baseline_trains_and_runs_two_stage(arch, precision, tmp_path):
+    """Also in ``bf16-mixed`` (the bundled recipe's, for the CPU's bfloat16 matrix units): the loss still
+    falls and the export holds the float32 master weights, so inference runs in float32."""
     cfg = load_config(
         None,
         [
@@ -66,8 +71,11 @@ def test_baseline_trains_and_runs_two_stage(arch, tmp_path):
             "trainer.progress_bar=false",
             "trainer.accelerator=cpu",
             "trainer.checkpoint_every_n_steps=0",
+            f"trainer.precision={precision}",
         ],
     )
+    from safetensors import safe_open
+
     from graspsam.training.datamodule import collate_batch, default_transform
     from graspsam.training.module import GraspModule, build_model
 
@@ -86,6 +94,9 @@ def test_baseline_trains_and_runs_two_stage(arch, tmp_path):
     res = train(cfg, model=model, datamodule=GraspDataModule(cfg, train_set, _samples(4, 1)))
     assert res.global_step == 10
     assert loss() < before
+    with safe_open(str(tmp_path / "run" / "export" / "model.safetensors"), "pt") as f:
+        dtypes = {t.dtype for t in map(f.get_tensor, f.keys()) if t.is_floating_point()}
+    assert dtypes == {torch.float32}
 
     from graspsam.inference.detector import build_detector
     from graspsam.modeling.backbones import build_sam
@@ -117,31 +128,3 @@ def test_channels_last_run_gives_the_plain_layout_results(arch, size):
     out.quality.sum().backward()  # gradients reach the caller's NCHW input
     assert x.grad is not None and x.grad.shape == x.shape and x.grad.abs().max() > 0
 
-
-def test_bfloat16_mixed_training_learns_and_exports_float32_weights(tmp_path):
-    """``trainer.precision=bf16-mixed`` (the bundled recipe's, for the CPU's bfloat16 matrix units):
-    the loss still falls, and the export holds the float32 master weights, so inference runs in float32."""
-    from safetensors import safe_open
-
-    from graspsam.training.datamodule import collate_batch, default_transform
-    from graspsam.training.module import GraspModule, build_model
-
-    cfg = load_config(None, ["arch=ggcnn", "model.baseline_input_size=48", f"output_dir={tmp_path / 'run'}",
-                             "epochs=5", "batch_size=4", "lr=1e-3", "trainer.loggers=[csv]",
-                             "trainer.progress_bar=false", "trainer.accelerator=cpu",
-                             "trainer.checkpoint_every_n_steps=0", "trainer.precision=bf16-mixed"])
-    torch.manual_seed(0)
-    model = build_model(cfg.model)
-    batch = collate_batch([default_transform(cfg)(s) for s in _samples(8, 0)])
-
-    def loss() -> float:
-        with torch.no_grad():
-            m = GraspModule(cfg, model).eval()
-            return float(m.criterion(m(batch), batch).total)
-
-    before = loss()
-    res = train(cfg, model=model, datamodule=GraspDataModule(cfg, _samples(8, 0), _samples(4, 1)))
-    assert res.global_step == 10 and loss() < before
-    with safe_open(str(tmp_path / "run" / "export" / "model.safetensors"), "pt") as f:
-        dtypes = {f.get_tensor(k).dtype for k in f.keys() if f.get_tensor(k).is_floating_point()}
-    assert dtypes == {torch.float32}
