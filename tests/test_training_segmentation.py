@@ -194,3 +194,29 @@ def test_pretrain_max_steps_sets_the_run_length_and_the_schedule(tmp_path):
         from graspsam.training.segmentation import SamSegmentationModule
 
         SamSegmentationModule(build_sam("mobile_sam_tiny"), total_steps=4, warmup_steps=4)
+
+
+def test_pretrain_continues_from_init_checkpoint_in_bfloat16(tmp_path):
+    _write_jacquard(tmp_path / "data", n=6)
+    start = build_sam("mobile_sam_tiny", seed=7)
+    save_sam(start, tmp_path / "start.safetensors")
+    config = PretrainConfig(
+        datasets=[f"jacquard:{tmp_path / 'data'}"], backbone="mobile_sam_tiny", batch_size=2, epochs=1,
+        max_steps=1, output_dir=str(tmp_path / "run"), lr=1e-12, seed=0,
+        init_checkpoint=str(tmp_path / "start.safetensors"), precision="bf16-mixed",
+    )
+    assert pretrain(config)["global_step"] == 1
+    done = build_sam("mobile_sam_tiny", checkpoint=tmp_path / "run" / "sam.safetensors")
+    fresh = build_sam("mobile_sam_tiny", seed=0)  # what the run would have started from without it
+    params = dict(done.named_parameters())
+    # An lr of 1e-12 leaves the weights where they started: at the checkpoint's, not at seed 0's.
+    assert all(torch.allclose(params[k], v, atol=1e-6) for k, v in start.named_parameters())
+    assert not all(torch.allclose(params[k], v, atol=1e-3) for k, v in fresh.named_parameters())
+
+
+def test_pretrain_config_checks_precision_and_init_checkpoint(tmp_path):
+    with pytest.raises(ValueError, match="precision"):
+        PretrainConfig.from_dict({"datasets": ["jacquard:x"], "precision": "16"})
+    missing = str(tmp_path / "nowhere.safetensors")
+    with pytest.raises(ValueError, match=r"init_checkpoint .*nowhere\.safetensors does not exist"):
+        PretrainConfig.from_dict({"datasets": ["jacquard:x"], "init_checkpoint": missing})

@@ -226,6 +226,9 @@ class SegmentationSamples(torch.utils.data.Dataset):
         }
 
 
+PRETRAIN_PRECISIONS = ("32-true", "bf16-mixed")
+
+
 @dataclass
 class PretrainConfig:
     """Stage-1 recipe (``configs/default_model/pretrain.yaml``)."""
@@ -246,6 +249,10 @@ class PretrainConfig:
     max_val_samples: int | None = 64
     output_dir: str = "runs/default_model/pretrain"
     num_threads: int | None = None
+    # A SAM checkpoint to start from instead of a fresh network (its weights only: the optimizer and
+    # the warm-up/cosine schedule start anew), so a trained SAM can go on learning on more scenes.
+    init_checkpoint: str | None = None
+    precision: str = "32-true"  # Lightning's: "bf16-mixed" uses the CPU's bfloat16 units
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PretrainConfig:
@@ -260,6 +267,11 @@ class PretrainConfig:
             raise ValueError("pretrain config: batch_size and epochs must be >= 1")
         if config.max_steps is not None and config.max_steps < 1:
             raise ValueError(f"pretrain config: max_steps must be >= 1 or null, got {config.max_steps}")
+        if config.precision not in PRETRAIN_PRECISIONS:
+            raise ValueError(f"pretrain config: precision must be one of {PRETRAIN_PRECISIONS}, "
+                             f"got {config.precision!r}")
+        if config.init_checkpoint is not None and not Path(config.init_checkpoint).is_file():
+            raise ValueError(f"pretrain config: init_checkpoint {config.init_checkpoint} does not exist")
         return config
 
     @classmethod
@@ -351,7 +363,8 @@ def pretrain_datasets(config: PretrainConfig, img_size: int) -> tuple[Any, Any]:
 
 
 def pretrain(config: PretrainConfig) -> dict[str, Any]:
-    """Run stage 1: train a fresh ``config.backbone`` SAM on the datasets' promptable masks.
+    """Run stage 1: train a fresh ``config.backbone`` SAM (or the one at ``config.init_checkpoint``) on
+    the datasets' promptable masks.
 
     Writes ``<output_dir>/sam.safetensors`` (loadable by ``build_sam(backbone, checkpoint=...)``),
     ``metrics.json`` and CSV logs; returns the metrics.
@@ -365,7 +378,7 @@ def pretrain(config: PretrainConfig) -> dict[str, Any]:
     L.seed_everything(config.seed, verbose=False)
     out = Path(config.output_dir)
     out.mkdir(parents=True, exist_ok=True)
-    sam = build_sam(config.backbone, seed=config.seed)
+    sam = build_sam(config.backbone, checkpoint=config.init_checkpoint, seed=config.seed)
     train_set, val_set = pretrain_datasets(config, sam.img_size)
     train_loader = _loader(train_set, config.batch_size, True, config.seed)
     total = config.max_steps or config.epochs * len(train_loader)
@@ -382,6 +395,7 @@ def pretrain(config: PretrainConfig) -> dict[str, Any]:
         num_sanity_val_steps=0,
         enable_model_summary=False,
         log_every_n_steps=5,
+        precision=config.precision,
     )
     start = time.time()
     trainer.fit(
