@@ -216,7 +216,7 @@ def test_pretrain_continues_from_init_checkpoint_in_bfloat16(tmp_path):
 
 def test_pretrain_config_checks_precision_and_init_checkpoint(tmp_path):
     with pytest.raises(ValueError, match="precision"):
-        PretrainConfig.from_dict({"datasets": ["jacquard:x"], "precision": "16"})
+        PretrainConfig.from_dict({"datasets": ["jacquard:x"], "precision": "fp8"})
     missing = str(tmp_path / "nowhere.safetensors")
     with pytest.raises(ValueError, match=r"init_checkpoint .*nowhere\.safetensors does not exist"):
         PretrainConfig.from_dict({"datasets": ["jacquard:x"], "init_checkpoint": missing})

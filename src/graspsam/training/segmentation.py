@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from safetensors.torch import save_file
 
 from graspsam.modeling.sam import Sam
+from graspsam.training.config import PRECISIONS
 
 POINT_CHOICES = (1, 3, 5, 10)
 PROMPT_MODES = (*(f"{k}point" for k in POINT_CHOICES), "box")
@@ -226,9 +227,6 @@ class SegmentationSamples(torch.utils.data.Dataset):
         }
 
 
-PRETRAIN_PRECISIONS = ("32-true", "bf16-mixed")
-
-
 @dataclass
 class PretrainConfig:
     """Stage-1 recipe (``configs/default_model/pretrain.yaml``)."""
@@ -252,7 +250,7 @@ class PretrainConfig:
     # A SAM checkpoint to start from instead of a fresh network (its weights only: the optimizer and
     # the warm-up/cosine schedule start anew), so a trained SAM can go on learning on more scenes.
     init_checkpoint: str | None = None
-    precision: str = "32-true"  # Lightning's: "bf16-mixed" uses the CPU's bfloat16 units
+    precision: str = "32-true"  # as trainer.precision; "bf16-mixed" uses the CPU's bfloat16 units
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PretrainConfig:
@@ -267,8 +265,8 @@ class PretrainConfig:
             raise ValueError("pretrain config: batch_size and epochs must be >= 1")
         if config.max_steps is not None and config.max_steps < 1:
             raise ValueError(f"pretrain config: max_steps must be >= 1 or null, got {config.max_steps}")
-        if config.precision not in PRETRAIN_PRECISIONS:
-            raise ValueError(f"pretrain config: precision must be one of {PRETRAIN_PRECISIONS}, "
+        if str(config.precision) not in PRECISIONS:
+            raise ValueError(f"pretrain config: precision must be one of {PRECISIONS}, "
                              f"got {config.precision!r}")
         if config.init_checkpoint is not None and not Path(config.init_checkpoint).is_file():
             raise ValueError(f"pretrain config: init_checkpoint {config.init_checkpoint} does not exist")
