@@ -205,7 +205,9 @@ def test_pretrain_continues_from_init_checkpoint_in_bfloat16(tmp_path):
         max_steps=1, output_dir=str(tmp_path / "run"), lr=1e-12, seed=0,
         init_checkpoint=str(tmp_path / "start.safetensors"), precision="bf16-mixed",
     )
-    assert pretrain(config)["global_step"] == 1
+    metrics = pretrain(config)
+    assert metrics["global_step"] == 1 and metrics["precision"] == "bf16-mixed"
+    assert metrics["init_checkpoint"] == str(tmp_path / "start.safetensors")  # the run says where it began
     done = build_sam("mobile_sam_tiny", checkpoint=tmp_path / "run" / "sam.safetensors")
     fresh = build_sam("mobile_sam_tiny", seed=0)  # what the run would have started from without it
     params = dict(done.named_parameters())

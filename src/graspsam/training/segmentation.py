@@ -425,6 +425,8 @@ def finish_pretrain(
         "img_size": sam.img_size,
         "train_samples": len(train_set),
         "val_samples": len(val_set),
+        "init_checkpoint": config.init_checkpoint,  # None: trained from random initialisation
+        "precision": config.precision,
         **info,
         "batchnorm_recalibration_batches": bn_batches,
         "val_miou_before_batchnorm_recalibration": before,
