@@ -67,7 +67,7 @@ def _map_value(result: Any, key: str, xy: np.ndarray) -> float:
 
 
 def _on_mask_extent(grasp: Any, mask: np.ndarray, scene: Any, max_opening: float) -> Any:
-    from graspsam.sim.annotate import extent_along, pixels_per_metre
+    from graspsam.inference.candidates import extent_along, pixels_per_metre
     from graspsam.structures.grasps import Grasps
 
     c, a = grasp.center[0].copy(), float(grasp.angle[0])

@@ -4,6 +4,7 @@
     python scripts/default_model.py pretrain    # stage 1: promptable segmentation of a fresh SAM
     python scripts/default_model.py train       # stage 2: GraspSAM on the frozen stage-1 SAM
     python scripts/default_model.py baselines   # two-stage GG-CNN and GR-ConvNet, same data and budget
+    python scripts/default_model.py outcome     # the grasp-outcome model that reranks grasps (trials)
     python scripts/default_model.py eval        # grasp success (Base/New/H) + physical sim-eval, one table
     python scripts/default_model.py bundle      # copy the trained model into src/graspsam/weights/
     python scripts/default_model.py card        # write weights/MODEL_CARD.md from the recorded results
@@ -112,6 +113,16 @@ def stage_baselines(args: argparse.Namespace) -> None:
         _run([*_graspsam_cli(), "train", str(CONFIGS / f"{arch}.yaml"), *args.overrides], args.dry_run)
 
 
+def stage_outcome(args: argparse.Namespace) -> None:
+    from graspsam.training.grasp_outcome import OutcomeTrainConfig, train_grasp_outcome
+
+    config = OutcomeTrainConfig.from_yaml(CONFIGS / "outcome.yaml")
+    print(f"+ grasp-outcome model {config}", flush=True)
+    if not args.dry_run:
+        metrics = train_grasp_outcome(config)
+        print(json.dumps({k: v for k, v in metrics.items() if k != "history"}, indent=2))
+
+
 def _eval_config() -> dict[str, Any]:
     return yaml.safe_load((CONFIGS / "eval.yaml").read_text())
 
@@ -121,17 +132,26 @@ ROWS = {
     "ggcnn": "GG-CNN (two-stage)",
     "grconvnet": "GR-ConvNet (two-stage)",
     "oracle": "oracle (ground truth)",
+    "graspsam_rerank": "GraspSAM + outcome reranker",
+    "ggcnn_rerank": "GG-CNN + outcome reranker",
+    "grconvnet_rerank": "GR-ConvNet + outcome reranker",
 }
+OUTCOME_NAME = "grasp_outcome_default"
 
 
 def _models(cfg: dict[str, Any]) -> dict[str, tuple[str, dict[str, Any]]]:
-    """Model key -> (detector spec, build kwargs). The baselines segment with the stage-1 SAM."""
+    """Model key -> (detector spec, build kwargs). The baselines segment with the stage-1 SAM; the
+    ``*_rerank`` rows are the same detectors with their grasps reranked by the grasp-outcome model."""
     sam = {"sam_backbone": cfg["sam_backbone"], "sam_checkpoint": cfg["sam_checkpoint"]}
+    rerank = {"rerank": cfg["outcome"]}
     return {
         "graspsam": (cfg["graspsam"], {}),
         "ggcnn": (cfg["ggcnn"], sam),
         "grconvnet": (cfg["grconvnet"], sam),
         "oracle": ("oracle", {}),
+        "graspsam_rerank": (cfg["graspsam"], rerank),
+        "ggcnn_rerank": (cfg["ggcnn"], {**sam, **rerank}),
+        "grconvnet_rerank": (cfg["grconvnet"], {**sam, **rerank}),
     }
 
 
@@ -172,7 +192,11 @@ def stage_eval(args: argparse.Namespace) -> None:
     for key in selected:
         spec, kwargs = models[key]
         grasp_file = out / f"grasp_{key}.json"
-        if args.dry_run:
+        if "rerank" in kwargs:
+            # The reranker needs each image's camera intrinsics, which the grasp-success datasets do
+            # not hand to a detector: these rows are physical only.
+            pass
+        elif args.dry_run:
             print(f"+ grasp success of {key} on {', '.join(cfg['test_sets'])} -> {grasp_file}")
         elif not (args.reuse and grasp_file.is_file()):
             det = build_detector(spec, **kwargs)
@@ -265,10 +289,14 @@ def _markdown(grasp: dict[str, Any], sim: dict[str, Any], clearance: dict[str, A
     if extra:
         head += f" sim-eval, +{100 * float(cfg['sim_clearance']):g} cm opening |"
     lines = [head, "|" + "---|" * (2 + 3 * len(sets) + extra)]
-    for row, per_set in grasp.items():
+    rows = [row for row in ROWS.values() if row in grasp or row in sim]
+    for row in rows:
         cells = []
         for s in sets:
-            r = per_set[s]
+            if row not in grasp:  # a physical-only row (the reranked detectors)
+                cells += ["-", "-", "-"]
+                continue
+            r = grasp[row][s]
             n = r["samples"]
             cells += [f"{_pct(r['base'])} (n={n.get('base', 0)})", f"{_pct(r['new'])} (n={n.get('new', 0)})",
                       _pct(r["h"])]
@@ -290,6 +318,19 @@ def stage_bundle(args: argparse.Namespace) -> None:
         print(f"+ bundle {export} -> {WEIGHTS / (BUNDLE_NAME + '.safetensors')}")
         return
     tmp = RUNS / "bundle"
+    outcome = RUNS / "outcome" / "grasp_outcome.safetensors"
+    if outcome.is_file():
+        from graspsam.modeling.grasp_outcome import (
+            bundled_outcome_path,
+            load_grasp_outcome,
+            save_grasp_outcome,
+        )
+
+        scorer = load_grasp_outcome(outcome)
+        save_grasp_outcome(scorer, bundled_outcome_path(OUTCOME_NAME),
+                           extra={**scorer.header, "bundled_as": OUTCOME_NAME,
+                                  "recipe": "scripts/default_model.py outcome, configs/default_model/"})
+        print(f"bundled {OUTCOME_NAME}: {bundled_outcome_path(OUTCOME_NAME)}")
     save_graspsam(model, tmp, self_contained=True, extra=extra)
     WEIGHTS.mkdir(parents=True, exist_ok=True)
     (WEIGHTS / f"{BUNDLE_NAME}.safetensors").write_bytes((tmp / "model.safetensors").read_bytes())
@@ -540,6 +581,7 @@ STAGES = {
     "data": stage_data,
     "pretrain": stage_pretrain,
     "train": stage_train,
+    "outcome": stage_outcome,
     "baselines": stage_baselines,
     "eval": stage_eval,
     "bundle": stage_bundle,

@@ -47,7 +47,7 @@ class Shifted:
         self.oracle = build_detector("oracle")
         self.dx, self.mask = dx, mask
 
-    def predict(self, image, prompts, *, depth=None, ground_truth=None, top_k=1):
+    def predict(self, image, prompts, *, depth=None, intrinsics=None, ground_truth=None, top_k=1):
         preds = self.oracle.predict(image, prompts, ground_truth=ground_truth, top_k=top_k)
         out = []
         for p in preds:

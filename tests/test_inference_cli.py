@@ -65,6 +65,25 @@ def test_predict_points_and_boxes_with_poses(scene: tuple[Path, Path], tmp_path:
     assert "prompt 0 (points)" in capsys.readouterr().out
 
 
+def test_predict_reranks_with_an_outcome_model(scene: tuple[Path, Path], tmp_path: Path, capsys) -> None:
+    from graspsam.modeling.grasp_outcome import GraspOutcomeConfig, GraspOutcomeNet, save_grasp_outcome
+
+    image, depth = scene
+    small = GraspOutcomeNet(GraspOutcomeConfig(cells=16, width=4))
+    model = save_grasp_outcome(small, tmp_path / "o.safetensors")
+    base = ["predict", str(image), "--model", "graspsam_tiny_rein", "--box", "10,10,50,40", "--top-k", "3",
+            "--depth", str(depth), "--intrinsics", "100,100,39.5,29.5", "--out", str(tmp_path)]
+    assert main([*base, "--rerank", str(model), "--json", str(tmp_path / "r.json")]) == 0
+    grasps = json.loads((tmp_path / "r.json").read_text())["results"][0]["grasps"]
+    quality = [g["quality"] for g in grasps]
+    assert len(grasps) == 3 and all(0.0 <= q <= 1.0 for q in quality) and quality == sorted(quality)[::-1]
+    assert main([*base, "--json", str(tmp_path / "plain.json")]) == 0
+    plain = json.loads((tmp_path / "plain.json").read_text())["results"][0]["grasps"]
+    assert [g["center"] for g in plain] != [g["center"] for g in grasps]
+    assert main([*base, "--rerank", str(tmp_path / "missing.safetensors")]) == 2
+    assert "grasp-outcome model not found" in capsys.readouterr().err
+
+
 def test_predict_mixed_prompt_and_stdout_json(scene: tuple[Path, Path], tmp_path: Path, capsys) -> None:
     image, _ = scene
     code = main(
@@ -100,6 +119,7 @@ def test_predict_mixed_prompt_and_stdout_json(scene: tuple[Path, Path], tmp_path
         (["--neg-point", "5,5"], "foreground point"),
         (["--point", "5,5", "--top-k", "0"], "--top-k"),
         (["--point", "5,5", "--depth", "d.png"], "go together"),
+        (["--point", "5,5", "--rerank"], "--rerank needs --depth"),
         (["--point", "5,5", "--model", "graspsam_nope"], "unknown model 'graspsam_nope'"),
         (["--point", "5,5", "--model", "no/such/ckpt"], "does not exist"),
     ],

@@ -33,7 +33,7 @@ class CornerDetector:
 
     name = "corner"
 
-    def predict(self, image, prompts, *, depth=None, ground_truth=None, top_k=1):
+    def predict(self, image, prompts, *, depth=None, intrinsics=None, ground_truth=None, top_k=1):
         assert ground_truth is None  # a real detector never sees the ground truth
         return [GraspPrediction(Grasps(np.array([[6.0, 6.0]]), 0.0, 30.0, 8.0, 1.0)) for _ in prompts]
 
@@ -93,6 +93,39 @@ def test_a_bad_detector_fails_every_attempt():
     # The table corner holds nothing: the fingers close on air.
     assert report["failure_modes"] == {"missed": 2}
     assert not any(r["trial"]["gripped_target"] for r in report["attempt_log"])
+
+
+class TrueMaskCornerDetector(CornerDetector):
+    """The corner grasp, with the target's true mask (a stand-in for a perfect segmenter)."""
+
+    name = "true-mask-corner"
+    uses_ground_truth = True
+
+    def __init__(self):
+        self.seen = []
+
+    def predict(self, image, prompts, *, depth=None, intrinsics=None, ground_truth=None, top_k=1):
+        self.seen.append((None if intrinsics is None else np.asarray(intrinsics).copy(), top_k))
+        preds = super().predict(image, prompts, depth=depth, top_k=top_k)
+        return [GraspPrediction(p.grasps, mask=gt.mask) for p, gt in zip(preds, ground_truth)]
+
+
+def test_sim_eval_gives_the_camera_and_a_reranker_moves_the_grasp_onto_the_object():
+    from graspsam.inference.reranker import GraspReranker, RerankedDetector
+    from graspsam.modeling.grasp_outcome import GraspOutcomeNet
+
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(0)
+    inner = TrueMaskCornerDetector()
+    report = sim_eval(RerankedDetector(inner, GraspReranker(GraspOutcomeNet(), candidates=16)),
+                      SimEvalConfig(seed=3, **TINY))
+    assert report["predictor"] == "true-mask-corner+rerank"
+    k, top_k = inner.seen[0]
+    assert k is not None and k.shape == (3, 3) and k[0, 0] > 0 and top_k == 10
+    # The corner grasp misses everything; the reranker executes a candidate over the target's mask.
+    for r in report["attempt_log"]:
+        assert r["grasp"]["center"] != [6.0, 6.0]
+    assert report["failure_modes"].get("missed", 0) < 2
 
 
 def test_failure_modes_follow_the_trial_contacts():
@@ -193,7 +226,7 @@ class NudgedDetector:
     def __init__(self, eps: float):
         self.eps = eps
 
-    def predict(self, image, prompts, *, depth=None, ground_truth=None, top_k=1):
+    def predict(self, image, prompts, *, depth=None, intrinsics=None, ground_truth=None, top_k=1):
         h, w = image.shape[:2]
         g = Grasps(np.array([[w / 2 + self.eps, h / 2]]), 0.3 + self.eps, 20.0 + self.eps, 8.0, 1.0)
         return [GraspPrediction(g) for _ in prompts]

@@ -9,6 +9,9 @@ ggcnn: runs/default_model/ggcnn/export
 grconvnet: runs/default_model/grconvnet/export
 sam_backbone: mobile_sam_sim
 sam_checkpoint: runs/default_model/pretrain/sam.safetensors
+# The grasp-outcome model of the *_rerank rows (`python scripts/default_model.py outcome`, then `bundle`):
+# each detector's grasps, plus candidates over its mask, reranked by it (graspsam.inference.reranker).
+outcome: grasp_outcome_default
 test_sets:
   single: {format: jacquard, base: data_sim/test_single_base, new: data_sim/test_single_new}
   clutter: {format: grasp-anything, root: data_sim/test_clutter}

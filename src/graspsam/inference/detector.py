@@ -45,10 +45,13 @@ class GraspDetector(Protocol):
         prompts: list[Prompt],
         *,
         depth: np.ndarray | None = None,
+        intrinsics: np.ndarray | None = None,
         ground_truth: list[GroundTruth] | None = None,
         top_k: int = 1,
     ) -> list[GraspPrediction]:
-        """One :class:`GraspPrediction` per prompt. ``image`` is HWC uint8 RGB."""
+        """One :class:`GraspPrediction` per prompt. ``image`` is HWC uint8 RGB; ``depth`` (metres) and
+        ``intrinsics`` (the 3 x 3 camera matrix) are given where the caller has them (``sim-eval``
+        always does); a detector that needs them says so when they are missing."""
         ...
 
 
@@ -82,11 +85,18 @@ def list_detectors() -> list[str]:
     return sorted(_DETECTORS)
 
 
-def build_detector(spec: str, **kwargs: Any) -> GraspDetector:
+def build_detector(spec: str, *, rerank: str | None = None, **kwargs: Any) -> GraspDetector:
     """A detector from a registered name (``oracle``, ``graspsam``, ...) or a checkpoint path.
 
     A path is handed to the factory that recognises it (GraspSAM checkpoints, baseline checkpoints).
+    ``rerank`` (a grasp-outcome model name or file, e.g. ``grasp_outcome_default``) wraps any detector
+    in a :class:`graspsam.inference.reranker.RerankedDetector`.
     """
+    if rerank is not None:
+        from graspsam.inference.reranker import GraspReranker, RerankedDetector
+
+        return RerankedDetector(build_detector(spec, **kwargs),
+                                GraspReranker(rerank, device=kwargs.get("device") or "cpu"))
     _import_builtin_detectors()
     if spec in _DETECTORS:
         return _DETECTORS[spec](**kwargs)

@@ -40,6 +40,7 @@ class GraspSAMDetector:
         prompts: list[Prompt],
         *,
         depth: np.ndarray | None = None,
+        intrinsics: np.ndarray | None = None,
         ground_truth: list[GroundTruth] | None = None,
         top_k: int = 1,
     ) -> list[GraspPrediction]:

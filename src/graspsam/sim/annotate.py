@@ -1,13 +1,8 @@
 """Grasp annotation by physical trials, the way Jacquard was made.
 
-For every object of a scene, candidate rectangles are sampled in the image over the object's mask:
-
-* centre: a random mask pixel (a quarter of them the mask centroid);
-* angle: half near the mask's minor axis (the natural grasp, plus Gaussian noise), half uniform;
-* the centre then moves to the middle of the mask's extent along the axis;
-* opening: the mask's extent along the grasp axis through the centre plus a random margin (1-3 cm),
-  capped at the gripper's maximum opening;
-* jaw: the finger width in pixels.
+For every object of a scene, candidate rectangles are sampled in the image over the object's mask by
+:func:`graspsam.inference.candidates.sample_grasps_on_mask` (a quarter of the centres at the mask
+centroid, half the angles near its minor axis, the opening the mask's extent plus 1-3 cm).
 
 A cheap height-map check skips candidates whose fingers would land on something (an object taller than
 the fingertips inside a finger's footprint) or that would close on another object between the pads;
@@ -23,6 +18,10 @@ from typing import Any
 
 import numpy as np
 
+from graspsam.inference.candidates import (
+    CandidateConfig,
+    sample_grasps_on_mask,
+)
 from graspsam.sim.gripper import (
     GraspOutcome,
     Gripper,
@@ -70,42 +69,6 @@ class ObjectAnnotation:
                 "positives": len(self.positives), "negatives": len(self.negatives)}
 
 
-def principal_angle(mask: np.ndarray) -> float:
-    """Image angle (package convention) of the mask's minor axis: closing across the object."""
-    ys, xs = np.nonzero(mask)
-    pts = np.stack([xs, ys], 1).astype(np.float64)
-    pts -= pts.mean(0)
-    cov = pts.T @ pts / max(len(pts), 1)
-    _, evecs = np.linalg.eigh(cov)
-    minor = evecs[:, 0]  # eigenvalues ascending: the smallest spread
-    return float(math.atan2(-minor[1], minor[0]))
-
-
-def extent_along(mask: np.ndarray, center: np.ndarray, angle: float, max_len: float) -> tuple[float, float]:
-    """Extent (pixels) of the mask along the axis through ``center``, within ``max_len`` either side,
-    and the offset of that extent's midpoint from ``center`` along the axis."""
-    h, w = mask.shape
-    axis = np.array([math.cos(angle), -math.sin(angle)])
-    t = np.arange(-max_len, max_len + 0.5, 0.5)
-    pts = center[None] + t[:, None] * axis[None]
-    cols = np.floor(pts[:, 0]).astype(int)
-    rows = np.floor(pts[:, 1]).astype(int)
-    ok = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
-    inside = np.zeros(len(t), dtype=bool)
-    inside[ok] = mask[rows[ok], cols[ok]]
-    if not inside.any():
-        return 0.0, 0.0
-    lo, hi = float(t[inside].min()), float(t[inside].max())
-    return hi - lo + 1.0, (hi + lo) / 2
-
-
-def pixels_per_metre(depth: np.ndarray, focal: float, pixel: np.ndarray) -> float:
-    """Image pixels per metre at ``pixel`` (x, y) for a focal length in pixels, from the depth there
-    (0.7 m, about the camera's distance to the table, where the depth is missing)."""
-    d = float(depth[min(int(pixel[1]), depth.shape[0] - 1), min(int(pixel[0]), depth.shape[1] - 1)])
-    return focal / d if np.isfinite(d) and d > 0 else focal / 0.7
-
-
 def sample_candidates(
     scene: Scene,
     index: int,
@@ -117,39 +80,12 @@ def sample_candidates(
     """``n`` candidate rectangles (image pixels) over scene object ``index``."""
     cfg = config or AnnotationConfig()
     g = gripper or GripperConfig()
-    mask = scene.mask(index)
-    ys, xs = np.nonzero(mask)
-    if not len(xs):
-        return Grasps.empty()
-    f = scene.camera.intrinsics[0, 0]
-    centroid = np.array([xs.mean() + 0.5, ys.mean() + 0.5])
-    if not mask[int(centroid[1]), int(centroid[0])]:  # a ring or crescent: snap to the nearest pixel
-        k = np.argmin((xs + 0.5 - centroid[0]) ** 2 + (ys + 0.5 - centroid[1]) ** 2)
-        centroid = np.array([xs[k] + 0.5, ys[k] + 0.5])
-    minor = principal_angle(mask)
-    depth = scene.depth
-    centers, angles, widths, jaws = [], [], [], []
-    for _ in range(n):
-        if rng.random() < cfg.centroid_fraction:
-            c = centroid
-        else:
-            k = rng.integers(len(xs))
-            c = np.array([xs[k], ys[k]], dtype=np.float64) + rng.uniform(0, 1, 2)
-        if rng.random() < cfg.principal_fraction:
-            a = minor + math.radians(rng.normal(0.0, cfg.angle_noise_deg))
-        else:
-            a = rng.uniform(-math.pi / 2, math.pi / 2)
-        px_per_m = pixels_per_metre(depth, f, c)
-        max_px = g.max_opening * px_per_m
-        ext, mid = extent_along(mask, c, a, max_px)
-        # Centre the fingers on the object's extent along the axis, not on the sampled pixel.
-        c = c + mid * np.array([math.cos(a), -math.sin(a)])
-        width = min(ext + rng.uniform(*cfg.margin) * px_per_m, max_px)
-        centers.append(c)
-        angles.append(a)
-        widths.append(width)
-        jaws.append(g.finger_width * px_per_m)
-    return Grasps(np.array(centers), np.array(angles), np.array(widths), np.array(jaws), 1.0)
+    sampling = CandidateConfig(centroid_fraction=cfg.centroid_fraction,
+                               principal_fraction=cfg.principal_fraction,
+                               angle_noise_deg=cfg.angle_noise_deg, margin=tuple(cfg.margin),
+                               max_opening=g.max_opening, finger_width=g.finger_width)
+    return sample_grasps_on_mask(scene.mask(index), scene.depth, scene.camera.intrinsics[0, 0], n, rng,
+                                 sampling)
 
 
 def blocked(grasp: WorldGrasp, heightmap: HeightMap, target: int, gripper: GripperConfig,

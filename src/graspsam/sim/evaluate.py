@@ -134,7 +134,8 @@ def sim_eval(
                 gt = [GroundTruth(mask=scene.mask(target), grasps=ann.positives)]
             t_sim += time.perf_counter() - t0
             t0 = time.perf_counter()
-            pred = detector.predict(scene.rgb, [prompt], depth=scene.depth, ground_truth=gt, top_k=1)[0]
+            pred = detector.predict(scene.rgb, [prompt], depth=scene.depth,
+                                    intrinsics=scene.camera.intrinsics, ground_truth=gt, top_k=1)[0]
             t_detect += time.perf_counter() - t0
             t0 = time.perf_counter()
             record: dict[str, Any] = {"scene": i, "target": target_spec.name, "split": target_spec.split,

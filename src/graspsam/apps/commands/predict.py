@@ -4,7 +4,8 @@ Prompt flags: every ``--point`` / ``--neg-point`` belongs to one point prompt (l
 object in SAM); each ``--box`` is its own prompt, except that points plus exactly one box form one
 mixed prompt; ``--text`` grounds a phrase with Grounding DINO; ``--all-objects`` is the
 category-agnostic mode ("A rigid object."). Several prompts share one encoded image and are decoded
-in one batched call. With ``--depth`` and ``--intrinsics`` each grasp also gets a 6-DoF pose.
+in one batched call. With ``--depth`` and ``--intrinsics`` each grasp also gets a 6-DoF pose, and
+``--rerank`` reorders the grasps by the grasp-outcome model (:mod:`graspsam.inference.reranker`).
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_prompt_arguments(p)
     add_model_arguments(p)
     add_depth_arguments(p)
+    p.add_argument("--rerank", nargs="?", const="grasp_outcome_default", default=None, metavar="MODEL",
+                   help="rerank the grasps with a grasp-outcome model (default: the bundled "
+                        "grasp_outcome_default); needs --depth and --intrinsics")
     p.add_argument("--top-k", type=int, default=1, help="grasps per prompt (default 1)")
     p.add_argument(
         "--out", default="runs/predict", help="folder for the overlay and JSON (default runs/predict)"
@@ -259,13 +263,19 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("no prompt: give --point X,Y, --box X1,Y1,X2,Y2, --text TEXT or --all-objects")
     if (args.depth is None) != (args.intrinsics is None):
         raise UsageError("--depth and --intrinsics go together (poses need both)")
+    rerank = getattr(args, "rerank", None)
+    if rerank and args.depth is None:
+        raise UsageError("--rerank needs --depth and --intrinsics (the outcome model reads metric depth)")
     depth = load_depth(args.depth) if args.depth else None
     predictor = make_predictor(args)
+    asked = max(args.top_k, 10) if rerank else args.top_k  # the reranker also weighs the model's top 10
     try:
         predictor.set_image(image, depth=depth)
-        results = list(predictor.predict_batch(prompts, top_k=args.top_k)) if prompts else []
+        results = list(predictor.predict_batch(prompts, top_k=asked)) if prompts else []
         if args.all_objects:
-            results += predictor.predict_all_objects(top_k=args.top_k)
+            results += predictor.predict_all_objects(top_k=asked)
+        if rerank:
+            results = rerank_results(results, rerank, depth, args)
     except NoObjectDetected as exc:
         report = {"image": str(args.image), "model": str(args.model), "success": False, "error": str(exc)}
         write_json(report, args.json)
@@ -295,6 +305,27 @@ def run(args: argparse.Namespace) -> int:
         print(f"prompt {i} ({r.prompt.kind}): {len(r.grasps)} grasp(s); best {desc}")
     print(f"wrote {out / f'{stem}_grasps.png'} and {out / f'{stem}_grasps.json'}")
     return 0
+
+
+def rerank_results(results: list[Any], model: str, depth: np.ndarray, args: argparse.Namespace) -> list[Any]:
+    """Each result's grasps reordered by the grasp-outcome ``model`` (top ``args.top_k`` kept)."""
+    import dataclasses
+
+    from graspsam.inference.poses import depth_to_metres
+    from graspsam.inference.reranker import GraspReranker
+    from graspsam.modeling.weights import CheckpointError
+
+    scale = args.depth_scale
+    if scale is None:
+        scale = 0.001 if np.issubdtype(np.asarray(depth).dtype, np.integer) else 1.0
+    metres = depth_to_metres(depth, scale)
+    try:
+        reranker = GraspReranker(model, device=args.device)
+    except CheckpointError as exc:
+        raise _usage_error()(str(exc)) from None
+    k = parse_intrinsics(args.intrinsics)
+    return [dataclasses.replace(r, grasps=reranker.rerank(r.grasps, r.mask, metres, k, top_k=args.top_k))
+            for r in results]
 
 
 def make_report(

@@ -1,0 +1,132 @@
+"""Rerank grasps by a learned outcome model, from a depth image and the camera's focal length.
+
+GraspSAM (or any detector) answers a prompt with a mask and ranked grasps. :class:`GraspReranker`
+turns that into candidates (rectangles sampled over the mask by the annotator's own sampler,
+:mod:`graspsam.inference.candidates`, plus the detector's grasps, each also fitted to the mask's
+extent), drops those whose finger pads would land on something (:func:`fingers_blocked`), and orders
+the rest by the success probability of a :class:`~graspsam.modeling.grasp_outcome.GraspOutcomeNet`::
+
+    reranker = GraspReranker()                      # the bundled grasp_outcome_default
+    predictor.set_image(rgb, depth=depth_m)
+    res = predictor.predict(point_coords=[[x, y]], point_labels=[1], top_k=10)
+    best = reranker.rerank(res.grasps, res.mask, depth_m, K)   # quality = P(lift); blocked ones last
+
+:class:`RerankedDetector` does the same behind the ``GraspDetector`` protocol, so ``graspsam sim-eval
+--predictor-arg rerank=grasp_outcome_default`` reranks any detector (GraspSAM, the baselines).
+Sampling is seeded: the same inputs give the same grasps.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from graspsam.inference.candidates import CandidateConfig, fit_to_mask, sample_grasps_on_mask
+from graspsam.inference.detector import GraspDetector, GraspPrediction, GroundTruth
+from graspsam.inference.poses import CameraIntrinsics
+from graspsam.modeling.grasp_outcome import (
+    DEFAULT_OUTCOME_MODEL,
+    GraspOutcomeNet,
+    fingers_blocked,
+    grasp_crops,
+    load_grasp_outcome,
+)
+from graspsam.structures.grasps import Grasps
+from graspsam.structures.prompts import Prompt
+
+# How many of the detector's own grasps the reranker asks for and considers.
+DETECTOR_TOP_K = 10
+
+
+class GraspReranker:
+    """Candidates over the mask and the detector's grasps, ordered by a grasp-outcome model.
+
+    Args:
+        model: a :class:`GraspOutcomeNet`, or a bundled name / file for :func:`load_grasp_outcome`.
+        candidates: rectangles sampled over the mask per call.
+        seed: the sampler's seed (each call starts from it, so answers are reproducible).
+        clearance: metres added to the mask's extent when a detector grasp is fitted to the mask.
+    """
+
+    def __init__(self, model: GraspOutcomeNet | str | Path = DEFAULT_OUTCOME_MODEL, *, candidates: int = 64,
+                 seed: int = 0, clearance: float = 0.02, device: str | torch.device = "cpu") -> None:
+        if candidates < 0:
+            raise ValueError(f"candidates must be >= 0, got {candidates}")
+        self.model = model if isinstance(model, GraspOutcomeNet) else load_grasp_outcome(model, device=device)
+        self.model.eval()
+        self.candidates = int(candidates)
+        self.seed = int(seed)
+        self.clearance = float(clearance)
+        cfg = self.model.config
+        self.sampling = CandidateConfig(max_opening=cfg.max_opening, finger_width=cfg.finger_width)
+
+    def rerank(self, grasps: Grasps, mask: np.ndarray | None, depth: np.ndarray, intrinsics: Any,
+               top_k: int | None = None) -> Grasps:
+        """The candidates, best first: unblocked ones by success probability (their ``quality``), then
+        the blocked ones (quality 0). ``depth`` in metres (``poses.depth_to_metres``), ``intrinsics``
+        anything :meth:`CameraIntrinsics.from_any` takes (a 3 x 3 K, ``(fx, fy, cx, cy)``, ...)."""
+        focal = CameraIntrinsics.from_any(intrinsics).fx
+        depth = np.asarray(depth)
+        if mask is not None and np.asarray(mask).shape != depth.shape[:2]:
+            raise ValueError(f"mask shape {np.asarray(mask).shape} does not match the depth {depth.shape}")
+        target = np.zeros(depth.shape[:2], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        parts = [grasps]
+        if target.any():
+            cfg = self.model.config
+            parts = [sample_grasps_on_mask(target, depth, focal, self.candidates,
+                                           np.random.default_rng(self.seed), self.sampling),
+                     fit_to_mask(grasps, target, depth, focal, self.clearance, cfg.max_opening), grasps]
+        parts = [g for g in parts if len(g)]
+        if not parts:
+            return Grasps.empty()
+        cands = Grasps.concatenate(parts)
+        crops = grasp_crops(depth, target, cands, focal, self.model.config)
+        blocked = fingers_blocked(crops, self.model.config).numpy()
+        prob = self.model.predict_proba(crops)
+        score = np.where(blocked, 0.0, prob)
+        # Stable order: unblocked before blocked, then by probability, then candidate order.
+        order = np.lexsort((np.arange(len(cands)), -prob, blocked))
+        ranked = cands[order]
+        ranked = Grasps(ranked.center, ranked.angle, ranked.width, ranked.jaw, score[order].astype(float))
+        return ranked[:top_k] if top_k is not None else ranked
+
+
+def _as_2d(depth: np.ndarray) -> np.ndarray:
+    depth = np.asarray(depth)
+    return depth[..., 0] if depth.ndim == 3 and depth.shape[2] == 1 else depth
+
+
+class RerankedDetector:
+    """A :class:`GraspDetector` whose grasps a :class:`GraspReranker` reorders (needs depth and K)."""
+
+    def __init__(self, detector: GraspDetector, reranker: GraspReranker) -> None:
+        self.detector = detector
+        self.reranker = reranker
+        self.name = f"{getattr(detector, 'name', type(detector).__name__)}+rerank"
+        self.uses_ground_truth = bool(getattr(detector, "uses_ground_truth", False))
+
+    def predict(
+        self,
+        image: np.ndarray,
+        prompts: list[Prompt],
+        *,
+        depth: np.ndarray | None = None,
+        intrinsics: np.ndarray | None = None,
+        ground_truth: list[GroundTruth] | None = None,
+        top_k: int = 1,
+    ) -> list[GraspPrediction]:
+        if depth is None or intrinsics is None:
+            raise ValueError("reranking needs the depth image (metres) and the camera intrinsics; "
+                             f"got depth={'set' if depth is not None else None}, "
+                             f"intrinsics={'set' if intrinsics is not None else None}")
+        preds = self.detector.predict(image, prompts, depth=depth, intrinsics=intrinsics,
+                                      ground_truth=ground_truth, top_k=max(top_k, DETECTOR_TOP_K))
+        out = []
+        for p in preds:
+            grasps = self.reranker.rerank(p.grasps, p.mask, _as_2d(depth),
+                                          intrinsics, top_k=top_k)
+            out.append(GraspPrediction(grasps=grasps, mask=p.mask, timings=dict(p.timings)))
+        return out

@@ -1,0 +1,214 @@
+"""Train a grasp-outcome model (:mod:`graspsam.modeling.grasp_outcome`) on the simulator's trials.
+
+Every object ``graspsam sim generate`` writes in the Grasp-Anything layout keeps its trials: the
+successful rectangles in ``grasp_label_positive/`` and the failed ones in ``grasp_label_negative/``,
+with the scene's metric depth (``depth/``) and camera (``camera/``). Each trial becomes one crop
+(:func:`grasp_crops`, the object's true mask) and its outcome the label; the model is trained with
+binary cross-entropy, the crops flipped along and across the closing axis at random (the gripper is
+symmetric), and the epoch with the best validation ROC AUC is kept::
+
+    python -c "from graspsam.training.grasp_outcome import OutcomeTrainConfig, train_grasp_outcome; \\
+               train_grasp_outcome(OutcomeTrainConfig.from_yaml('configs/default_model/outcome.yaml'))"
+
+Training uses the dataset's ``train`` split and validation its ``val`` split (``data/splits.py``);
+``test`` roots are scored whole, for the record, and never used for a choice.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from graspsam.data.errors import DatasetError
+from graspsam.data.grasp_anything import parse_grasp_anything_rows
+from graspsam.data.io import read_npy, read_pt_tensor, read_text, read_tiff
+from graspsam.modeling.grasp_outcome import (
+    GraspOutcomeConfig,
+    GraspOutcomeNet,
+    grasp_crops,
+    save_grasp_outcome,
+)
+
+
+@dataclasses.dataclass
+class OutcomeTrainConfig:
+    train: list[str]  # Grasp-Anything-layout roots written by `graspsam sim generate`
+    test: list[str] = dataclasses.field(default_factory=list)  # scored whole (split "all")
+    output: str = "runs/grasp_outcome/grasp_outcome.safetensors"
+    epochs: int = 15
+    batch_size: int = 128
+    lr: float = 2e-3  # the one-cycle schedule's peak
+    weight_decay: float = 1e-4
+    seed: int = 0
+    width: int = 32
+    cells: int = 48
+    threads: int | None = None  # torch threads (None: torch's default)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> OutcomeTrainConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown grasp-outcome training key(s) {unknown}; known: {sorted(known)}")
+        config = cls(**data)
+        if not config.train:
+            raise ValueError("grasp-outcome training: 'train' is empty; give dataset roots")
+        if config.epochs < 1 or config.batch_size < 1:
+            raise ValueError("grasp-outcome training: epochs and batch_size must be >= 1")
+        if config.lr <= 0:
+            raise ValueError(f"grasp-outcome training: lr must be > 0, got {config.lr}")
+        return config
+
+    @classmethod
+    def from_yaml(cls, path: str | Path, overrides: dict[str, Any] | None = None) -> OutcomeTrainConfig:
+        import yaml
+
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"grasp-outcome config {path} does not exist")
+        data = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(data, dict):
+            raise ValueError(f"grasp-outcome config {path} must be a mapping")
+        return cls.from_dict({**data, **(overrides or {})})
+
+
+@dataclasses.dataclass
+class Trials:
+    crops: torch.Tensor  # [N, 4, cells, cells] float16
+    labels: torch.Tensor  # [N] float32, 1 = lifted
+    objects: int
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+
+def collect_trials(root: str | Path, split: str, config: GraspOutcomeConfig) -> Trials:
+    """The trials of one Grasp-Anything-layout root's ``split`` as crops and outcomes."""
+    from graspsam.data import build_dataset
+
+    root = Path(root)
+    dataset = build_dataset("grasp-anything", root, split=split)
+    scenes: dict[str, tuple[np.ndarray, float]] = {}
+    crops, labels = [], []
+    for record in dataset.records:
+        sha = record.key.rpartition("_")[0]
+        if sha not in scenes:
+            depth_file, camera_file = root / "depth" / f"{sha}.tiff", root / "camera" / f"{sha}.json"
+            try:
+                focal = float(json.loads(read_text(camera_file))["camera"]["intrinsics"][0][0])
+            except (KeyError, IndexError, TypeError, ValueError) as exc:
+                raise DatasetError(f"{camera_file}: no camera intrinsics ({exc})", camera_file) from None
+            # Records come scene by scene (sorted keys): keep only the current scene's depth.
+            scenes = {sha: (read_tiff(depth_file).astype(np.float32), focal)}
+        depth, focal = scenes[sha]
+        mask = read_npy(record.files["mask"]).astype(bool)
+        for path, outcome in ((record.files["grasps"], 1.0),
+                              (root / "grasp_label_negative" / f"{record.key}.pt", 0.0)):
+            if outcome == 0.0 and not path.is_file():  # an object whose every trial succeeded
+                continue
+            grasps, _ = parse_grasp_anything_rows(read_pt_tensor(path), path)
+            if len(grasps):
+                crops.append(grasp_crops(depth, mask, grasps, focal, config).half())
+                labels.append(torch.full((len(grasps),), outcome))
+    if not labels:
+        raise DatasetError(f"{root} ({split}) holds no trials", root)
+    out = Trials(torch.cat(crops), torch.cat(labels), len(dataset.records))
+    if out.labels.min() == out.labels.max():
+        raise DatasetError(f"{root} ({split}): every trial has the same outcome; the outcome model needs "
+                           "the failed trials (grasp_label_negative/) as well as the successes", root)
+    return out
+
+
+def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Area under the ROC curve (ties counted half), NaN when one class is absent."""
+    scores, labels = np.asarray(scores, dtype=np.float64), np.asarray(labels) > 0.5
+    n1, n0 = int(labels.sum()), int((~labels).sum())
+    if not n1 or not n0:
+        return float("nan")
+    order = np.argsort(scores, kind="mergesort")
+    ranks = np.empty(len(scores))
+    sorted_scores = scores[order]
+    # Average ranks over ties.
+    _, first, counts = np.unique(sorted_scores, return_index=True, return_counts=True)
+    avg = first + (counts + 1) / 2.0
+    ranks[order] = np.repeat(avg, counts)
+    return float((ranks[labels].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
+
+
+def _flip(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    along = torch.rand(len(x), generator=gen) < 0.5
+    across = torch.rand(len(x), generator=gen) < 0.5
+    x = torch.where(along[:, None, None, None], x.flip(3), x)
+    return torch.where(across[:, None, None, None], x.flip(2), x)
+
+
+def train_grasp_outcome(config: OutcomeTrainConfig) -> dict[str, Any]:
+    """Train, keep the best validation epoch, write ``config.output`` and ``metrics.json`` beside it."""
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    torch.manual_seed(config.seed)
+    t0 = time.perf_counter()
+    model_config = GraspOutcomeConfig(width=config.width, cells=config.cells)
+
+    def gather(roots: list[str], split: str) -> Trials:
+        parts = [collect_trials(r, split, model_config) for r in roots]
+        return Trials(torch.cat([p.crops for p in parts]), torch.cat([p.labels for p in parts]),
+                      sum(p.objects for p in parts))
+
+    train, val = gather(config.train, "train"), gather(config.train, "val")
+    tests = {str(r): collect_trials(r, "all", model_config) for r in config.test}
+    print(f"grasp-outcome trials: {len(train)} train ({float(train.labels.mean()):.1%} lifted), "
+          f"{len(val)} val, " + ", ".join(f"{len(v)} in {k}" for k, v in tests.items()), flush=True)
+    model = GraspOutcomeNet(model_config)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    steps_per_epoch = math.ceil(len(train) / config.batch_size)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimizer, config.lr,
+                                                   total_steps=config.epochs * steps_per_epoch)
+    gen = torch.Generator().manual_seed(config.seed)
+    history, best_auc, best_state, best_epoch = [], -math.inf, None, -1
+    for epoch in range(config.epochs):
+        model.train()
+        order = torch.randperm(len(train), generator=gen)
+        total = 0.0
+        for i in range(0, len(train), config.batch_size):
+            idx = order[i:i + config.batch_size]
+            if len(idx) < 2:  # BatchNorm needs two samples
+                continue
+            loss = F.binary_cross_entropy_with_logits(model(_flip(train.crops[idx].float(), gen)),
+                                                      train.labels[idx])
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            schedule.step()
+            total += float(loss.detach()) * len(idx)
+        val_auc = roc_auc(model.predict_proba(val.crops), val.labels.numpy())
+        history.append({"epoch": epoch, "train_loss": total / len(train), "val_auc": val_auc})
+        print(f"grasp-outcome epoch {epoch + 1}/{config.epochs}: train loss {total / len(train):.4f}, "
+              f"val AUC {val_auc:.3f} ({(time.perf_counter() - t0) / 60:.1f} min)", flush=True)
+        if val_auc > best_auc:
+            best_auc, best_epoch = val_auc, epoch
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    assert best_state is not None  # epochs >= 1 and a finite AUC (both classes are present)
+    model.load_state_dict(best_state)
+    metrics = {
+        "trials": {"train": len(train), "val": len(val), **{k: len(v) for k, v in tests.items()}},
+        "success_share": {"train": float(train.labels.mean()), "val": float(val.labels.mean())},
+        "objects": {"train": train.objects, "val": val.objects},
+        "best_epoch": best_epoch, "val_auc": best_auc,
+        "test_auc": {k: roc_auc(model.predict_proba(v.crops), v.labels.numpy()) for k, v in tests.items()},
+        "history": history, "config": dataclasses.asdict(config),
+        "minutes": round((time.perf_counter() - t0) / 60, 2),
+    }
+    output = Path(config.output)
+    save_grasp_outcome(model, output, extra={"training": {k: metrics[k] for k in
+                                                           ("trials", "best_epoch", "val_auc", "test_auc")}})
+    (output.parent / "metrics.json").write_text(json.dumps(metrics, indent=1) + "\n")
+    return metrics

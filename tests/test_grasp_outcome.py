@@ -1,0 +1,310 @@
+"""The grasp-outcome model (crops, finger test, files), the reranker and its training."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from graspsam.inference.candidates import fit_to_mask, sample_grasps_on_mask
+from graspsam.inference.detector import GraspPrediction, build_detector, register_detector
+from graspsam.inference.reranker import GraspReranker, RerankedDetector
+from graspsam.modeling.grasp_outcome import (
+    GraspOutcomeConfig,
+    GraspOutcomeNet,
+    fingers_blocked,
+    grasp_crops,
+    load_grasp_outcome,
+    save_grasp_outcome,
+)
+from graspsam.modeling.weights import CheckpointError
+from graspsam.structures.grasps import Grasps
+
+FOCAL = 300.0  # pixels: at 0.6 m, 500 px per metre
+K = np.array([[FOCAL, 0, 64], [0, FOCAL, 64], [0, 0, 1.0]])
+
+
+def _scene(size: int = 128) -> tuple[np.ndarray, np.ndarray]:
+    """Table at 0.6 m, a 4 cm tall box (0.56 m) at x 54-74, y 44-84: 2 cm wide, 8 cm long."""
+    depth = np.full((size, size), 0.6, dtype=np.float32)
+    mask = np.zeros((size, size), dtype=bool)
+    mask[44:84, 59:69] = True
+    depth[mask] = 0.56
+    return depth, mask
+
+
+def _grasp(x: float, y: float, angle: float, width_m: float = 0.06) -> Grasps:
+    return Grasps(np.array([[x, y]]), angle, width_m * FOCAL / 0.56, 0.024 * FOCAL / 0.56, 1.0)
+
+
+def test_crop_channels_follow_the_geometry():
+    depth, mask = _scene()
+    cfg = GraspOutcomeConfig()
+    crop = grasp_crops(depth, mask, _grasp(64, 64, 0.0), FOCAL, cfg)[0]
+    assert crop.shape == (4, cfg.cells, cfg.cells)
+    c = cfg.cells // 2
+    cell_m = cfg.crop_size_m / cfg.cells
+    # The box is 2 cm across the closing axis (x): ~2.4 cells at the centre are on it, the table beside.
+    assert abs(float(crop[0, c, c])) < 1e-6 and float(crop[1, c, c]) == 1.0
+    assert float(crop[0, c, c + 8]) == pytest.approx(-0.04 / cfg.height_scale_m, abs=1e-5)
+    assert float(crop[1, c, c + 8]) == 0.0
+    # Along y the box reaches 4 cm each way: still on it 3 cm away.
+    assert float(crop[1, c + int(0.03 / cell_m), c]) == 1.0
+    # Pads at +- (opening / 2 + thickness / 2) = +-3.6 cm, 1.2 cm thick, 2.4 cm across.
+    pad_cells = np.nonzero(crop[2, c].numpy())[0]
+    centre_m = (pad_cells + 0.5) * cell_m - cfg.crop_size_m / 2
+    assert (centre_m < 0).any() and (centre_m > 0).any()
+    assert ((np.abs(centre_m) > 0.030) & (np.abs(centre_m) < 0.042)).all()
+    assert float(crop[2, c + int(0.02 / cell_m), pad_cells[0]]) == 0.0  # beyond the finger's width
+    assert float(crop[3, c, c]) == 1.0 and float(crop[3, c, c + int(0.035 / cell_m)]) == 0.0
+
+
+def test_crops_turn_with_the_image():
+    """Rotating the image 90 deg counter-clockwise and the grasp with it gives the same crop."""
+    depth, mask = _scene()
+    depth[20:30, 90:100] = 0.5  # something off-centre, so the crop is not symmetric
+    g = _grasp(60.3, 70.7, 0.4)
+    a = grasp_crops(depth, mask, g, FOCAL)
+    w = depth.shape[1]
+    (x, y), = g.center
+    turned = Grasps(np.array([[y, w - x]]), g.angle + math.pi / 2, g.width, g.jaw, 1.0)
+    turn = np.ascontiguousarray(np.rot90(depth)), np.ascontiguousarray(np.rot90(mask))
+    b = grasp_crops(*turn, turned, FOCAL)
+    # Angles wrap to [-90, 90) deg, so the turned grasp closes in the opposite direction: the same
+    # crop turned by 180 deg (the model is trained with both flips).
+    assert torch.allclose(a, b.flip(2).flip(3), atol=1e-4)
+    assert not torch.allclose(a, b, atol=1e-2)
+    other = grasp_crops(depth, mask, Grasps(g.center, g.angle + 0.8, g.width, g.jaw, 1.0), FOCAL)
+    assert not torch.allclose(a, other, atol=1e-2)
+
+
+def test_fingers_blocked_by_a_neighbour_under_a_pad():
+    depth, mask = _scene()
+    g = _grasp(64, 64, 0.0)
+    assert not bool(fingers_blocked(grasp_crops(depth, mask, g, FOCAL))[0])
+    # A neighbour as tall as the box right where the +x pad lands (3.6 cm = 18 px at 500 px/m).
+    depth[56:72, 80:86] = 0.56
+    assert bool(fingers_blocked(grasp_crops(depth, mask, g, FOCAL))[0])
+    # A wider opening puts the pad beyond it.
+    assert not bool(fingers_blocked(grasp_crops(depth, mask, _grasp(64, 64, 0.0, 0.11), FOCAL))[0])
+
+
+@pytest.mark.parametrize("bad, message", [
+    (lambda d, m: (d * 1000, m, FOCAL), "millimetres"),
+    (lambda d, m: ((d * 1000).astype(np.uint16), m, FOCAL), "float metres"),
+    (lambda d, m: (d, m[:-1], FOCAL), "mask shape"),
+    (lambda d, m: (d, m, 0.0), "focal"),
+    (lambda d, m: (np.full_like(d, np.nan), m, FOCAL), "no valid"),
+])
+def test_crop_inputs_are_checked(bad, message):
+    depth, mask = _scene()
+    with pytest.raises(ValueError, match=message):
+        d, m, focal = bad(depth, mask)
+        grasp_crops(d, m, _grasp(64, 64, 0.0), focal)
+
+
+def test_save_and_load_round_trip(tmp_path):
+    torch.manual_seed(0)
+    model = GraspOutcomeNet(GraspOutcomeConfig(cells=16, width=4)).eval()
+    path = save_grasp_outcome(model, tmp_path / "m.safetensors", extra={"training": {"note": 1}})
+    loaded = load_grasp_outcome(path)
+    x = torch.randn(3, 4, 16, 16)
+    assert np.allclose(model.predict_proba(x), loaded.predict_proba(x))
+    assert loaded.config == model.config and loaded.header["training"] == {"note": 1}
+    with pytest.raises(ValueError, match="expected crops"):
+        loaded(torch.randn(2, 4, 48, 48))
+
+
+def test_loading_refuses_what_is_not_an_outcome_model(tmp_path):
+    from safetensors.torch import save_file
+
+    save_file({"w": torch.zeros(2)}, str(tmp_path / "other.safetensors"))
+    with pytest.raises(CheckpointError, match="not a grasp-outcome model"):
+        load_grasp_outcome(tmp_path / "other.safetensors")
+    (tmp_path / "junk.safetensors").write_bytes(b"not a file")
+    with pytest.raises(CheckpointError, match="not a safetensors file"):
+        load_grasp_outcome(tmp_path / "junk.safetensors")
+    with pytest.raises(CheckpointError, match="not found"):
+        load_grasp_outcome(tmp_path / "missing.safetensors")
+    with pytest.raises(CheckpointError, match="no bundled grasp-outcome model 'nope'"):
+        load_grasp_outcome("nope")
+    with pytest.raises(ValueError, match="unknown grasp-outcome config"):
+        GraspOutcomeConfig.from_dict({"cells": 16, "fingers": 3})
+
+
+class _OpeningScorer(GraspOutcomeNet):
+    """Success probability grows with the closing region's area (the opening): a known ranking."""
+
+    def predict_proba(self, crops, batch_size=512):
+        return crops[:, 3].mean(dim=(1, 2)).numpy() / 10 + 0.5
+
+
+def test_rerank_orders_candidates_by_the_model_and_blocked_last():
+    depth, mask = _scene()
+    depth[56:72, 80:86] = 0.56  # a neighbour: some candidates' pads land on it
+    scorer = _OpeningScorer(GraspOutcomeConfig())
+    reranker = GraspReranker(scorer, candidates=32, seed=3)
+    given = Grasps(np.array([[64.0, 64.0], [10.0, 10.0]]), np.array([0.0, 1.0]), np.array([40.0, 30.0]), 8.0,
+                   np.array([0.9, 0.5]))
+    out = reranker.rerank(given, mask, depth, K)
+    assert len(out) == 32 + 2 * len(given)
+    crops = grasp_crops(depth, mask, out, FOCAL)
+    blocked = fingers_blocked(crops).numpy()
+    prob = scorer.predict_proba(crops)
+    assert blocked.any() and not blocked.all()
+    first_blocked = int(np.argmax(blocked))
+    assert not blocked[:first_blocked].any() and blocked[first_blocked:].all()
+    assert np.all(np.diff(prob[:first_blocked]) <= 1e-12)  # best first
+    assert np.allclose(out.quality[:first_blocked], prob[:first_blocked])
+    assert (out.quality[first_blocked:] == 0).all()
+    again = reranker.rerank(given, mask, depth, K, top_k=5)
+    assert len(again) == 5 and np.allclose(again.center, out.center[:5])  # seeded
+    other = GraspReranker(scorer, candidates=32, seed=4).rerank(given, mask, depth, K)
+    assert not np.allclose(np.sort(other.center[:, 0]), np.sort(out.center[:, 0]))
+    # Without a mask there is nothing to sample over: only the detector's own grasps, reranked.
+    alone = reranker.rerank(given, None, depth, K)
+    assert len(alone) == 2 and {tuple(c) for c in alone.center} == {tuple(c) for c in given.center}
+
+
+def test_rerank_inputs_are_checked():
+    depth, mask = _scene()
+    reranker = GraspReranker(GraspOutcomeNet(), candidates=4)
+    g = _grasp(64, 64, 0.0)
+    with pytest.raises(ValueError, match="intrinsics must be"):
+        reranker.rerank(g, mask, depth, K[:2])
+    with pytest.raises(ValueError, match="fx and fy must be positive"):
+        reranker.rerank(g, mask, depth, (0.0, 300.0, 64.0, 64.0))
+    assert len(reranker.rerank(g, mask, depth, (FOCAL, FOCAL, 64.0, 64.0))) == 4 + 2
+    with pytest.raises(ValueError, match="mask shape"):
+        reranker.rerank(g, mask[:10], depth, K)
+    with pytest.raises(ValueError, match="candidates"):
+        GraspReranker(GraspOutcomeNet(), candidates=-1)
+
+
+def test_fit_to_mask_centres_and_opens_on_the_extent():
+    depth, mask = _scene()
+    g = Grasps(np.array([[61.0, 64.0], [5.0, 5.0]]), 0.0, 10.0, 8.0, 1.0)
+    out = fit_to_mask(g, mask, depth, FOCAL, clearance=0.02)
+    px_per_m = FOCAL / 0.56
+    assert out.center[0, 0] == pytest.approx(64.0, abs=0.5)  # the box spans x 59-69
+    assert out.width[0] == pytest.approx(10.5 + 0.02 * px_per_m, abs=1.0)
+    assert np.allclose(out.center[1], [5.0, 5.0]) and out.width[1] == 10.0  # misses the mask: unchanged
+    cands = sample_grasps_on_mask(mask, depth, FOCAL, 20, np.random.default_rng(0))
+    assert len(cands) == 20 and mask[cands.center[:, 1].astype(int), cands.center[:, 0].astype(int)].all()
+
+
+class _FixedDetector:
+    name = "fixed"
+
+    def __init__(self, mask):
+        self.mask, self.calls = mask, []
+
+    def predict(self, image, prompts, *, depth=None, intrinsics=None, ground_truth=None, top_k=1):
+        self.calls.append(top_k)
+        g = Grasps(np.array([[64.0, 64.0]]), 0.3, 30.0, 8.0, 0.7)
+        return [GraspPrediction(grasps=g, mask=self.mask) for _ in prompts]
+
+
+def test_reranked_detector_needs_depth_and_intrinsics():
+    depth, mask = _scene()
+    inner = _FixedDetector(mask)
+    det = RerankedDetector(inner, GraspReranker(GraspOutcomeNet(), candidates=8))
+    image = np.zeros((128, 128, 3), np.uint8)
+    with pytest.raises(ValueError, match="intrinsics"):
+        det.predict(image, [object()], depth=depth)
+    out = det.predict(image, [object(), object()], depth=depth[..., None], intrinsics=K, top_k=3)
+    assert det.name == "fixed+rerank" and inner.calls == [10]
+    assert len(out) == 2 and all(len(p.grasps) == 3 and p.mask is mask for p in out)
+
+
+def test_build_detector_wraps_any_detector_with_rerank(tmp_path):
+    _, mask = _scene()
+    name = "test-fixed-for-rerank"
+    register_detector(name)(lambda **kw: _FixedDetector(mask))
+    small = GraspOutcomeNet(GraspOutcomeConfig(cells=16, width=4))
+    path = save_grasp_outcome(small, tmp_path / "o.safetensors")
+    det = build_detector(name, rerank=str(path))
+    assert isinstance(det, RerankedDetector) and det.reranker.model.config.cells == 16
+    assert isinstance(build_detector(name), _FixedDetector)
+
+
+# --------------------------------------------------------------------------- training
+def _write_trials(root, scenes: int = 12, negatives: bool = True) -> None:
+    """A Grasp-Anything layout with depth, camera and both outcomes; success = grasp across the box."""
+    from PIL import Image
+
+    from graspsam.sim.writers import grasp_anything_tensor
+
+    rng = np.random.default_rng(0)
+    for sub in ("image", "mask", "depth", "camera", "grasp_label_positive", "grasp_label_negative", "splits"):
+        (root / sub).mkdir(parents=True, exist_ok=True)
+    import tifffile
+
+    keys = []
+    for s in range(scenes):
+        sha = f"{s:064x}"
+        depth, mask = _scene()
+        Image.fromarray(np.zeros((128, 128, 3), np.uint8)).save(root / "image" / f"{sha}.jpg")
+        tifffile.imwrite(root / "depth" / f"{sha}.tiff", depth)
+        (root / "camera" / f"{sha}.json").write_text(json.dumps({"camera": {"intrinsics": K.tolist()}}))
+        buf = io.BytesIO()
+        np.save(buf, mask.astype(np.uint8))
+        (root / "mask" / f"{sha}_0.npy").write_bytes(buf.getvalue())
+        centers = np.stack([rng.uniform(60, 68, 8), rng.uniform(48, 80, 8)], 1)
+        across = Grasps(centers, rng.normal(0, 0.1, 8), 40.0, 12.0, 1.0)
+        along = Grasps(centers, math.pi / 2 + rng.normal(0, 0.1, 8), 40.0, 12.0, 1.0)
+        torch.save(grasp_anything_tensor(across, 1.0), root / "grasp_label_positive" / f"{sha}_0.pt")
+        if negatives:
+            torch.save(grasp_anything_tensor(along, -1.0), root / "grasp_label_negative" / f"{sha}_0.pt")
+        keys.append(f"{sha}_0")
+    (root / "splits" / "seen.txt").write_text("\n".join(keys) + "\n")
+    (root / "splits" / "unseen.txt").write_text("")
+
+
+def test_training_learns_the_outcome_and_writes_a_loadable_model(tmp_path):
+    from graspsam.training.grasp_outcome import OutcomeTrainConfig, train_grasp_outcome
+
+    pytest.importorskip("tifffile")
+    _write_trials(tmp_path / "data", scenes=24)
+    config = OutcomeTrainConfig(train=[str(tmp_path / "data")], test=[str(tmp_path / "data")],
+                                output=str(tmp_path / "run" / "o.safetensors"), epochs=6, batch_size=32,
+                                cells=16, width=8, lr=5e-3)
+    metrics = train_grasp_outcome(config)
+    assert metrics["trials"]["train"] == 2 * 8 * 20 and metrics["trials"]["val"] == 2 * 8
+    assert metrics["success_share"]["train"] == 0.5
+    assert len(metrics["history"]) == 6
+    assert metrics["test_auc"][str(tmp_path / "data")] > 0.9  # across the box lifts, along it does not
+    model = load_grasp_outcome(tmp_path / "run" / "o.safetensors")
+    assert model.header["training"]["best_epoch"] == metrics["best_epoch"]
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["val_auc"] == metrics["val_auc"]
+
+
+def test_training_needs_failed_trials(tmp_path):
+    from graspsam.data.errors import DatasetError
+    from graspsam.training.grasp_outcome import OutcomeTrainConfig, collect_trials
+
+    pytest.importorskip("tifffile")
+    _write_trials(tmp_path / "data", scenes=4, negatives=False)
+    with pytest.raises(DatasetError, match="failed trials"):
+        collect_trials(tmp_path / "data", "all", GraspOutcomeConfig(cells=16))
+    with pytest.raises(ValueError, match="unknown grasp-outcome training key"):
+        OutcomeTrainConfig.from_dict({"train": ["x"], "epoch": 3})
+    with pytest.raises(ValueError, match="'train' is empty"):
+        OutcomeTrainConfig.from_dict({"train": []})
+
+
+def test_roc_auc_matches_the_pairwise_definition():
+    from graspsam.training.grasp_outcome import roc_auc
+
+    rng = np.random.default_rng(1)
+    scores = rng.integers(0, 5, 200).astype(float)  # many ties
+    labels = rng.random(200) < 0.4
+    pos, neg = scores[labels], scores[~labels]
+    wins = (pos[:, None] > neg[None]).sum() + 0.5 * (pos[:, None] == neg[None]).sum()
+    pairwise = wins / (len(pos) * len(neg))
+    assert roc_auc(scores, labels) == pytest.approx(pairwise)
+    assert math.isnan(roc_auc(scores, np.ones(200, bool)))
