@@ -339,6 +339,28 @@ def stage_bundle(args: argparse.Namespace) -> None:
     print(f"bundled {BUNDLE_NAME}: {size / 1e6:.1f} MB in {WEIGHTS}")
 
 
+def _outcome_text() -> str:
+    """The card's paragraph on the ``+ outcome reranker`` rows, from the bundled outcome model's header."""
+    from graspsam.modeling.grasp_outcome import bundled_outcome_path, load_grasp_outcome
+
+    path = bundled_outcome_path(OUTCOME_NAME)
+    if not path.is_file():
+        return ""
+    facts = load_grasp_outcome(path).header.get("training", {})
+    trials = facts.get("trials", {})
+    tests = ", ".join(f"{v:.3f} on `{Path(k).name}`" for k, v in (facts.get("test_auc") or {}).items())
+    return (f"The `+ outcome reranker` rows execute the best grasp of the detector's 10 and 64 candidates\n"
+            f"over its predicted mask, ranked by the bundled `{OUTCOME_NAME}` "
+            f"(`graspsam.inference.reranker`,\n`weights/outcome/`): a CNN on grasp-aligned depth crops "
+            f"trained on the cluttered training scenes'\nsimulated trials, successes and failures "
+            f"({trials.get('train', '?')} trials; ROC AUC {facts.get('val_auc', float('nan')):.3f} on "
+            f"the\n{trials.get('val', '?')} validation trials, {tests or 'no test set'}). It needs the "
+            f"depth and the camera\nintrinsics, which the grasp-success datasets do not hand to a "
+            f"detector: those rows have no\nrectangle-metric cells. The two baselines' rows run the same "
+            f"pipeline on the same stage-1 SAM mask,\nand the grasp chosen is nearly always one sampled "
+            f"over the mask rather than one of the detector's own,\nso the two rows nearly coincide.")
+
+
 def _near_horizontal(sim_files: list[Path]) -> str:
     """Share of sim-eval reports' executed grasps within 30 deg of horizontal, as text."""
     if not all(f.is_file() for f in sim_files):
@@ -444,11 +466,15 @@ def stage_card(args: argparse.Namespace) -> None:
     others = [r for name, r in rows.items() if name not in (ROWS["graspsam"], ROWS["oracle"])]
     ahead = {t: all(ours[t]["h"] > o[t]["h"] for o in others) for t in ours}
     phys = results["sim_eval"].get(ROWS["graspsam"], {}).get("success_rate") or 0.0
+    reranked = results["sim_eval"].get(ROWS["graspsam_rerank"], {}).get("success_rate")
     goals = "; ".join(
         [f"ahead of every baseline on {t} H: {'yes' if ok else 'no'}" for t, ok in ahead.items()]
         + [f"physical success >= 86 % (the paper's robot): {'yes' if phys >= 0.86 else 'no'} "
-           f"({100 * phys:.1f} %)"]
+           f"({100 * phys:.1f} %, the top grasp)"]
+        + ([f"with the outcome reranker: {'yes' if reranked >= 0.86 else 'no'} ({100 * reranked:.1f} %)"]
+           if reranked is not None else [])
     )
+    outcome_text = _outcome_text()
     sim_attempts = next(iter(results["sim_eval"].values()), {}).get("attempts", "?")
     seeds_text = " and ".join(str(x) for x in seeds)
     miou = ", ".join(f"{k} {v:.3f}" for k, v in pre["val_miou"].items())
@@ -513,6 +539,8 @@ The last column is a second run of the same scenes with {clearance_cm:g} cm adde
 opening before execution (`graspsam sim-eval --opening-margin`, a robot's pre-grasp clearance); the
 other columns execute the openings as predicted, the protocol's default.
 
+{outcome_text}
+
 Failed attempts by what the simulated trial recorded (`failure_modes` of the sim-eval report; openings
 as predicted): `slipped`, the target was between both fingers once they closed but did not rise;
 `approach_blocked`, a finger came down on something before reaching the grasp depth and the target
@@ -543,7 +571,8 @@ Issue 8's goals: {goals}.
   checkpoints with `graspsam train` (`configs/graspsam_paper.yaml`).
 * Objects are small at 256 px (2-3 % of the image) and the grasp maps are 64 x 64: thin objects and
   parts narrower than ~8 px are where masks and grasps fail first.
-* Physical success in clutter (sim-eval, {100 * phys:.0f} % pooled) is below the paper's robot (86 %);
+* Physical success in clutter (sim-eval, {100 * phys:.0f} % pooled for the top grasp) is below the
+  paper's robot (86 %);
   the failure table above says how its attempts failed. Angles: {lean_text}. The grasp features
   come from a 16 x 16 SAM embedding at this resolution; a finer S/4 encoder feature in the decoder
   (`model.early_strides`) gave better masks and single-object grasps but not better clutter or
@@ -552,8 +581,9 @@ Issue 8's goals: {goals}.
   session) raised grasp success on every test set for two training seeds but not the physical
   count. The annotator's grasp sampler given the target's true mask and a collision
   check on the rendered height map, with no model and no trial, also stays below 86 % on the same
-  attempts (`benchmarks/sim_grasp_choice.py`): the goal takes a detector that predicts a trial's
-  outcome better than that geometry does.
+  attempts (`benchmarks/sim_grasp_choice.py`). The outcome reranker, a model of the trial's outcome,
+  lifts {_pct(reranked)} % with GraspSAM's mask; most of what it still misses is the mask: a neighbour
+  lifted because the predicted mask spread onto it (`docs/default_model.md`).
 * Grasp success in clutter depends on how densely the test objects are labelled: with 8 candidate
   grasps tried per object (`clutter`) a grasp on a part of the object no trial covered counts as a
   miss, for every model; `clutter_dense` judges the same scenes against 24 candidates per object.
