@@ -130,6 +130,57 @@ def test_recipe_eval_dry_run_prints_and_writes_nothing(tmp_path, monkeypatch, ca
     assert [p for p in tmp_path.rglob("*") if p.is_file()] == []
 
 
+def test_recipe_eval_dry_run_of_a_reranked_row_is_physical_only(tmp_path, monkeypatch, capsys):
+    import argparse
+
+    recipe = _recipe_script()
+    monkeypatch.setattr(recipe, "RUNS", tmp_path)
+    recipe.stage_eval(argparse.Namespace(dry_run=True, models="graspsam_rerank", reuse=False, skip_sim=False))
+    printed = capsys.readouterr().out
+    assert "grasp success of graspsam_rerank" not in printed
+    assert printed.count("sim-eval --predictor graspsam") == 4  # 2 seeds, as predicted and +2 cm
+    assert "rerank=" in printed and "grasp_outcome_default" in printed
+
+
+def test_markdown_gives_a_physical_only_row_dashes():
+    recipe = _recipe_script()
+    cfg = {"test_sets": {"single": {}}, "sim_seeds": [0], "sim_clearance": None}
+    grasp = {recipe.ROWS["graspsam"]: {"single": {"samples": {"base": 2, "new": 2}, "base": 0.5, "new": 1.0,
+                                                   "h": 0.667}}}
+    run = {"success_rate": 0.8, "interval_95": [0.7, 0.9],
+           "per_seed": {"0": {"successes": 8, "attempts": 10}}}
+    sim = {recipe.ROWS["graspsam"]: run, recipe.ROWS["graspsam_rerank"]: run}
+    table = recipe._markdown(grasp, sim, {}, cfg).splitlines()
+    assert table[2].startswith("| GraspSAM (ours, bundled) | 50.0 (n=2) | 100.0 (n=2) | 66.7 |")
+    assert table[3] == "| GraspSAM + outcome reranker | - | - | - | 80.0 [70.0-90.0] (8/10) |"
+
+
+def test_bundled_outcome_model_reranks_the_bundled_example(model, offline):
+    """The shipped reranker, on the example's metric depth and camera, keeps each grasp on its object."""
+    from graspsam.inference.poses import depth_to_metres
+    from graspsam.inference.predictor import GraspPredictor
+    from graspsam.inference.reranker import GraspReranker
+    from graspsam.modeling.grasp_outcome import DEFAULT_OUTCOME_MODEL, bundled_outcome_path
+
+    path = bundled_outcome_path()
+    assert path.is_file() and path.stat().st_size < 10e6
+    reranker = GraspReranker(DEFAULT_OUTCOME_MODEL)
+    facts = reranker.model.header["training"]
+    assert facts["val_auc"] > 0.8 and facts["trials"]["train"] > 1000
+    scene = json.loads((ASSETS / "example_scene.json").read_text())
+    image = np.asarray(Image.open(ASSETS / scene["image"]).convert("RGB"))
+    depth = depth_to_metres(np.asarray(Image.open(ASSETS / scene["depth"])), scene["depth_scale"])
+    predictor = GraspPredictor(model)
+    predictor.set_image(image, depth=depth)
+    for obj in scene["objects"]:
+        x0, y0, x1, y1 = obj["box"]
+        res = predictor.predict(point_coords=[obj["point"]], point_labels=[1], top_k=10)
+        best = reranker.rerank(res.grasps, res.mask, depth, scene["intrinsics"], top_k=3)
+        assert len(best) == 3 and 0.0 < best.quality[0] <= 1.0 and np.all(np.diff(best.quality) <= 0)
+        cx, cy = best.center[0]
+        assert x0 <= cx <= x1 and y0 <= cy <= y1, (obj["name"], (cx, cy))
+
+
 def _recipe_script():
     import importlib.util
 
