@@ -348,13 +348,25 @@ def _outcome_text() -> str:
         return ""
     facts = load_grasp_outcome(path).header.get("training", {})
     trials = facts.get("trials", {})
+    recipe = yaml.safe_load((CONFIGS / "outcome.yaml").read_text())
+    views = ["the object's true mask"]
+    if recipe.get("mask_model"):
+        clicks = recipe.get("clicks", 10)
+        views.append(f"the mask `{recipe['mask_model']}` predicts for {clicks} clicks on it")
+    if recipe.get("bleed_negatives"):
+        views.append("its mask united with a touching neighbour's, the neighbour's successful grasps "
+                     "then counting as failures")
+    seen = ("; every trial seen with " + ", with ".join(views)) if len(views) > 1 else ""
+    prompt = (" The model also sees the prompt's clicks, so it can keep to the part of a spread mask "
+              "the user meant.") if recipe.get("prompt_channel") else ""
     tests = ", ".join(f"{v:.3f} on `{Path(k).name}`" for k, v in (facts.get("test_auc") or {}).items())
     return (f"The `+ outcome reranker` rows execute the best grasp of the detector's 10 and 64 candidates\n"
             f"over its predicted mask, ranked by the bundled `{OUTCOME_NAME}` "
             f"(`graspsam.inference.reranker`,\n`weights/outcome/`): a CNN on grasp-aligned depth crops "
-            f"trained on the cluttered training scenes'\nsimulated trials, successes and failures "
-            f"({trials.get('train', '?')} trials; ROC AUC {facts.get('val_auc', float('nan')):.3f} on "
-            f"the\n{trials.get('val', '?')} validation trials, {tests or 'no test set'}). It needs the "
+            f"trained on the cluttered training scenes'\nsimulated trials, successes and failures{seen} "
+            f"({trials.get('train', '?')} crops; ROC AUC {facts.get('val_auc', float('nan')):.3f} on "
+            f"the\n{trials.get('val', '?')} validation crops, {tests or 'no test set'} with true masks)."
+            f"{prompt} It needs the "
             f"depth and the camera\nintrinsics, which the grasp-success datasets do not hand to a "
             f"detector: those rows have no\nrectangle-metric cells. The two baselines' rows run the same "
             f"pipeline on the same stage-1 SAM mask,\nand the grasp chosen is nearly always one sampled "

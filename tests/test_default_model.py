@@ -167,6 +167,7 @@ def test_bundled_outcome_model_reranks_the_bundled_example(model, offline):
     reranker = GraspReranker(DEFAULT_OUTCOME_MODEL)
     facts = reranker.model.header["training"]
     assert facts["val_auc"] > 0.8 and facts["trials"]["train"] > 1000
+    assert reranker.model.config.prompt_channel  # the bundled model reads the clicks
     scene = json.loads((ASSETS / "example_scene.json").read_text())
     image = np.asarray(Image.open(ASSETS / scene["image"]).convert("RGB"))
     depth = depth_to_metres(np.asarray(Image.open(ASSETS / scene["depth"])), scene["depth_scale"])
@@ -175,7 +176,7 @@ def test_bundled_outcome_model_reranks_the_bundled_example(model, offline):
     for obj in scene["objects"]:
         x0, y0, x1, y1 = obj["box"]
         res = predictor.predict(point_coords=[obj["point"]], point_labels=[1], top_k=10)
-        best = reranker.rerank(res.grasps, res.mask, depth, scene["intrinsics"], top_k=3)
+        best = reranker.rerank(res.grasps, res.mask, depth, scene["intrinsics"], top_k=3, prompt=res.prompt)
         assert len(best) == 3 and 0.0 < best.quality[0] <= 1.0 and np.all(np.diff(best.quality) <= 0)
         cx, cy = best.center[0]
         assert x0 <= cx <= x1 and y0 <= cy <= y1, (obj["name"], (cx, cy))

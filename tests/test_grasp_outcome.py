@@ -19,10 +19,12 @@ from graspsam.modeling.grasp_outcome import (
     fingers_blocked,
     grasp_crops,
     load_grasp_outcome,
+    prompt_points,
     save_grasp_outcome,
 )
 from graspsam.modeling.weights import CheckpointError
 from graspsam.structures.grasps import Grasps
+from graspsam.structures.prompts import Prompt
 
 FOCAL = 300.0  # pixels: at 0.6 m, 500 px per metre
 K = np.array([[FOCAL, 0, 64], [0, FOCAL, 64], [0, 0, 1.0]])
@@ -80,6 +82,50 @@ def test_crops_turn_with_the_image():
     assert not torch.allclose(a, b, atol=1e-2)
     other = grasp_crops(depth, mask, Grasps(g.center, g.angle + 0.8, g.width, g.jaw, 1.0), FOCAL)
     assert not torch.allclose(a, other, atol=1e-2)
+
+
+def test_prompt_channel_marks_the_clicks_in_the_crop_frame():
+    depth, mask = _scene()
+    cfg = GraspOutcomeConfig(prompt_channel=True)
+    cell_m = cfg.crop_size_m / cfg.cells
+    px_per_m = FOCAL / 0.56
+    g = _grasp(64, 64, 0.0)
+    # One click 3 cm along the closing axis (+x), one 2 cm across it (image y down = crop v).
+    clicks = np.array([[64 + 0.03 * px_per_m, 64.0], [64.0, 64 + 0.02 * px_per_m]])
+    crop = grasp_crops(depth, mask, g, FOCAL, cfg, clicks)
+    assert crop.shape == (1, 5, cfg.cells, cfg.cells)
+    assert torch.equal(crop[:, :4], grasp_crops(depth, mask, g, FOCAL))  # the other channels unchanged
+    ch = crop[0, 4].numpy()
+    c = cfg.cells // 2
+    assert ch.max() <= 1.0 and ch[c, c] < 0.3  # 2 cm (two sigmas) from the nearest click
+    along = ch[c - 1:c + 1].max(0)  # the row through the centre: the first click's bump along x
+    assert (np.argmax(along) + 0.5) * cell_m - cfg.crop_size_m / 2 == pytest.approx(0.03, abs=cell_m)
+    across = ch[:, c - 1:c + 1].max(1)
+    assert (np.argmax(across) + 0.5) * cell_m - cfg.crop_size_m / 2 == pytest.approx(0.02, abs=cell_m)
+    with pytest.raises(ValueError, match="reads the prompt"):
+        grasp_crops(depth, mask, g, FOCAL, cfg)
+
+
+def test_prompt_points_are_the_positive_clicks_or_the_box_centre():
+    clicks = Prompt(point_coords=np.array([[1.0, 2.0], [5.0, 6.0]]), point_labels=np.array([1, 0]))
+    assert np.allclose(prompt_points(clicks), [[1.0, 2.0]])
+    assert np.allclose(prompt_points(Prompt(box=np.array([10.0, 20.0, 30.0, 60.0]))), [[20.0, 40.0]])
+    with pytest.raises(ValueError, match="positive clicks or a box"):
+        prompt_points(Prompt(point_coords=np.array([[1.0, 2.0]]), point_labels=np.array([0])))
+
+
+def test_a_prompt_reading_reranker_needs_the_prompt_and_uses_it():
+    depth, mask = _scene()
+    torch.manual_seed(0)
+    reranker = GraspReranker(GraspOutcomeNet(GraspOutcomeConfig(prompt_channel=True)), candidates=16)
+    g = _grasp(64, 64, 0.0)
+    with pytest.raises(ValueError, match="pass prompt="):
+        reranker.rerank(g, mask, depth, K)
+    top = Prompt(point_coords=np.array([[64.0, 50.0]]), point_labels=np.array([1]))
+    bottom = {"point_coords": [[64.0, 78.0]], "point_labels": [1]}
+    a = reranker.rerank(g, mask, depth, K, prompt=top)
+    b = reranker.rerank(g, mask, depth, K, prompt=bottom)
+    assert len(a) == len(b) == 16 + 2 and not np.allclose(a.quality, b.quality)
 
 
 def test_fingers_blocked_by_a_neighbour_under_a_pad():
@@ -295,6 +341,68 @@ def test_training_needs_failed_trials(tmp_path):
         OutcomeTrainConfig.from_dict({"train": ["x"], "epoch": 3})
     with pytest.raises(ValueError, match="'train' is empty"):
         OutcomeTrainConfig.from_dict({"train": []})
+
+
+def test_trials_are_also_seen_with_predicted_and_spread_masks(tmp_path):
+    """Two touching boxes a scene: each trial with the true mask, the predictor's mask, and the two
+    masks united, where the neighbour's successes count as failures for the prompted box."""
+    from types import SimpleNamespace
+
+    import tifffile
+
+    from graspsam.sim.writers import grasp_anything_tensor
+    from graspsam.training.grasp_outcome import collect_trials
+
+    root = tmp_path / "data"
+    for sub in ("image", "mask", "depth", "camera", "grasp_label_positive", "grasp_label_negative", "splits"):
+        (root / sub).mkdir(parents=True)
+    boxes = [(slice(44, 84), slice(59, 69)), (slice(44, 84), slice(71, 81))]  # 2 px apart
+    keys = []
+    for s_ in range(2):
+        sha = f"{s_:064x}"
+        depth = np.full((128, 128), 0.6, np.float32)
+        tifffile.imwrite(root / "depth" / f"{sha}.tiff", depth)
+        (root / "camera" / f"{sha}.json").write_text(json.dumps({"camera": {"intrinsics": K.tolist()}}))
+        from PIL import Image
+
+        Image.fromarray(np.zeros((128, 128, 3), np.uint8)).save(root / "image" / f"{sha}.jpg")
+        for k, (rows, cols) in enumerate(boxes):
+            mask = np.zeros((128, 128), np.uint8)
+            mask[rows, cols] = 1
+            np.save(root / "mask" / f"{sha}_{k}.npy", mask)
+            cx = (cols.start + cols.stop) / 2
+            g = Grasps(np.array([[cx, 60.0], [cx, 70.0]]), 0.0, 20.0, 8.0, 1.0)
+            torch.save(grasp_anything_tensor(g, 1.0), root / "grasp_label_positive" / f"{sha}_{k}.pt")
+            torch.save(grasp_anything_tensor(g[:1], -1.0), root / "grasp_label_negative" / f"{sha}_{k}.pt")
+            keys.append(f"{sha}_{k}")
+    (root / "splits" / "seen.txt").write_text("\n".join(keys) + "\n")
+    (root / "splits" / "unseen.txt").write_text("")
+
+    class SpreadingPredictor:
+        """Every prompt gets both boxes: a mask that spread onto the neighbour."""
+
+        def set_image(self, image):
+            self.shape = image.shape[:2]
+
+        def predict_batch(self, prompts):
+            both = np.zeros(self.shape, bool)
+            for rows, cols in boxes:
+                both[rows, cols] = True
+            return [SimpleNamespace(mask=both) for _ in prompts]
+
+    cfg = GraspOutcomeConfig(cells=16, prompt_channel=True)
+    plain = collect_trials(root, "all", cfg)
+    assert plain.views == {"true": 2 * 2 * 3, "predicted": 0, "bleed": 0}
+    every = collect_trials(root, "all", cfg, predictor=SpreadingPredictor(), bleed=True)
+    # Per object: its 3 trials with the true and the predicted mask; spread: its 3 and the other's 2.
+    assert every.views == {"true": 12, "predicted": 12, "bleed": 2 * 2 * (3 + 2)}
+    assert len(every) == 12 + 12 + 20 and every.crops.shape[1] == 5
+    # Per object: true (2 won, 1 failed), predicted (the same), spread (its own; the other's 2 fail).
+    assert every.labels.tolist() == ([1, 1, 0] * 2 + [1, 1, 0, 0, 0]) * 4
+    # The prompt channel holds the clicks.
+    assert float(every.crops[:, 4].amax()) > 0.5
+    again = collect_trials(root, "all", cfg, predictor=SpreadingPredictor(), bleed=True)
+    assert torch.equal(every.crops, again.crops)  # seeded
 
 
 def test_roc_auc_matches_the_pairwise_definition():

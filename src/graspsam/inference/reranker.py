@@ -33,6 +33,7 @@ from graspsam.modeling.grasp_outcome import (
     fingers_blocked,
     grasp_crops,
     load_grasp_outcome,
+    prompt_points,
 )
 from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt
@@ -64,11 +65,19 @@ class GraspReranker:
         self.sampling = CandidateConfig(max_opening=cfg.max_opening, finger_width=cfg.finger_width)
 
     def rerank(self, grasps: Grasps, mask: np.ndarray | None, depth: np.ndarray, intrinsics: Any,
-               top_k: int | None = None) -> Grasps:
+               top_k: int | None = None, prompt: Any = None) -> Grasps:
         """The candidates, best first: unblocked ones by success probability (their ``quality``), then
         the blocked ones (quality 0). ``depth`` in metres (``poses.depth_to_metres``), ``intrinsics``
-        anything :meth:`CameraIntrinsics.from_any` takes (a 3 x 3 K, ``(fx, fy, cx, cy)``, ...)."""
+        anything :meth:`CameraIntrinsics.from_any` takes (a 3 x 3 K, ``(fx, fy, cx, cy)``, ...);
+        ``prompt`` (a :class:`Prompt` or its dict) is what the user clicked or boxed: a model with a
+        prompt channel needs it, others ignore it."""
         focal = CameraIntrinsics.from_any(intrinsics).fx
+        points = None
+        if self.model.config.prompt_channel:
+            if prompt is None:
+                raise ValueError("this outcome model reads the prompt: pass prompt= (the clicks or box "
+                                 "the mask and grasps came from)")
+            points = prompt_points(_as_prompt(prompt))
         depth = np.asarray(depth)
         if mask is not None and np.asarray(mask).shape != depth.shape[:2]:
             raise ValueError(f"mask shape {np.asarray(mask).shape} does not match the depth {depth.shape}")
@@ -83,7 +92,7 @@ class GraspReranker:
         if not parts:
             return Grasps.empty()
         cands = Grasps.concatenate(parts)
-        crops = grasp_crops(depth, target, cands, focal, self.model.config)
+        crops = grasp_crops(depth, target, cands, focal, self.model.config, points)
         blocked = fingers_blocked(crops, self.model.config).numpy()
         prob = self.model.predict_proba(crops)
         score = np.where(blocked, 0.0, prob)
@@ -92,6 +101,10 @@ class GraspReranker:
         ranked = cands[order]
         ranked = Grasps(ranked.center, ranked.angle, ranked.width, ranked.jaw, score[order].astype(float))
         return ranked[:top_k] if top_k is not None else ranked
+
+
+def _as_prompt(prompt: Any) -> Prompt:
+    return prompt if isinstance(prompt, Prompt) else Prompt(**prompt)
 
 
 def _as_2d(depth: np.ndarray) -> np.ndarray:
@@ -125,8 +138,8 @@ class RerankedDetector:
         preds = self.detector.predict(image, prompts, depth=depth, intrinsics=intrinsics,
                                       ground_truth=ground_truth, top_k=max(top_k, DETECTOR_TOP_K))
         out = []
-        for p in preds:
-            grasps = self.reranker.rerank(p.grasps, p.mask, _as_2d(depth),
-                                          intrinsics, top_k=top_k)
+        for p, prompt in zip(preds, prompts):
+            grasps = self.reranker.rerank(p.grasps, p.mask, _as_2d(depth), intrinsics, top_k=top_k,
+                                          prompt=prompt)
             out.append(GraspPrediction(grasps=grasps, mask=p.mask, timings=dict(p.timings)))
         return out

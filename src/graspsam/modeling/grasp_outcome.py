@@ -13,7 +13,10 @@ axis along the crop's x axis, four channels:
 0. height above the surface at the grasp centre, in units of ``height_scale_m``, clipped to +-3;
 1. the target's mask (the object the grasp is meant to lift);
 2. the two finger pads' footprints at the grasp's opening;
-3. the closing region between the pads.
+3. the closing region between the pads;
+4. with ``prompt_channel``: the prompt's positive clicks (a box: its centre), Gaussians of
+   ``prompt_sigma_m``. A predicted mask can spread onto a neighbour; the clicks say which part the
+   user meant, and a model trained with such masks (``training.grasp_outcome``) learns to use them.
 
 Because the crop is metric (the depth and the focal length fix the pixels per metre), one model
 serves any image size and camera distance. The gripper it was trained for (opening, finger size,
@@ -45,12 +48,13 @@ __all__ = [
     "fingers_blocked",
     "grasp_crops",
     "load_grasp_outcome",
+    "prompt_points",
     "save_grasp_outcome",
 ]
 
 DEFAULT_OUTCOME_MODEL = "grasp_outcome_default"
 HEADER_KEY = "graspsam_outcome"
-CHANNELS = 4
+BASE_CHANNELS = 4
 HEIGHT_CLIP = 3.0
 
 
@@ -67,11 +71,18 @@ class GraspOutcomeConfig:
     grasp_depth: float = 0.045  # fingertips this far below the surface at the grasp centre ...
     floor_clearance: float = 0.006  # ... but at least this far above the table
     finger_tolerance: float = 0.03  # a pad may land this far above the fingertips' goal
+    prompt_channel: bool = False
+    prompt_sigma_m: float = 0.01
+
+    @property
+    def channels(self) -> int:
+        return BASE_CHANNELS + int(self.prompt_channel)
 
     def __post_init__(self) -> None:
         if self.cells < 8 or self.cells % 8:
             raise ValueError(f"cells must be a multiple of 8 and >= 8, got {self.cells}")
-        for name in ("crop_size_m", "height_scale_m", "max_opening", "finger_width", "finger_thickness"):
+        for name in ("crop_size_m", "height_scale_m", "max_opening", "finger_width", "finger_thickness",
+                     "prompt_sigma_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.width < 1:
@@ -105,18 +116,37 @@ def _check_inputs(depth: np.ndarray, mask: np.ndarray, focal: float) -> None:
         raise ValueError(f"focal length must be > 0 pixels, got {focal}")
 
 
+def prompt_points(prompt: Any) -> np.ndarray:
+    """(K, 2) pixels the prompt marks on its object: the positive clicks, else the box's centre."""
+    coords = getattr(prompt, "point_coords", None)
+    labels = getattr(prompt, "point_labels", None)
+    if coords is not None and len(coords):
+        coords = np.asarray(coords, dtype=np.float64).reshape(-1, 2)
+        keep = np.ones(len(coords), bool) if labels is None else np.asarray(labels).reshape(-1) == 1
+        if keep.any():
+            return coords[keep]
+    box = getattr(prompt, "box", None)
+    if box is not None:
+        x0, y0, x1, y1 = np.asarray(box, dtype=np.float64).reshape(4)
+        return np.array([[(x0 + x1) / 2, (y0 + y1) / 2]])
+    raise ValueError("the outcome model reads the prompt: give positive clicks or a box")
+
+
 def grasp_crops(depth: np.ndarray, mask: np.ndarray, grasps: Grasps, focal: float,
-                config: GraspOutcomeConfig | None = None) -> torch.Tensor:
-    """The model's input for each grasp: ``[N, 4, cells, cells]`` float32 (channels: module docstring).
+                config: GraspOutcomeConfig | None = None, points: np.ndarray | None = None) -> torch.Tensor:
+    """The model's input for each grasp: ``[N, channels, cells, cells]`` float32 (module docstring).
 
     ``depth``: (H, W) metres along the optical axis (invalid: NaN, inf or <= 0); ``mask``: (H, W) the
-    target; ``grasps``: image pixels; ``focal``: the camera's focal length in pixels (fx).
+    target; ``grasps``: image pixels; ``focal``: the camera's focal length in pixels (fx);
+    ``points``: (K, 2) pixels of the prompt (:func:`prompt_points`), needed with ``prompt_channel``.
     """
     cfg = config or GraspOutcomeConfig()
     _check_inputs(depth, mask, focal)
+    if cfg.prompt_channel and (points is None or not len(points)):
+        raise ValueError("this outcome model reads the prompt: pass its points (prompt_points(prompt))")
     n, cells = len(grasps), cfg.cells
     if n == 0:
-        return torch.zeros((0, CHANNELS, cells, cells))
+        return torch.zeros((0, cfg.channels, cells, cells))
     h, w = depth.shape
     valid = np.isfinite(depth) & (depth > 0)
     # A missing reading is treated as the farthest surface seen: no obstacle for the fingers.
@@ -149,7 +179,18 @@ def grasp_crops(depth: np.ndarray, mask: np.ndarray, grasps: Grasps, focal: floa
     pad_x = opening / 2 + cfg.finger_thickness / 2
     pads = (((x - pad_x).abs() < cfg.finger_thickness / 2) | ((x + pad_x).abs() < cfg.finger_thickness / 2))
     between = (x.abs() < opening / 2) & across
-    return torch.stack([height, mask_crop, (pads & across).float(), between.float()], 1)
+    channels = [height, mask_crop, (pads & across).float(), between.float()]
+    if cfg.prompt_channel:
+        # Each point's offset from the grasp centre in metres, in the crop's (along, across) axes.
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        dx = (pts[None, :, 0] - cx[:, None]) / px_per_m[:, None]
+        dy = (pts[None, :, 1] - cy[:, None]) / px_per_m[:, None]
+        along = torch.from_numpy((dx * ca[:, None] - dy * sa[:, None]).astype(np.float32))
+        across_m = torch.from_numpy((dx * sa[:, None] + dy * ca[:, None]).astype(np.float32))
+        gx = torch.exp(-0.5 * ((pos[None, None, :] - along[:, :, None]) / cfg.prompt_sigma_m) ** 2)
+        gy = torch.exp(-0.5 * ((pos[None, None, :] - across_m[:, :, None]) / cfg.prompt_sigma_m) ** 2)
+        channels.append(torch.einsum("nky,nkx->nyx", gy, gx).clamp(max=1.0))
+    return torch.stack(channels, 1)
 
 
 def fingers_blocked(crops: torch.Tensor, config: GraspOutcomeConfig | None = None) -> torch.Tensor:
@@ -185,15 +226,16 @@ class GraspOutcomeNet(nn.Module):
                                        nn.ReLU()]
             return [*layers, nn.MaxPool2d(2)] if pool else layers
 
-        self.features = nn.Sequential(*block(CHANNELS, c, 5, True), *block(c, 2 * c, 3, True),
+        self.features = nn.Sequential(*block(cfg.channels, c, 5, True), *block(c, 2 * c, 3, True),
                                       *block(2 * c, 2 * c, 3, True), *block(2 * c, 4 * c, 3, False))
         side = cfg.cells // 8
         self.head = nn.Sequential(nn.Flatten(), nn.Linear(4 * c * side * side, 128), nn.ReLU(),
                                   nn.Dropout(0.3), nn.Linear(128, 1))
 
     def forward(self, crops: torch.Tensor) -> torch.Tensor:
-        if crops.ndim != 4 or crops.shape[1:] != (CHANNELS, self.config.cells, self.config.cells):
-            raise ValueError(f"expected crops [N, {CHANNELS}, {self.config.cells}, {self.config.cells}], "
+        shape = (self.config.channels, self.config.cells, self.config.cells)
+        if crops.ndim != 4 or crops.shape[1:] != shape:
+            raise ValueError(f"expected crops [N, {', '.join(map(str, shape))}], "
                              f"got {tuple(crops.shape)}")
         return self.head(self.features(crops)).squeeze(1)
 

@@ -25,17 +25,23 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy.ndimage import binary_dilation
 from torch.nn import functional as F
 
 from graspsam.data.errors import DatasetError
 from graspsam.data.grasp_anything import parse_grasp_anything_rows
-from graspsam.data.io import read_npy, read_pt_tensor, read_text, read_tiff
+from graspsam.data.io import read_npy, read_pt_tensor, read_rgb, read_text, read_tiff
 from graspsam.modeling.grasp_outcome import (
     GraspOutcomeConfig,
     GraspOutcomeNet,
     grasp_crops,
+    prompt_points,
     save_grasp_outcome,
 )
+from graspsam.structures.grasps import Grasps
+from graspsam.structures.prompts import Prompt
+
+BLEED_PX = 4  # a neighbour within this many pixels of the object's mask "touches" it
 
 
 @dataclasses.dataclass
@@ -51,6 +57,10 @@ class OutcomeTrainConfig:
     width: int = 32
     cells: int = 48
     threads: int | None = None  # torch threads (None: torch's default)
+    prompt_channel: bool = False  # the model also sees the prompt's clicks (GraspOutcomeConfig)
+    clicks: int = 10  # clicks per object for the prompt channel and the predicted masks
+    mask_model: str | None = None  # a GraspSAM (name or path) whose masks give a second view
+    bleed_negatives: bool = False  # a third view: masks spread onto a touching neighbour
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> OutcomeTrainConfig:
@@ -65,6 +75,8 @@ class OutcomeTrainConfig:
             raise ValueError("grasp-outcome training: epochs and batch_size must be >= 1")
         if config.lr <= 0:
             raise ValueError(f"grasp-outcome training: lr must be > 0, got {config.lr}")
+        if config.clicks < 1:
+            raise ValueError(f"grasp-outcome training: clicks must be >= 1, got {config.clicks}")
         return config
 
     @classmethod
@@ -82,45 +94,95 @@ class OutcomeTrainConfig:
 
 @dataclasses.dataclass
 class Trials:
-    crops: torch.Tensor  # [N, 4, cells, cells] float16
+    crops: torch.Tensor  # [N, channels, cells, cells] float16
     labels: torch.Tensor  # [N] float32, 1 = lifted
     objects: int
+    views: dict[str, int] = dataclasses.field(default_factory=dict)  # crops per mask view
 
     def __len__(self) -> int:
         return len(self.labels)
 
 
-def collect_trials(root: str | Path, split: str, config: GraspOutcomeConfig) -> Trials:
-    """The trials of one Grasp-Anything-layout root's ``split`` as crops and outcomes."""
+def _scene_camera(root: Path, sha: str) -> tuple[np.ndarray, float]:
+    depth_file, camera_file = root / "depth" / f"{sha}.tiff", root / "camera" / f"{sha}.json"
+    try:
+        focal = float(json.loads(read_text(camera_file))["camera"]["intrinsics"][0][0])
+    except (KeyError, IndexError, TypeError, ValueError) as exc:
+        raise DatasetError(f"{camera_file}: no camera intrinsics ({exc})", camera_file) from None
+    return read_tiff(depth_file).astype(np.float32), focal
+
+
+def _read_grasps(path: Path) -> Grasps:
+    return parse_grasp_anything_rows(read_pt_tensor(path), path)[0]
+
+
+def _clicks(mask: np.ndarray, n: int, rng: np.random.Generator) -> Prompt:
+    """``n`` positive clicks on the mask, as ``sim-eval`` and the ``10points`` protocol prompt."""
+    ys, xs = np.nonzero(mask)
+    pick = rng.choice(len(xs), size=n, replace=len(xs) < n)
+    return Prompt(point_coords=np.stack([xs[pick], ys[pick]], 1) + 0.5, point_labels=np.ones(n, np.int64))
+
+
+def collect_trials(root: str | Path, split: str, config: GraspOutcomeConfig, *, clicks: int = 10,
+                   predictor: Any = None, bleed: bool = False, seed: int = 0) -> Trials:
+    """The trials of one Grasp-Anything-layout root's ``split`` as crops and outcomes.
+
+    Every trial is cropped with the object's true mask. With ``predictor`` (a ``GraspPredictor``)
+    every trial is cropped a second time with the mask it predicts for ``clicks`` seeded clicks on the
+    object, the mask a detector gives at test time. With ``bleed`` a third view imitates a mask that
+    spread onto a touching neighbour: the two true masks united, the object's own trials as they are
+    and the neighbour's successful grasps as failures (they lift the wrong object).
+    """
     from graspsam.data import build_dataset
 
     root = Path(root)
     dataset = build_dataset("grasp-anything", root, split=split)
-    scenes: dict[str, tuple[np.ndarray, float]] = {}
-    crops, labels = [], []
+    by_scene: dict[str, list[Any]] = {}
     for record in dataset.records:
-        sha = record.key.rpartition("_")[0]
-        if sha not in scenes:
-            depth_file, camera_file = root / "depth" / f"{sha}.tiff", root / "camera" / f"{sha}.json"
-            try:
-                focal = float(json.loads(read_text(camera_file))["camera"]["intrinsics"][0][0])
-            except (KeyError, IndexError, TypeError, ValueError) as exc:
-                raise DatasetError(f"{camera_file}: no camera intrinsics ({exc})", camera_file) from None
-            # Records come scene by scene (sorted keys): keep only the current scene's depth.
-            scenes = {sha: (read_tiff(depth_file).astype(np.float32), focal)}
-        depth, focal = scenes[sha]
-        mask = read_npy(record.files["mask"]).astype(bool)
-        for path, outcome in ((record.files["grasps"], 1.0),
-                              (root / "grasp_label_negative" / f"{record.key}.pt", 0.0)):
-            if outcome == 0.0 and not path.is_file():  # an object whose every trial succeeded
-                continue
-            grasps, _ = parse_grasp_anything_rows(read_pt_tensor(path), path)
-            if len(grasps):
-                crops.append(grasp_crops(depth, mask, grasps, focal, config).half())
-                labels.append(torch.full((len(grasps),), outcome))
+        by_scene.setdefault(record.key.rpartition("_")[0], []).append(record)
+    crops, labels = [], []
+    views = {"true": 0, "predicted": 0, "bleed": 0}
+
+    def add(view: str, depth: np.ndarray, mask: np.ndarray, grasps: Grasps, outcome: float, focal: float,
+            points: np.ndarray) -> None:
+        if len(grasps):
+            crops.append(grasp_crops(depth, mask, grasps, focal, config, points).half())
+            labels.append(torch.full((len(grasps),), outcome))
+            views[view] += len(grasps)
+
+    for n, (sha, records) in enumerate(by_scene.items()):
+        depth, focal = _scene_camera(root, sha)
+        truths, wins, fails, prompts = [], [], [], []
+        for record in records:
+            truths.append(read_npy(record.files["mask"]).astype(bool))
+            wins.append(_read_grasps(record.files["grasps"]))
+            neg = root / "grasp_label_negative" / f"{record.key}.pt"  # absent: every trial succeeded
+            fails.append(_read_grasps(neg) if neg.is_file() else Grasps.empty())
+            index = int(record.key.rpartition("_")[2])
+            prompts.append(_clicks(truths[-1], clicks, np.random.default_rng([seed, n, index])))
+        predicted = None
+        if predictor is not None:
+            predictor.set_image(read_rgb(root / "image" / f"{sha}.jpg"))
+            predicted = [r.mask.astype(bool) for r in predictor.predict_batch(prompts)]
+        for k, prompt in enumerate(prompts):
+            points = prompt_points(prompt)
+            masks = [("true", truths[k])] + ([("predicted", predicted[k])] if predicted is not None else [])
+            for view, mask in masks:
+                add(view, depth, mask, wins[k], 1.0, focal, points)
+                add(view, depth, mask, fails[k], 0.0, focal, points)
+            if bleed:
+                grown = binary_dilation(truths[k], iterations=BLEED_PX)
+                near = [j for j in range(len(records))
+                        if j != k and len(wins[j]) and (grown & truths[j]).any()]
+                if near:
+                    j = near[int(np.random.default_rng([seed, n, k, 1]).integers(len(near)))]
+                    union = truths[k] | truths[j]
+                    add("bleed", depth, union, wins[k], 1.0, focal, points)
+                    add("bleed", depth, union, fails[k], 0.0, focal, points)
+                    add("bleed", depth, union, wins[j], 0.0, focal, points)
     if not labels:
         raise DatasetError(f"{root} ({split}) holds no trials", root)
-    out = Trials(torch.cat(crops), torch.cat(labels), len(dataset.records))
+    out = Trials(torch.cat(crops), torch.cat(labels), len(dataset.records), views)
     if out.labels.min() == out.labels.max():
         raise DatasetError(f"{root} ({split}): every trial has the same outcome; the outcome model needs "
                            "the failed trials (grasp_label_negative/) as well as the successes", root)
@@ -156,15 +218,26 @@ def train_grasp_outcome(config: OutcomeTrainConfig) -> dict[str, Any]:
         torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
     t0 = time.perf_counter()
-    model_config = GraspOutcomeConfig(width=config.width, cells=config.cells)
+    model_config = GraspOutcomeConfig(width=config.width, cells=config.cells,
+                                      prompt_channel=config.prompt_channel)
+    predictor = None
+    if config.mask_model:
+        from graspsam.inference.predictor import GraspPredictor
+
+        predictor = GraspPredictor.from_pretrained(config.mask_model)
+    views = {"clicks": config.clicks, "predictor": predictor, "bleed": config.bleed_negatives,
+             "seed": config.seed}
 
     def gather(roots: list[str], split: str) -> Trials:
-        parts = [collect_trials(r, split, model_config) for r in roots]
+        parts = [collect_trials(r, split, model_config, **views) for r in roots]
+        counts = {k: sum(p.views.get(k, 0) for p in parts) for k in parts[0].views}
         return Trials(torch.cat([p.crops for p in parts]), torch.cat([p.labels for p in parts]),
-                      sum(p.objects for p in parts))
+                      sum(p.objects for p in parts), counts)
 
     train, val = gather(config.train, "train"), gather(config.train, "val")
-    tests = {str(r): collect_trials(r, "all", model_config) for r in config.test}
+    # Test sets: true masks only, the trials as the annotator tried them.
+    tests = {str(r): collect_trials(r, "all", model_config, clicks=config.clicks, seed=config.seed)
+             for r in config.test}
     print(f"grasp-outcome trials: {len(train)} train ({float(train.labels.mean()):.1%} lifted), "
           f"{len(val)} val, " + ", ".join(f"{len(v)} in {k}" for k, v in tests.items()), flush=True)
     model = GraspOutcomeNet(model_config)
@@ -200,6 +273,7 @@ def train_grasp_outcome(config: OutcomeTrainConfig) -> dict[str, Any]:
     model.load_state_dict(best_state)
     metrics = {
         "trials": {"train": len(train), "val": len(val), **{k: len(v) for k, v in tests.items()}},
+        "views": {"train": train.views, "val": val.views},
         "success_share": {"train": float(train.labels.mean()), "val": float(val.labels.mean())},
         "objects": {"train": train.objects, "val": val.objects},
         "best_epoch": best_epoch, "val_auc": best_auc,
@@ -209,6 +283,7 @@ def train_grasp_outcome(config: OutcomeTrainConfig) -> dict[str, Any]:
     }
     output = Path(config.output)
     save_grasp_outcome(model, output, extra={"training": {k: metrics[k] for k in
-                                                           ("trials", "best_epoch", "val_auc", "test_auc")}})
+                                                           ("trials", "views", "best_epoch", "val_auc",
+                                                                          "test_auc")}})
     (output.parent / "metrics.json").write_text(json.dumps(metrics, indent=1) + "\n")
     return metrics

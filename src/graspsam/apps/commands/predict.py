@@ -324,7 +324,8 @@ def rerank_results(results: list[Any], model: str, depth: np.ndarray, args: argp
     except CheckpointError as exc:
         raise _usage_error()(str(exc)) from None
     k = parse_intrinsics(args.intrinsics)
-    return [dataclasses.replace(r, grasps=reranker.rerank(r.grasps, r.mask, metres, k, top_k=args.top_k))
+    return [dataclasses.replace(r, grasps=reranker.rerank(r.grasps, r.mask, metres, k, top_k=args.top_k,
+                                                          prompt=r.prompt))
             for r in results]
 
 
