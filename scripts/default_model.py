@@ -360,17 +360,20 @@ def _outcome_text() -> str:
     prompt = (" The model also sees the prompt's clicks, so it can keep to the part of a spread mask "
               "the user meant.") if recipe.get("prompt_channel") else ""
     tests = ", ".join(f"{v:.3f} on `{Path(k).name}`" for k, v in (facts.get("test_auc") or {}).items())
-    return (f"The `+ outcome reranker` rows execute the best grasp of the detector's 10 and 64 candidates\n"
+    import textwrap
+
+    text = (f"The `+ outcome reranker` rows execute the best grasp of the detector's 10 and 64 candidates "
             f"over its predicted mask, ranked by the bundled `{OUTCOME_NAME}` "
-            f"(`graspsam.inference.reranker`,\n`weights/outcome/`): a CNN on grasp-aligned depth crops "
-            f"trained on the cluttered training scenes'\nsimulated trials, successes and failures{seen} "
+            f"(`graspsam.inference.reranker`, `weights/outcome/`): a CNN on grasp-aligned depth crops "
+            f"trained on the cluttered training scenes' simulated trials, successes and failures{seen} "
             f"({trials.get('train', '?')} crops; ROC AUC {facts.get('val_auc', float('nan')):.3f} on "
-            f"the\n{trials.get('val', '?')} validation crops, {tests or 'no test set'} with true masks)."
+            f"the {trials.get('val', '?')} validation crops, {tests or 'no test set'} with true masks)."
             f"{prompt} It needs the "
-            f"depth and the camera\nintrinsics, which the grasp-success datasets do not hand to a "
-            f"detector: those rows have no\nrectangle-metric cells. The two baselines' rows run the same "
-            f"pipeline on the same stage-1 SAM mask,\nand the grasp chosen is nearly always one sampled "
-            f"over the mask rather than one of the detector's own,\nso the two rows nearly coincide.")
+            f"depth and the camera intrinsics, which the grasp-success datasets do not hand to a "
+            f"detector: those rows have no rectangle-metric cells. The two baselines' rows run the same "
+            f"pipeline on the same stage-1 SAM mask, and the grasp chosen is nearly always one sampled "
+            f"over the mask rather than one of the detector's own, so the two rows nearly coincide.")
+    return textwrap.fill(text, width=104, break_on_hyphens=False)
 
 
 def _near_horizontal(sim_files: list[Path]) -> str:
