@@ -341,6 +341,16 @@ def test_training_needs_failed_trials(tmp_path):
         OutcomeTrainConfig.from_dict({"train": ["x"], "epoch": 3})
     with pytest.raises(ValueError, match="'train' is empty"):
         OutcomeTrainConfig.from_dict({"train": []})
+    with pytest.raises(ValueError, match=r"grasp-outcome config .* does not exist"):
+        OutcomeTrainConfig.from_yaml(tmp_path / "missing.yaml")
+    (tmp_path / "list.yaml").write_text("- a\n- b\n")
+    with pytest.raises(ValueError, match="must be a mapping"):
+        OutcomeTrainConfig.from_yaml(tmp_path / "list.yaml")
+    (tmp_path / "ok.yaml").write_text("train: [data]\nclicks: 3\n")
+    loaded = OutcomeTrainConfig.from_yaml(tmp_path / "ok.yaml", {"epochs": 2})
+    assert loaded.train == ["data"] and loaded.clicks == 3 and loaded.epochs == 2
+    with pytest.raises(ValueError, match="clicks must be >= 1"):
+        OutcomeTrainConfig.from_dict({"train": ["x"], "clicks": 0})
 
 
 def test_trials_are_also_seen_with_predicted_and_spread_masks(tmp_path):

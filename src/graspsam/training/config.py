@@ -392,6 +392,19 @@ def _yaml_scalar(text: str) -> Any:
         return text
 
 
+def read_yaml_mapping(path: str | Path, what: str) -> dict[str, Any]:
+    """A YAML file that must hold a mapping (empty: ``{}``); errors name ``what`` and the file."""
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{what} {path} does not exist")
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{what} {path} must be a mapping")
+    return data
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> TrainConfig:
     """A validated :class:`TrainConfig` from an optional YAML file plus ``key=value`` overrides."""
     import yaml

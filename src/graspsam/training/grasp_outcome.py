@@ -81,15 +81,9 @@ class OutcomeTrainConfig:
 
     @classmethod
     def from_yaml(cls, path: str | Path, overrides: dict[str, Any] | None = None) -> OutcomeTrainConfig:
-        import yaml
+        from graspsam.training.config import read_yaml_mapping
 
-        path = Path(path)
-        if not path.is_file():
-            raise ValueError(f"grasp-outcome config {path} does not exist")
-        data = yaml.safe_load(path.read_text()) or {}
-        if not isinstance(data, dict):
-            raise ValueError(f"grasp-outcome config {path} must be a mapping")
-        return cls.from_dict({**data, **(overrides or {})})
+        return cls.from_dict({**read_yaml_mapping(path, "grasp-outcome config"), **(overrides or {})})
 
 
 @dataclasses.dataclass

@@ -274,15 +274,9 @@ class PretrainConfig:
 
     @classmethod
     def from_yaml(cls, path: str | Path, overrides: dict[str, Any] | None = None) -> PretrainConfig:
-        import yaml
+        from graspsam.training.config import read_yaml_mapping
 
-        path = Path(path)
-        if not path.is_file():
-            raise ValueError(f"pretrain config {path} does not exist")
-        data = yaml.safe_load(path.read_text()) or {}
-        if not isinstance(data, dict):
-            raise ValueError(f"pretrain config {path} must be a mapping")
-        return cls.from_dict({**data, **(overrides or {})})
+        return cls.from_dict({**read_yaml_mapping(path, "pretrain config"), **(overrides or {})})
 
 
 def _loader(dataset: Any, batch_size: int, shuffle: bool, seed: int) -> torch.utils.data.DataLoader:
