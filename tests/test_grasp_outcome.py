@@ -126,6 +126,12 @@ def test_a_prompt_reading_reranker_needs_the_prompt_and_uses_it():
     a = reranker.rerank(g, mask, depth, K, prompt=top)
     b = reranker.rerank(g, mask, depth, K, prompt=bottom)
     assert len(a) == len(b) == 16 + 2 and not np.allclose(a.quality, b.quality)
+    # A text prompt (grounded by the detector): the mask's centroid stands for the click.
+    text = reranker.rerank(g, mask, depth, K, prompt=Prompt(text="the box"))
+    centroid = Prompt(point_coords=np.array([[64.0, 64.0]]), point_labels=np.array([1]))
+    assert np.allclose(text.quality, reranker.rerank(g, mask, depth, K, prompt=centroid).quality)
+    with pytest.raises(ValueError, match="positive clicks or a box"):
+        reranker.rerank(g, None, depth, K, prompt=Prompt(text="the box"))
 
 
 def test_fingers_blocked_by_a_neighbour_under_a_pad():

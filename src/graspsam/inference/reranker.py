@@ -9,7 +9,7 @@ the rest by the success probability of a :class:`~graspsam.modeling.grasp_outcom
     reranker = GraspReranker()                      # the bundled grasp_outcome_default
     predictor.set_image(rgb, depth=depth_m)
     res = predictor.predict(point_coords=[[x, y]], point_labels=[1], top_k=10)
-    best = reranker.rerank(res.grasps, res.mask, depth_m, K)   # quality = P(lift); blocked ones last
+    best = reranker.rerank(res.grasps, res.mask, depth_m, K, prompt=res.prompt)  # quality = P(lift)
 
 :class:`RerankedDetector` does the same behind the ``GraspDetector`` protocol, so ``graspsam sim-eval
 --predictor-arg rerank=grasp_outcome_default`` reranks any detector (GraspSAM, the baselines).
@@ -72,16 +72,16 @@ class GraspReranker:
         ``prompt`` (a :class:`Prompt` or its dict) is what the user clicked or boxed: a model with a
         prompt channel needs it, others ignore it."""
         focal = CameraIntrinsics.from_any(intrinsics).fx
+        depth = np.asarray(depth)
+        if mask is not None and np.asarray(mask).shape != depth.shape[:2]:
+            raise ValueError(f"mask shape {np.asarray(mask).shape} does not match the depth {depth.shape}")
+        target = np.zeros(depth.shape[:2], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         points = None
         if self.model.config.prompt_channel:
             if prompt is None:
                 raise ValueError("this outcome model reads the prompt: pass prompt= (the clicks or box "
                                  "the mask and grasps came from)")
-            points = prompt_points(_as_prompt(prompt))
-        depth = np.asarray(depth)
-        if mask is not None and np.asarray(mask).shape != depth.shape[:2]:
-            raise ValueError(f"mask shape {np.asarray(mask).shape} does not match the depth {depth.shape}")
-        target = np.zeros(depth.shape[:2], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+            points = _prompt_location(_as_prompt(prompt), target)
         parts = [grasps]
         if target.any():
             cfg = self.model.config
@@ -105,6 +105,15 @@ class GraspReranker:
 
 def _as_prompt(prompt: Any) -> Prompt:
     return prompt if isinstance(prompt, Prompt) else Prompt(**prompt)
+
+
+def _prompt_location(prompt: Prompt, mask: np.ndarray) -> np.ndarray:
+    """Where the prompt points: its clicks or box centre; a text prompt (which the detector grounded
+    itself) the centroid of the mask it gave."""
+    if prompt.point_coords is None and prompt.box is None and mask.any():
+        ys, xs = np.nonzero(mask)
+        return np.array([[xs.mean() + 0.5, ys.mean() + 0.5]])
+    return prompt_points(prompt)
 
 
 def _as_2d(depth: np.ndarray) -> np.ndarray:
