@@ -372,7 +372,10 @@ def _outcome_text() -> str:
             f"depth and the camera intrinsics, which the grasp-success datasets do not hand to a "
             f"detector: those rows have no rectangle-metric cells. The two baselines' rows run the same "
             f"pipeline on the same stage-1 SAM mask, and the grasp chosen is nearly always one sampled "
-            f"over the mask rather than one of the detector's own, so the two rows nearly coincide.")
+            f"over the mask rather than one of the detector's own, so the two rows nearly coincide. "
+            f"These rows use the 10-click "
+            f"prompts of the protocol; `docs/default_model.md` also gives the reranker's effect with one "
+            f"click and with a box.")
     return textwrap.fill(text, width=104, break_on_hyphens=False)
 
 

@@ -167,7 +167,7 @@ def test_bundled_outcome_model_reranks_the_bundled_example(model, offline):
     reranker = GraspReranker(DEFAULT_OUTCOME_MODEL)
     facts = reranker.model.header["training"]
     assert facts["val_auc"] > 0.8 and facts["trials"]["train"] > 1000
-    assert reranker.model.config.prompt_channel  # the bundled model reads the clicks
+    assert not reranker.model.config.prompt_channel  # the bundled model works from any prompt kind
     scene = json.loads((ASSETS / "example_scene.json").read_text())
     image = np.asarray(Image.open(ASSETS / scene["image"]).convert("RGB"))
     depth = depth_to_metres(np.asarray(Image.open(ASSETS / scene["depth"])), scene["depth_scale"])
