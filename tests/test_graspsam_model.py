@@ -66,7 +66,7 @@ def test_registry_names_and_overrides() -> None:
     assert (cfg.backbone, cfg.adapter, cfg.fusion_dim) == ("efficient_sam_vits", "rein", 256)
     with pytest.raises(ValueError, match="unknown GraspSAM model"):
         get_graspsam_config("graspsam_nope")
-    with pytest.raises(ValueError, match="unknown GraspSAMConfig keys"):
+    with pytest.raises(ValueError, match="unknown GraspSAMConfig key"):
         build_graspsam("graspsam_tiny_none", not_a_field=1)
     with pytest.raises(ValueError, match="adapter must be one of"):
         GraspSAMConfig(adapter="adapterformer")

@@ -133,7 +133,7 @@ def test_mismatched_or_broken_files_give_clear_errors(tmp_path: Path) -> None:
         load_graspsam(out)
     header["config"]["bogus"] = 1
     (out / CONFIG_NAME).write_text(json.dumps(header))
-    with pytest.raises(CheckpointError, match="unknown GraspSAMConfig keys"):
+    with pytest.raises(CheckpointError, match="unknown GraspSAMConfig key"):
         load_graspsam(out)
 
 

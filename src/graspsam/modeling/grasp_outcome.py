@@ -26,20 +26,20 @@ grasp depth) is part of its config, and a file carries its config in the safeten
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, safe_open, save_file
+from safetensors.torch import load_file, save_file
 from torch import nn
 from torch.nn import functional as F
 
 from graspsam.structures.grasps import Grasps
+from graspsam.utils.config import check_keys
 
-from .weights import CheckpointError
+from .weights import CheckpointError, read_safetensors_metadata
 
 __all__ = [
     "DEFAULT_OUTCOME_MODEL",
@@ -90,10 +90,7 @@ class GraspOutcomeConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> GraspOutcomeConfig:
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise ValueError(f"unknown grasp-outcome config key(s) {unknown}; choose from {sorted(names)}")
+        check_keys(cls, values, "grasp-outcome config")
         return cls(**values)
 
 
@@ -279,11 +276,7 @@ def load_grasp_outcome(spec: str | Path = DEFAULT_OUTCOME_MODEL,
         path = bundled
     if not path.is_file():
         raise CheckpointError(f"grasp-outcome model not found: {path}")
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-    except (SafetensorError, OSError) as e:
-        raise CheckpointError(f"{path} is not a safetensors file: {e}") from None
+    meta = read_safetensors_metadata(path)
     if HEADER_KEY not in meta:
         raise CheckpointError(f"{path} is not a grasp-outcome model (no {HEADER_KEY!r} header)")
     header = json.loads(meta[HEADER_KEY])

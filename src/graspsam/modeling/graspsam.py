@@ -34,6 +34,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from graspsam.utils.config import check_keys
+
 from .adapters import ADAPTER_KINDS, EncoderAdapter, block_width, build_adapter, encoder_block_groups
 from .grasp_decoder import GraspDecoder, check_angle_bins, check_angle_quality, check_early_strides
 
@@ -113,10 +115,7 @@ class GraspSAMConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> GraspSAMConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown GraspSAMConfig keys {unknown}; known keys: {sorted(known)}")
+        check_keys(cls, data, "GraspSAMConfig")
         return cls(**data)
 
     def replace(self, **overrides: Any) -> GraspSAMConfig:

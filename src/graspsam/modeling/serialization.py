@@ -20,10 +20,10 @@ from typing import Any
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, safe_open, save_file
+from safetensors.torch import load_file, save_file
 
 from .graspsam import GraspSAM, GraspSAMConfig, build_graspsam_from_config
-from .weights import CheckpointError  # one error type for every checkpoint problem
+from .weights import CheckpointError, read_safetensors_metadata  # one error type for every checkpoint problem
 
 __all__ = [
     "CONFIG_NAME",
@@ -98,11 +98,7 @@ def _read_header(path: Path) -> tuple[dict[str, Any], Path]:
         return header, weights
     if not path.is_file():
         raise CheckpointError(f"GraspSAM checkpoint not found: {path}")
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-    except (SafetensorError, OSError) as e:
-        raise CheckpointError(f"{path} is not a safetensors file: {e}") from None
+    meta = read_safetensors_metadata(path)
     if "graspsam" in meta:
         return json.loads(meta["graspsam"]), path
     sibling = path.parent / CONFIG_NAME

@@ -57,6 +57,17 @@ class CheckpointError(ValueError):
     """A checkpoint file is missing, unreadable, unsafe, or does not fit the model."""
 
 
+def read_safetensors_metadata(path: Path) -> dict[str, str]:
+    """The string header of a safetensors file (``{}`` when it has none); a clear error otherwise."""
+    from safetensors import SafetensorError, safe_open
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            return dict(f.metadata() or {})
+    except (SafetensorError, OSError) as e:
+        raise CheckpointError(f"{path} is not a safetensors file: {e}") from None
+
+
 def cache_dir() -> Path:
     """Folder where registered checkpoint files are looked up and downloaded to."""
     home = os.environ.get("GRASPSAM_HOME")

@@ -40,6 +40,7 @@ from graspsam.modeling.grasp_outcome import (
 )
 from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt
+from graspsam.utils.config import check_keys
 
 BLEED_PX = 4  # a neighbour within this many pixels of the object's mask "touches" it
 
@@ -64,10 +65,7 @@ class OutcomeTrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> OutcomeTrainConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown grasp-outcome training key(s) {unknown}; known: {sorted(known)}")
+        check_keys(cls, data, "grasp-outcome training")
         config = cls(**data)
         if not config.train:
             raise ValueError("grasp-outcome training: 'train' is empty; give dataset roots")

@@ -15,7 +15,6 @@ stays a plausible scene under it.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ from safetensors.torch import save_file
 
 from graspsam.modeling.sam import Sam
 from graspsam.training.config import PRECISIONS
+from graspsam.utils.config import check_keys
 
 POINT_CHOICES = (1, 3, 5, 10)
 PROMPT_MODES = (*(f"{k}point" for k in POINT_CHOICES), "box")
@@ -254,10 +254,7 @@ class PretrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PretrainConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown pretrain config key(s) {unknown}; known: {sorted(known)}")
+        check_keys(cls, data, "pretrain config")
         config = cls(**data)
         if not config.datasets:
             raise ValueError("pretrain config: 'datasets' is empty; give FORMAT:ROOT specs")
