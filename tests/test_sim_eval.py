@@ -86,6 +86,18 @@ def test_scenarios_are_the_ones_sim_eval_runs():
     assert np.array_equal(again.scene.rgb, first[1].scene.rgb)
 
 
+def test_a_target_buried_by_every_drop_is_dropped_last_onto_the_pile():
+    """Seed 10's scenario 28: the small ru350 ended up hidden in all 8 ordinary drops (sim-eval used
+    to stop there with an error); dropped last it lands on top, in view."""
+    from graspsam.sim.world import World
+
+    config = SimEvalConfig(seed=10, scenes=100, image_size=256)
+    with World() as world:
+        s = build_scenario(world, config, object_set_for_eval(config), 28)
+    assert s.target_spec.name == "ru350" == s.scene.objects[s.target].name
+    assert [o.name for o in s.scene.objects][-1] == "ru350" and s.scene.mask(s.target).sum() > 50
+
+
 def test_a_bad_detector_fails_every_attempt():
     report = sim_eval(CornerDetector(), SimEvalConfig(seed=3, **TINY))
     assert report["success_rate"] == 0.0 and report["attempts"] == 2

@@ -226,9 +226,12 @@ def build_scenario(world: Any, config: SimEvalConfig, objects: list[ObjectSpec],
 
 def _scene_with_target(world: Any, objects: list[ObjectSpec], target: ObjectSpec, cfg: SceneConfig,
                        seed: int, index: int) -> tuple[Scene, int]:
-    """A clutter scene where the target ended up visible (re-dropped with a new sub-seed if not)."""
-    for retry in range(8):
-        scene = build_scene(world, objects, cfg, np.random.SeedSequence([seed, index, 100 + retry]))
+    """A clutter scene where the target ended up visible (re-dropped with a new sub-seed if not; after
+    8 such drops it is dropped last, onto the pile, so that a small object is not always buried)."""
+    on_top = [o for o in objects if o.name != target.name] + [target]
+    for retry in range(16):
+        order = objects if retry < 8 else on_top
+        scene = build_scene(world, order, cfg, np.random.SeedSequence([seed, index, 100 + retry]))
         for k, o in enumerate(scene.objects):
             if o.name == target.name:
                 return scene, k
