@@ -363,7 +363,9 @@ def _outcome_text() -> str:
     import textwrap
 
     text = (f"The `+ outcome reranker` rows execute the best grasp of the detector's 10 and 64 candidates "
-            f"over its predicted mask, ranked by the bundled `{OUTCOME_NAME}` "
+            f"over its predicted mask, first cut where the depth jumps to the parts the clicks are on "
+            f"(`graspsam.inference.depth_cut`; candidates centred off that mask go last), ranked by the "
+            f"bundled `{OUTCOME_NAME}` "
             f"(`graspsam.inference.reranker`, `weights/outcome/`): a CNN on grasp-aligned depth crops "
             f"trained on the cluttered training scenes' simulated trials, successes and failures{seen} "
             f"({trials.get('train', '?')} crops; ROC AUC {facts.get('val_auc', float('nan')):.3f} on "
@@ -485,6 +487,10 @@ def stage_card(args: argparse.Namespace) -> None:
     ahead = {t: all(ours[t]["h"] > o[t]["h"] for o in others) for t in ours}
     phys = results["sim_eval"].get(ROWS["graspsam"], {}).get("success_rate") or 0.0
     reranked = results["sim_eval"].get(ROWS["graspsam_rerank"], {}).get("success_rate")
+    reranked_modes = results["sim_eval"].get(ROWS["graspsam_rerank"], {}).get("failure_modes") or {}
+    worst_mode = max(reranked_modes, key=reranked_modes.get) if reranked_modes else "n/a"
+    reranked_misses = (f"its most common failure is `{worst_mode}` ({reranked_modes[worst_mode]} of "
+                       f"{sum(reranked_modes.values())} failed attempts)" if reranked_modes else "")
     goals = "; ".join(
         [f"ahead of every baseline on {t} H: {'yes' if ok else 'no'}" for t, ok in ahead.items()]
         + [f"physical success >= 86 % (the paper's robot): {'yes' if phys >= 0.86 else 'no'} "
@@ -599,9 +605,9 @@ Issue 8's goals: {goals}.
   session) raised grasp success on every test set for two training seeds but not the physical
   count. The annotator's grasp sampler given the target's true mask and a collision
   check on the rendered height map, with no model and no trial, also stays below 86 % on the same
-  attempts (`benchmarks/sim_grasp_choice.py`). The outcome reranker, a model of the trial's outcome,
-  lifts {_pct(reranked)} % with GraspSAM's mask; most of what it still misses is the mask: a neighbour
-  lifted because the predicted mask spread onto it (`docs/default_model.md`).
+  attempts (`benchmarks/sim_grasp_choice.py`). The outcome reranker, a model of the trial's outcome
+  on GraspSAM's mask cut where the depth jumps, lifts {_pct(reranked)} % (it needs a metric depth image
+  and the camera intrinsics); {reranked_misses} (`docs/default_model.md`).
 * Grasp success in clutter depends on how densely the test objects are labelled: with 8 candidate
   grasps tried per object (`clutter`) a grasp on a part of the object no trial covered counts as a
   miss, for every model; `clutter_dense` judges the same scenes against 24 candidates per object.

@@ -205,7 +205,10 @@ def test_rerank_orders_candidates_by_the_model_and_blocked_last():
     out = reranker.rerank(given, mask, depth, K)
     assert len(out) == 32 + 2 * len(given)
     crops = grasp_crops(depth, mask, out, FOCAL)
-    blocked = fingers_blocked(crops).numpy()
+    off_mask = ~mask[out.center[:, 1].astype(int), out.center[:, 0].astype(int)]
+    # The detector's grasp at (10, 10), fitted or not, is off the mask: it goes last with the blocked.
+    assert off_mask.sum() == 2 and (out.center[off_mask] == 10.0).all()
+    blocked = fingers_blocked(crops).numpy() | off_mask
     prob = scorer.predict_proba(crops)
     assert blocked.any() and not blocked.all()
     first_blocked = int(np.argmax(blocked))
@@ -266,11 +269,22 @@ def test_reranked_detector_needs_depth_and_intrinsics():
     inner = _FixedDetector(mask)
     det = RerankedDetector(inner, GraspReranker(GraspOutcomeNet(), candidates=8))
     image = np.zeros((128, 128, 3), np.uint8)
+    click = Prompt(point_coords=[[64.0, 64.0]])
     with pytest.raises(ValueError, match="intrinsics"):
-        det.predict(image, [object()], depth=depth)
-    out = det.predict(image, [object(), object()], depth=depth[..., None], intrinsics=K, top_k=3)
+        det.predict(image, [click], depth=depth)
+    out = det.predict(image, [click, click], depth=depth[..., None], intrinsics=K, top_k=3)
     assert det.name == "fixed+rerank" and inner.calls == [10]
-    assert len(out) == 2 and all(len(p.grasps) == 3 and p.mask is mask for p in out)
+    assert len(out) == 2 and all(len(p.grasps) == 3 and np.array_equal(p.mask, mask) for p in out)
+    # A neighbour stacked on the box, taken into the mask by the detector, is cut away by depth.
+    depth[44:54, 59:69] = 0.52
+    spread = mask.copy()
+    inner.mask = spread
+    cut = det.predict(image, [click], depth=depth, intrinsics=K, top_k=3)[0]
+    assert not cut.mask[44:52].any() and cut.mask[56:83, 59:69].all() and spread[44:52, 59:69].all()
+    on = cut.grasps.center.astype(int)
+    assert cut.mask[on[:, 1], on[:, 0]].all()
+    whole = RerankedDetector(inner, GraspReranker(GraspOutcomeNet(), candidates=8, depth_step=None))
+    assert np.array_equal(whole.predict(image, [click], depth=depth, intrinsics=K)[0].mask, spread)
 
 
 def test_build_detector_wraps_any_detector_with_rerank(tmp_path):

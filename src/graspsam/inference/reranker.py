@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from graspsam.inference.candidates import CandidateConfig, fit_to_mask, sample_grasps_on_mask
+from graspsam.inference.depth_cut import DEFAULT_DEPTH_STEP, cut_mask_at_depth_steps
 from graspsam.inference.detector import GraspDetector, GraspPrediction, GroundTruth
 from graspsam.inference.poses import CameraIntrinsics
 from graspsam.modeling.grasp_outcome import (
@@ -50,12 +51,20 @@ class GraspReranker:
         candidates: rectangles sampled over the mask per call.
         seed: the sampler's seed (each call starts from it, so answers are reproducible).
         clearance: metres added to the mask's extent when a detector grasp is fitted to the mask.
+        depth_step: the mask is first cut at depth jumps larger than this (metres between adjacent
+            pixels) and only the parts the prompt points at are kept
+            (:func:`~graspsam.inference.depth_cut.cut_mask_at_depth_steps`); ``None`` keeps the
+            detector's mask as it is.
     """
 
     def __init__(self, model: GraspOutcomeNet | str | Path = DEFAULT_OUTCOME_MODEL, *, candidates: int = 64,
-                 seed: int = 0, clearance: float = 0.02, device: str | torch.device = "cpu") -> None:
+                 seed: int = 0, clearance: float = 0.02, depth_step: float | None = DEFAULT_DEPTH_STEP,
+                 device: str | torch.device = "cpu") -> None:
         if candidates < 0:
             raise ValueError(f"candidates must be >= 0, got {candidates}")
+        if depth_step is not None and not (np.isfinite(depth_step) and depth_step > 0):
+            raise ValueError(f"depth_step must be positive or None, got {depth_step}")
+        self.depth_step = depth_step
         self.model = model if isinstance(model, GraspOutcomeNet) else load_grasp_outcome(model, device=device)
         self.model.eval()
         self.candidates = int(candidates)
@@ -69,13 +78,12 @@ class GraspReranker:
         """The candidates, best first: unblocked ones by success probability (their ``quality``), then
         the blocked ones (quality 0). ``depth`` in metres (``poses.depth_to_metres``), ``intrinsics``
         anything :meth:`CameraIntrinsics.from_any` takes (a 3 x 3 K, ``(fx, fy, cx, cy)``, ...);
-        ``prompt`` (a :class:`Prompt` or its dict) is what the user clicked or boxed: a model with a
-        prompt channel needs it, others ignore it."""
+        ``prompt`` (a :class:`Prompt` or its dict) is what the user clicked or boxed: it selects the
+        mask's parts (``depth_step``), and a model with a prompt channel reads it. The grasps are
+        placed on :meth:`target_mask`'s mask."""
         focal = CameraIntrinsics.from_any(intrinsics).fx
-        depth = np.asarray(depth)
-        if mask is not None and np.asarray(mask).shape != depth.shape[:2]:
-            raise ValueError(f"mask shape {np.asarray(mask).shape} does not match the depth {depth.shape}")
-        target = np.zeros(depth.shape[:2], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        depth = _as_2d(depth)
+        target = self.target_mask(mask, depth, prompt)
         points = None
         if self.model.config.prompt_channel:
             if prompt is None:
@@ -94,6 +102,10 @@ class GraspReranker:
         cands = Grasps.concatenate(parts)
         crops = grasp_crops(depth, target, cands, focal, self.model.config, points)
         blocked = fingers_blocked(crops, self.model.config).numpy()
+        if target.any():
+            # A grasp centred off the target closes on something else: the model, trained on grasps
+            # centred on their object, can rate it highly all the same.
+            blocked |= ~_on_mask(target, cands.center)
         prob = self.model.predict_proba(crops)
         score = np.where(blocked, 0.0, prob)
         # Stable order: unblocked before blocked, then by probability, then candidate order.
@@ -101,6 +113,29 @@ class GraspReranker:
         ranked = cands[order]
         ranked = Grasps(ranked.center, ranked.angle, ranked.width, ranked.jaw, score[order].astype(float))
         return ranked[:top_k] if top_k is not None else ranked
+
+    def target_mask(self, mask: np.ndarray | None, depth: np.ndarray, prompt: Any = None) -> np.ndarray:
+        """The mask the grasps are placed on: ``mask`` cut at depth steps (``depth_step``), or as it is;
+        all False for ``None``."""
+        depth = _as_2d(depth)
+        if mask is None:
+            return np.zeros(depth.shape[:2], dtype=bool)
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != depth.shape[:2]:
+            raise ValueError(f"mask shape {mask.shape} does not match the depth {depth.shape}")
+        if self.depth_step is None:
+            return mask
+        return cut_mask_at_depth_steps(mask, depth, prompt, self.depth_step)
+
+
+def _on_mask(mask: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    h, w = mask.shape
+    cols = np.floor(centers[:, 0]).astype(int)
+    rows = np.floor(centers[:, 1]).astype(int)
+    inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+    out = np.zeros(len(centers), dtype=bool)
+    out[inside] = mask[rows[inside], cols[inside]]
+    return out
 
 
 def _as_prompt(prompt: Any) -> Prompt:
@@ -148,7 +183,7 @@ class RerankedDetector:
                                       ground_truth=ground_truth, top_k=max(top_k, DETECTOR_TOP_K))
         out = []
         for p, prompt in zip(preds, prompts):
-            grasps = self.reranker.rerank(p.grasps, p.mask, _as_2d(depth), intrinsics, top_k=top_k,
-                                          prompt=prompt)
-            out.append(GraspPrediction(grasps=grasps, mask=p.mask, timings=dict(p.timings)))
+            grasps = self.reranker.rerank(p.grasps, p.mask, depth, intrinsics, top_k=top_k, prompt=prompt)
+            mask = None if p.mask is None else self.reranker.target_mask(p.mask, depth, prompt)
+            out.append(GraspPrediction(grasps=grasps, mask=mask, timings=dict(p.timings)))
         return out

@@ -308,7 +308,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def rerank_results(results: list[Any], model: str, depth: np.ndarray, args: argparse.Namespace) -> list[Any]:
-    """Each result's grasps reordered by the grasp-outcome ``model`` (top ``args.top_k`` kept)."""
+    """Each result's grasps reordered by the grasp-outcome ``model`` (top ``args.top_k`` kept), and its
+    mask as the reranker cut it at depth steps."""
     import dataclasses
 
     from graspsam.inference.poses import depth_to_metres
@@ -325,7 +326,8 @@ def rerank_results(results: list[Any], model: str, depth: np.ndarray, args: argp
         raise _usage_error()(str(exc)) from None
     k = parse_intrinsics(args.intrinsics)
     return [dataclasses.replace(r, grasps=reranker.rerank(r.grasps, r.mask, metres, k, top_k=args.top_k,
-                                                          prompt=r.prompt))
+                                                          prompt=r.prompt),
+                                mask=reranker.target_mask(r.mask, metres, r.prompt))
             for r in results]
 
 
