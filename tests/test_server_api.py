@@ -204,3 +204,38 @@ def test_text_prompts_with_tiny_grounding_dino() -> None:
         assert r.status_code == 422 and "no object detected" in r.json()["detail"]
         r = _predict(c, [{"point_coords": [[1, 1]]}], all_objects="true")
         assert r.status_code == 422
+
+
+def test_rerank_needs_depth_and_reorders_by_the_outcome_model() -> None:
+    from graspsam.modeling.grasp_outcome import GraspOutcomeConfig, GraspOutcomeNet
+
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(0)
+    app = create_app({"standin": lambda: GraspPredictor(StandInGraspSAM())},
+                     outcome_model=GraspOutcomeNet(GraspOutcomeConfig(cells=16, width=4)))
+    depth = np.full((H, W), 700, np.uint16)  # a table at 0.7 m ...
+    depth[35:65, 80:120] = 650  # ... and a 5 cm box under the click
+    files = {"image": ("x.png", _png(IMAGE), "image/png"), "depth": ("d.png", _png(depth), "image/png")}
+    with TestClient(app) as c:
+        r = _predict(c, [{"point_coords": [[100, 50]]}], files={"image": files["image"]}, rerank="true")
+        assert r.status_code == 422 and "rerank needs a depth image" in r.json()["detail"]
+        plain = _predict(c, [{"point_coords": [[100, 50]]}], files=files, intrinsics="[300, 300, 99.5, 49.5]",
+                         top_k=3)
+        r = _predict(c, [{"point_coords": [[100, 50]]}], files=files, intrinsics="[300, 300, 99.5, 49.5]",
+                     top_k=3, rerank="true")
+        assert r.status_code == 200, r.text
+        body = r.json()
+        assert body["reranked_by"] == "GraspOutcomeNet" and plain.json()["reranked_by"] is None
+        res = body["results"][0]
+        assert len(res["grasps"]) == 3 and len(res["poses"]) == 3
+        quality = [g["quality"] for g in res["grasps"]]
+        assert quality == sorted(quality, reverse=True) and all(0.0 <= q <= 1.0 for q in quality)
+        before = plain.json()["results"][0]["grasps"]
+        assert [g["center"] for g in res["grasps"]] != [g["center"] for g in before]
+        from graspsam.inference.results import rle_to_mask
+
+        mask = rle_to_mask(res["mask"])
+        assert mask.any() and all(mask[int(y), int(x)] for x, y in (g["center"] for g in res["grasps"]))
+        bad = _predict(c, [{"point_coords": [[100, 50]]}], files=files, intrinsics="[0, 300, 99.5, 49.5]",
+                       rerank="true")
+        assert bad.status_code == 422 and "fx and fy must be positive" in bad.json()["detail"]

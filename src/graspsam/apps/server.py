@@ -8,7 +8,9 @@ Endpoints (OpenAPI schema at ``/openapi.json``, interactive docs at ``/docs``):
   encodes once and returns an ``image_id``; later predictions on it skip the encoder.
 * ``POST /api/predict`` - multipart ``image`` or ``image_id``, ``prompts`` (JSON: one prompt or a
   list, SAM vocabulary ``point_coords``/``point_labels``/``box``/``text``, original pixels),
-  ``top_k``, ``model``, optional ``depth`` file + ``intrinsics`` (+ ``depth_scale``) for 6-DoF poses.
+  ``top_k``, ``model``, optional ``depth`` file + ``intrinsics`` (+ ``depth_scale``) for 6-DoF poses;
+  with those, ``rerank=true`` reorders the grasps by the bundled grasp-outcome model
+  (:mod:`graspsam.inference.reranker`), the mask cut where the depth jumps.
 
 Bad input never gives a 500: not an image -> 400; wrong channels / dtype, bad prompt, prompt outside
 the image, no prompt, text with no detection -> 422; unknown model or image_id -> 404; upload over
@@ -154,6 +156,7 @@ def create_app(
     cache_size: int = 8,
     text_detector: Any = None,
     text_detector_factory: Callable[[], Any] | None = None,
+    outcome_model: Any = "grasp_outcome_default",
 ) -> Any:
     """The FastAPI app.
 
@@ -166,6 +169,8 @@ def create_app(
         text_detector / text_detector_factory: the text grounder for ``text`` prompts (the factory is
             called once, on the first text prompt); without either, text prompts load Grounding DINO's
             default weights, which fails with a clear 503 when they are not available offline.
+        outcome_model: the grasp-outcome model of ``rerank=true`` requests (a bundled name, a file or a
+            ``GraspOutcomeNet``), loaded on the first such request.
     """
     from fastapi import FastAPI, File, Form, Request, UploadFile
     from fastapi.responses import FileResponse, JSONResponse
@@ -181,6 +186,15 @@ def create_app(
         raise ValueError(f"default_model {default!r} is not among {sorted(models)}")
     detector_box: dict[str, Any] = {"value": text_detector}
     detector_lock = threading.Lock()
+    reranker_box: dict[str, Any] = {"value": None}
+
+    def get_reranker() -> Any:
+        from graspsam.inference.reranker import GraspReranker
+
+        with detector_lock:
+            if reranker_box["value"] is None:
+                reranker_box["value"] = GraspReranker(outcome_model)
+            return reranker_box["value"]
 
     def get_text_detector() -> Any:
         with detector_lock:
@@ -294,6 +308,10 @@ def create_app(
                 "(or for the text of the single text prompt given)"
             ),
         ] = False,
+        rerank: Annotated[
+            bool,
+            Form(description="rerank the grasps by the grasp-outcome model (needs depth and intrinsics)"),
+        ] = False,
     ) -> dict[str, Any]:
         slot = slot_for(model)
         if all_objects:
@@ -327,6 +345,10 @@ def create_app(
                 raise ApiError(422, f"intrinsics is not valid JSON: {exc}") from None
         elif intrinsics is not None:
             raise ApiError(422, "intrinsics given without a depth image")
+        if rerank and depth_array is None:
+            raise ApiError(422, "rerank needs a depth image and the intrinsics (the outcome model reads "
+                                "metric depth)")
+        reranker = get_reranker() if rerank else None
 
         def job(s: _ModelSlot) -> dict[str, Any]:
             t0 = time.perf_counter()
@@ -342,13 +364,17 @@ def create_app(
             else:
                 _, encode_ms = s.encode(key, array)
             pred = s.predictor()
+            asked = top_k
+            if reranker is not None:
+                from graspsam.inference.reranker import DETECTOR_TOP_K
+
+                asked = max(top_k, DETECTOR_TOP_K)
             if all_objects:
-                results = pred.predict_all_objects(text=prompt_list[0]["text"], top_k=top_k)
+                results = pred.predict_all_objects(text=prompt_list[0]["text"], top_k=asked)
             else:
-                results = pred.predict_batch(prompt_list, top_k=top_k)
+                results = pred.predict_batch(prompt_list, top_k=asked)
             items = []
             for r in results:
-                item = r.to_dict(include_mask=include_mask)
                 if depth_array is not None:
                     if depth_array.shape[:2] != tuple(r.image_size):
                         raise ApiError(
@@ -357,12 +383,20 @@ def create_app(
                             f"{list(r.image_size)}",
                         )
                     scale = depth_scale or (0.001 if np.issubdtype(depth_array.dtype, np.integer) else 1.0)
+                    if reranker is not None:
+                        from graspsam.inference.poses import depth_to_metres
+
+                        r = reranker.rerank_result(r, depth_to_metres(depth_array, scale), k, top_k=top_k)
+                    item = r.to_dict(include_mask=include_mask)
                     item["poses"] = [p.to_dict() for p in r.to_poses(depth_array, k, depth_scale=scale)]
+                else:
+                    item = r.to_dict(include_mask=include_mask)
                 items.append(item)
             h, w = pred.image_state.original_size
             return {
                 "image_id": key,
                 "model": s.name,
+                "reranked_by": None if reranker is None else reranker.name,
                 "image_size": [h, w],
                 "results": items,
                 "timings_ms": {"encode": encode_ms, "total": (time.perf_counter() - t0) * 1e3},

@@ -18,6 +18,7 @@ Sampling is seeded: the same inputs give the same grasps.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +67,7 @@ class GraspReranker:
             raise ValueError(f"depth_step must be positive or None, got {depth_step}")
         self.depth_step = depth_step
         self.model = model if isinstance(model, GraspOutcomeNet) else load_grasp_outcome(model, device=device)
+        self.name = type(model).__name__ if isinstance(model, GraspOutcomeNet) else str(model)
         self.model.eval()
         self.candidates = int(candidates)
         self.seed = int(seed)
@@ -113,6 +115,13 @@ class GraspReranker:
         ranked = cands[order]
         ranked = Grasps(ranked.center, ranked.angle, ranked.width, ranked.jaw, score[order].astype(float))
         return ranked[:top_k] if top_k is not None else ranked
+
+    def rerank_result(self, result: Any, depth: np.ndarray, intrinsics: Any, top_k: int | None = None) -> Any:
+        """A :class:`~graspsam.inference.results.GraspResult` with its grasps reranked (top ``top_k``)
+        and its mask the one they were placed on (:meth:`target_mask`); ``depth`` in metres."""
+        grasps = self.rerank(result.grasps, result.mask, depth, intrinsics, top_k=top_k, prompt=result.prompt)
+        mask = self.target_mask(result.mask, depth, result.prompt)
+        return dataclasses.replace(result, grasps=grasps, mask=mask)
 
     def target_mask(self, mask: np.ndarray | None, depth: np.ndarray, prompt: Any = None) -> np.ndarray:
         """The mask the grasps are placed on: ``mask`` cut at depth steps (``depth_step``), or as it is;

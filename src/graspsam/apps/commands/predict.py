@@ -268,7 +268,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--rerank needs --depth and --intrinsics (the outcome model reads metric depth)")
     depth = load_depth(args.depth) if args.depth else None
     predictor = make_predictor(args)
-    asked = max(args.top_k, 10) if rerank else args.top_k  # the reranker also weighs the model's top 10
+    if rerank:
+        from graspsam.inference.reranker import DETECTOR_TOP_K
+    asked = max(args.top_k, DETECTOR_TOP_K) if rerank else args.top_k  # the reranker weighs the model's
     try:
         predictor.set_image(image, depth=depth)
         results = list(predictor.predict_batch(prompts, top_k=asked)) if prompts else []
@@ -310,8 +312,6 @@ def run(args: argparse.Namespace) -> int:
 def rerank_results(results: list[Any], model: str, depth: np.ndarray, args: argparse.Namespace) -> list[Any]:
     """Each result's grasps reordered by the grasp-outcome ``model`` (top ``args.top_k`` kept), and its
     mask as the reranker cut it at depth steps."""
-    import dataclasses
-
     from graspsam.inference.poses import depth_to_metres
     from graspsam.inference.reranker import GraspReranker
     from graspsam.modeling.weights import CheckpointError
@@ -325,10 +325,7 @@ def rerank_results(results: list[Any], model: str, depth: np.ndarray, args: argp
     except CheckpointError as exc:
         raise _usage_error()(str(exc)) from None
     k = parse_intrinsics(args.intrinsics)
-    return [dataclasses.replace(r, grasps=reranker.rerank(r.grasps, r.mask, metres, k, top_k=args.top_k,
-                                                          prompt=r.prompt),
-                                mask=reranker.target_mask(r.mask, metres, r.prompt))
-            for r in results]
+    return [reranker.rerank_result(r, metres, k, top_k=args.top_k) for r in results]
 
 
 def make_report(
