@@ -21,6 +21,7 @@ import json
 import shlex
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -155,8 +156,10 @@ def _models(cfg: dict[str, Any]) -> dict[str, tuple[str, dict[str, Any]]]:
     }
 
 
-def _test_splits(spec: dict[str, Any]) -> dict[str, Any]:
-    """``{"base": dataset, "new": dataset}`` for one test set of ``eval.yaml``.
+def _test_splits(spec: dict[str, Any], depth: str | None = None) -> dict[str, Any]:
+    """``{"base": dataset, "new": dataset}`` for one test set of ``eval.yaml``; ``depth="perfect"``
+    hands the detector the rendered depth (with the camera files' intrinsics, which every sample of
+    the simulator's folders carries).
 
     Single-object scenes come as two folders (Base objects, New objects), each used whole. Cluttered
     scenes mix Base and New objects in one folder: every seen key is Base, every unseen key New.
@@ -167,11 +170,12 @@ def _test_splits(spec: dict[str, Any]) -> dict[str, Any]:
 
     fmt = spec["format"]
     if "base" in spec:
-        return {"base": build_dataset(fmt, spec["base"], split="all"),
-                "new": build_dataset(fmt, spec["new"], split="all")}
+        return {"base": build_dataset(fmt, spec["base"], split="all", depth=depth),
+                "new": build_dataset(fmt, spec["new"], split="all", depth=depth)}
     root = spec["root"]
-    seen = ConcatDataset([build_dataset(fmt, root, split="trainval"), build_dataset(fmt, root, split="base")])
-    return {"base": seen, "new": build_dataset(fmt, root, split="new")}
+    seen = ConcatDataset([build_dataset(fmt, root, split="trainval", depth=depth),
+                          build_dataset(fmt, root, split="base", depth=depth)])
+    return {"base": seen, "new": build_dataset(fmt, root, split="new", depth=depth)}
 
 
 def stage_eval(args: argparse.Namespace) -> None:
@@ -192,17 +196,17 @@ def stage_eval(args: argparse.Namespace) -> None:
     for key in selected:
         spec, kwargs = models[key]
         grasp_file = out / f"grasp_{key}.json"
-        if "rerank" in kwargs:
-            # The reranker needs each image's camera intrinsics, which the grasp-success datasets do
-            # not hand to a detector: these rows are physical only.
-            pass
-        elif args.dry_run:
-            print(f"+ grasp success of {key} on {', '.join(cfg['test_sets'])} -> {grasp_file}")
+        # The reranker reads metric depth and the camera: its rows get the test sets' rendered depth
+        # (the other rows are RGB only, as the paper's protocol).
+        depth = "perfect" if "rerank" in kwargs else None
+        if args.dry_run:
+            print(f"+ grasp success of {key} on {', '.join(cfg['test_sets'])}"
+                  f"{' (with depth)' if depth else ''} -> {grasp_file}")
         elif not (args.reuse and grasp_file.is_file()):
             det = build_detector(spec, **kwargs)
             fresh, per_set = [], {}
             for set_name, set_spec in cfg["test_sets"].items():
-                res = evaluate(det, _test_splits(set_spec), prompt=cfg["prompt"], seed=cfg["seed"],
+                res = evaluate(det, _test_splits(set_spec, depth), prompt=cfg["prompt"], seed=cfg["seed"],
                                top_k=(1,), dataset_name=set_name)
                 res.model = key
                 fresh.append(res)
@@ -360,8 +364,6 @@ def _outcome_text() -> str:
     prompt = (" The model also sees the prompt's clicks, so it can keep to the part of a spread mask "
               "the user meant.") if recipe.get("prompt_channel") else ""
     tests = ", ".join(f"{v:.3f} on `{Path(k).name}`" for k, v in (facts.get("test_auc") or {}).items())
-    import textwrap
-
     text = (f"The `+ outcome reranker` rows execute the best grasp of the detector's 10 and 64 candidates "
             f"over its predicted mask, first cut where the depth jumps to the parts the clicks are on "
             f"(`graspsam.inference.depth_cut`; candidates centred off that mask go last), ranked by the "
@@ -371,8 +373,9 @@ def _outcome_text() -> str:
             f"({trials.get('train', '?')} crops; ROC AUC {facts.get('val_auc', float('nan')):.3f} on "
             f"the {trials.get('val', '?')} validation crops, {tests or 'no test set'} with true masks)."
             f"{prompt} It needs the "
-            f"depth and the camera intrinsics, which the grasp-success datasets do not hand to a "
-            f"detector: those rows have no rectangle-metric cells. The two baselines' rows run the same "
+            f"depth and the camera intrinsics: in these rows the grasp-success cells are measured with "
+            f"the test sets' rendered depth and camera files (`graspsam eval --depth perfect --rerank`), "
+            f"where the other rows see the RGB image only. The two baselines' rows run the same "
             f"pipeline on the same stage-1 SAM mask, and the grasp chosen is nearly always one sampled "
             f"over the mask rather than one of the detector's own, so the two rows nearly coincide. "
             f"These rows use the 10-click "
@@ -483,7 +486,7 @@ def stage_card(args: argparse.Namespace) -> None:
                   f"{epochs['graspsam']}, see `docs/default_model.md`")
     rows = results["grasp_success"]
     ours = rows.get(ROWS["graspsam"], {})
-    others = [r for name, r in rows.items() if name not in (ROWS["graspsam"], ROWS["oracle"])]
+    others = [rows[ROWS[b]] for b in BASELINES if ROWS[b] in rows]  # the detectors, not reranked rows
     ahead = {t: all(ours[t]["h"] > o[t]["h"] for o in others) for t in ours}
     phys = results["sim_eval"].get(ROWS["graspsam"], {}).get("success_rate") or 0.0
     reranked = results["sim_eval"].get(ROWS["graspsam_rerank"], {}).get("success_rate")
@@ -499,6 +502,21 @@ def stage_card(args: argparse.Namespace) -> None:
            if reranked is not None else [])
     )
     outcome_text = _outcome_text()
+    detectors = [d for d in ("graspsam", *BASELINES) if ROWS[f"{d}_rerank"] in rows and ROWS[d] in rows]
+    if detectors and outcome_text:
+        lower = [t for t in ours if all(rows[ROWS[f"{d}_rerank"]][t]["h"] < rows[ROWS[d]][t]["h"]
+                                        for d in detectors)]
+        sim = results["sim_eval"]
+        lifts_more = all(sim.get(ROWS[f"{d}_rerank"], {}).get("success_rate", 0.0)
+                         > sim.get(ROWS[d], {}).get("success_rate", 1.0) for d in detectors)
+        verdict = (f"lower than their detectors' on {', '.join(lower)} H" if lower
+                   else "not lower than their detectors' on every test set")
+        outcome_text += "\n\n" + textwrap.fill(
+            f"On the rectangle metric the reranked rows score {verdict}"
+            + (", while every one lifts more in the simulator: the labelled rectangles are the few "
+               "candidates the annotator tried, and the reranker often picks another grasp "
+               "(`docs/default_model.md`)." if lifts_more else "."),
+            width=104, break_on_hyphens=False)
     sim_attempts = next(iter(results["sim_eval"].values()), {}).get("attempts", "?")
     seeds_text = " and ".join(str(x) for x in seeds)
     miou = ", ".join(f"{k} {v:.3f}" for k, v in pre["val_miou"].items())
@@ -579,8 +597,8 @@ image or the depth.
 
 Masks (a diagnostic; the rectangle metric does not use them): mean IoU of the predicted mask with the
 prompted object's, and the predictions whose mask has IoU < 0.5 with it ("wrong object"). The
-two-stage baselines' masks are the stage-1 SAM's. sim-eval renders at
-{_eval_config()['sim_image_size']} px, the training resolution.
+two-stage baselines' masks are the stage-1 SAM's; the reranked rows' are their detector's, cut where the
+depth jumps. sim-eval renders at {_eval_config()['sim_image_size']} px, the training resolution.
 
 {mask_head}
 {mask_rows}

@@ -130,14 +130,14 @@ def test_recipe_eval_dry_run_prints_and_writes_nothing(tmp_path, monkeypatch, ca
     assert [p for p in tmp_path.rglob("*") if p.is_file()] == []
 
 
-def test_recipe_eval_dry_run_of_a_reranked_row_is_physical_only(tmp_path, monkeypatch, capsys):
+def test_recipe_eval_dry_run_of_a_reranked_row_uses_depth(tmp_path, monkeypatch, capsys):
     import argparse
 
     recipe = _recipe_script()
     monkeypatch.setattr(recipe, "RUNS", tmp_path)
     recipe.stage_eval(argparse.Namespace(dry_run=True, models="graspsam_rerank", reuse=False, skip_sim=False))
     printed = capsys.readouterr().out
-    assert "grasp success of graspsam_rerank" not in printed
+    assert "grasp success of graspsam_rerank on single, clutter, clutter_dense (with depth)" in printed
     assert printed.count("sim-eval --predictor graspsam") == 4  # 2 seeds, as predicted and +2 cm
     assert "rerank=" in printed and "grasp_outcome_default" in printed
 

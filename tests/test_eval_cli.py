@@ -119,3 +119,20 @@ def test_train_cli_tiny_graspsam_then_export(jacquard, tmp_path, capsys):
     assert rc == 0
     r = json.loads(report.read_text())
     assert 0.0 <= r["h"] <= 1.0 and r["results"][0]["samples"] == {"base": 1, "new": 2}
+
+
+def test_eval_rerank_needs_camera_intrinsics_in_the_data(tmp_path, capsys):
+    """A folder with depth but without the simulator's camera files (as real Jacquard) cannot be
+    reranked: a clear error naming the intrinsics, not a crash."""
+    tifffile = pytest.importorskip("tifffile")
+    root = tmp_path / "jq"
+    _write_jacquard(root, n_seen=2, n_unseen=1)
+    for obj in root.iterdir():
+        if obj.name != "splits":
+            tifffile.imwrite(obj / f"0_{obj.name}_perfect_depth.tiff", np.full((96, 96), 0.6, np.float32))
+    base = ["eval", "--model", "oracle", "--data", f"jacquard:{root}", "--depth", "perfect", "--no-progress"]
+    assert main(base) == 0  # depth alone is fine
+    capsys.readouterr()
+    assert main([*base, "--rerank"]) == 2
+    err = capsys.readouterr().err
+    assert "--rerank on --data" in err and "intrinsics=None" in err

@@ -125,6 +125,7 @@ def test_jacquard_round_trip_through_the_loader(single_root):
     near = np.array([m[max(r - 2, 0): r + 3, max(c - 2, 0): c + 3].any() for r, c in zip(rows, cols)])
     assert near.mean() > 0.9
     assert sample["depth"].dtype == np.float32 and np.isfinite(sample["depth"]).all()
+    np.testing.assert_allclose(sample["intrinsics"], meta["camera"]["intrinsics"])
 
 
 def test_grasp_anything_files_and_loader(clutter_root):
@@ -152,6 +153,49 @@ def test_grasp_anything_files_and_loader(clutter_root):
     np.testing.assert_array_equal(item["mask"], mask > 0)
     np.testing.assert_allclose(item["grasps"].center, t[:, 1:3].numpy(), atol=1e-4)
     np.testing.assert_allclose(np.degrees(item["grasps"].angle) % 180, (-t[:, 5].numpy()) % 180, atol=1e-3)
+    camera = json.loads((root / "camera" / f"{sha}.json").read_text())["camera"]
+    np.testing.assert_allclose(item["intrinsics"], camera["intrinsics"])
+    assert item["depth"] is None  # RGB only unless asked, as the real dataset
+    with_depth = build_dataset("grasp-anything", root, split="all", depth="perfect")[0]
+    assert with_depth["depth"].shape == (128, 128) and np.nanmax(with_depth["depth"]) < 3.0
+
+
+def test_sim_camera_and_depth_files_are_checked(clutter_root, tmp_path):
+    import shutil
+
+    from graspsam.data import build_dataset
+    from graspsam.data.errors import DatasetError
+
+    root, _ = clutter_root
+    copy = tmp_path / "ga"
+    shutil.copytree(root, copy)
+    sha = sorted((copy / "camera").glob("*.json"))[0].stem
+    (copy / "camera" / f"{sha}.json").write_text('{"camera": {"intrinsics": [[0, 0, 64], [0, 300, 64]]}}')
+    records = build_dataset("grasp-anything", copy).records
+    sample = next(i for i, r in enumerate(records) if r.key.startswith(sha))
+    with pytest.raises(DatasetError, match="3 x 3 matrix"):
+        build_dataset("grasp-anything", copy)[sample]
+    (copy / "camera" / f"{sha}.json").write_text("not json")
+    with pytest.raises(DatasetError, match="no camera intrinsics"):
+        build_dataset("grasp-anything", copy)[sample]
+    (copy / "camera" / f"{sha}.json").unlink()  # no camera file: no intrinsics, as in the real dataset
+    assert build_dataset("grasp-anything", copy)[sample]["intrinsics"] is None
+    (copy / "depth" / f"{sha}.tiff").unlink()
+    with pytest.raises(DatasetError, match="Grasp-Anything has no depth"):
+        build_dataset("grasp-anything", copy, depth="perfect")[sample]
+
+
+def test_eval_reranks_with_the_datasets_depth_and_camera(single_root, tmp_path, capsys):
+    from graspsam.apps.cli import main
+
+    root, summary = single_root
+    base = ["eval", "--model", "oracle", "--data", f"jacquard:{root}", "--splits", "all", "--no-progress"]
+    out = tmp_path / "r.json"
+    assert main([*base, "--depth", "perfect", "--rerank", "--json", str(out)]) == 0
+    row = json.loads(out.read_text())["results"][0]
+    assert row["samples"] == {"all": summary["samples"]} and 0.0 <= row["rates"]["all"]["1"] <= 1.0
+    assert main([*base, "--rerank"]) == 2
+    assert "--rerank needs --depth" in capsys.readouterr().err
 
 
 def test_resume_after_a_crash_gives_the_same_dataset(single_root, tmp_path):

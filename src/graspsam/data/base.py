@@ -8,6 +8,7 @@ contract of ``docs/architecture.md``::
     mask   (H, W) bool                  grasps Grasps in image pixels
     key    split key                    split  'base' | 'new' | None (unlisted)
     text   object name / instruction or None
+    intrinsics  (3, 3) float64 camera matrix K, or None (only the simulator's folders carry one)
     id     unique sample id (== key unless several samples share an image/key)
     meta   {'format', 'files', 'skipped', 'skip_reasons', ...}
 """
@@ -22,7 +23,7 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from graspsam.data.errors import DatasetError
-from graspsam.data.io import read_tiff
+from graspsam.data.io import read_camera_intrinsics, read_tiff
 from graspsam.data.splits import SPLIT_NAMES, SplitIndex
 
 
@@ -136,6 +137,8 @@ class GraspDataset(Dataset):
             raise DatasetError(
                 f"depth and image sizes differ for sample {record.id}", record.files.get("depth")
             )
+        camera = record.files.get("camera")
+        intrinsics = read_camera_intrinsics(camera) if camera is not None and camera.is_file() else None
         side = None if self.splits is None else self.splits.side(record.key)
         meta = sample.setdefault("meta", {})
         meta.setdefault("skipped", 0)
@@ -150,6 +153,7 @@ class GraspDataset(Dataset):
             "key": record.key,
             "split": side,
             "text": sample.get("text"),
+            "intrinsics": intrinsics,
             "id": record.id,
             "meta": meta,
         }

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from graspsam.data.base import GraspDataset, SampleRecord, count_reason
+from graspsam.data.base import GraspDataset, SampleRecord, count_reason, read_depth_tiff
 from graspsam.data.errors import DatasetError
 from graspsam.data.io import load_plain_pickle, read_npy, read_pt_tensor, read_rgb
 from graspsam.structures.grasps import Grasps
@@ -86,11 +86,16 @@ def _read_mask(path: Path) -> np.ndarray:
 
 
 class GraspAnythingDataset(GraspDataset):
-    """Grasp-Anything: RGB only (the dataset has no depth)."""
+    """Grasp-Anything: RGB only (the dataset has no depth).
+
+    ``depth='perfect'`` reads ``depth/<sha>.tiff``, which only folders written by ``graspsam sim
+    generate`` have (with ``camera/<sha>.json``, the sample's ``intrinsics``).
+    """
 
     format = "grasp-anything"
     layout = LAYOUT
     packaged_split = "grasp_anything"
+    depth_choices = (None, "perfect")
 
     def discover(self) -> list[SampleRecord]:
         labels = self.root / "grasp_label_positive"
@@ -105,6 +110,9 @@ class GraspAnythingDataset(GraspDataset):
                 "rgb": self.root / "image" / f"{sha}.jpg",
                 "mask": self.root / "mask" / f"{path.stem}.npy",
                 "scene_description": self.root / "scene_description" / f"{sha}.pkl",
+                # The simulator's extras; the real dataset has neither.
+                "perfect_depth": self.root / "depth" / f"{sha}.tiff",
+                "camera": self.root / "camera" / f"{sha}.json",
             }
             records.append(SampleRecord(id=path.stem, key=path.stem, files=files))
         return records
@@ -125,11 +133,18 @@ class GraspAnythingDataset(GraspDataset):
                     f["scene_description"],
                 )
             text = names[k]
+        d = None
+        if depth is not None:
+            path = f["perfect_depth"]
+            if not path.is_file():
+                raise DatasetError(f"missing file {path}: Grasp-Anything has no depth; depth={depth!r} reads "
+                                   "the one `graspsam sim generate` writes", path)
+            d = read_depth_tiff(path)
         return {
             "image": image,
             "mask": mask,
             "grasps": grasps,
-            "depth": None,
+            "depth": d,
             "text": text,
             "meta": {"skipped": sum(reasons.values()), "skip_reasons": reasons, "scene": scene},
         }

@@ -8,6 +8,7 @@ arrays with ``np.load(allow_pickle=False)`` and pickles (scene descriptions, spl
 from __future__ import annotations
 
 import io
+import json
 import pickle
 from pathlib import Path
 from typing import Any, ClassVar
@@ -104,6 +105,19 @@ def read_text(path: str | Path) -> str:
         return path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as exc:
         raise DatasetError(f"{path} is not UTF-8 text: {exc}", path) from exc
+
+
+def read_camera_intrinsics(path: str | Path) -> np.ndarray:
+    """The 3 x 3 camera matrix K of a simulator camera file (``camera.intrinsics`` of the JSON that
+    ``graspsam sim generate`` writes beside each image)."""
+    path = Path(path)
+    try:
+        k = np.asarray(json.loads(read_text(path))["camera"]["intrinsics"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DatasetError(f"{path}: no camera intrinsics ({type(exc).__name__}: {exc})", path) from None
+    if k.shape != (3, 3) or not np.isfinite(k).all() or k[0, 0] <= 0 or k[1, 1] <= 0:
+        raise DatasetError(f"{path}: camera intrinsics must be a 3 x 3 matrix with positive fx, fy", path)
+    return k
 
 
 class _PlainUnpickler(pickle.Unpickler):

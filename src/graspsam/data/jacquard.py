@@ -93,6 +93,7 @@ class JacquardDataset(GraspDataset):
                 "mask": d / f"{stem}_mask.png",
                 "perfect_depth": d / f"{stem}_perfect_depth.tiff",
                 "stereo_depth": d / f"{stem}_stereo_depth.tiff",
+                "camera": d / f"{stem}_camera.json",  # the simulator's extra; real Jacquard has none
             }
             records.append(SampleRecord(id=stem, key=stem, files=files))
         return records

@@ -84,6 +84,8 @@ class EvalResult:
             "new": self.new,
             "h": self.h(),
             "samples": self.samples,
+            # Every split's rates (``--splits all`` or ``val`` has no Base / New / H).
+            "rates": {split: {str(k): v for k, v in by_k.items()} for split, by_k in self.rates.items()},
             "top_k": {
                 str(k): {
                     "base": self.rates.get("base", {}).get(k),
@@ -200,6 +202,7 @@ def evaluate(
                 sample["image"],
                 [p],
                 depth=sample.get("depth"),
+                intrinsics=sample.get("intrinsics"),
                 ground_truth=[GroundTruth(mask, gt_grasps)],
                 top_k=max(top_k),
             )[0]

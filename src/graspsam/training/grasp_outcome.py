@@ -30,7 +30,7 @@ from torch.nn import functional as F
 
 from graspsam.data.errors import DatasetError
 from graspsam.data.grasp_anything import parse_grasp_anything_rows
-from graspsam.data.io import read_npy, read_pt_tensor, read_rgb, read_text, read_tiff
+from graspsam.data.io import read_camera_intrinsics, read_npy, read_pt_tensor, read_rgb, read_tiff
 from graspsam.modeling.grasp_outcome import (
     GraspOutcomeConfig,
     GraspOutcomeNet,
@@ -97,10 +97,7 @@ class Trials:
 
 def _scene_camera(root: Path, sha: str) -> tuple[np.ndarray, float]:
     depth_file, camera_file = root / "depth" / f"{sha}.tiff", root / "camera" / f"{sha}.json"
-    try:
-        focal = float(json.loads(read_text(camera_file))["camera"]["intrinsics"][0][0])
-    except (KeyError, IndexError, TypeError, ValueError) as exc:
-        raise DatasetError(f"{camera_file}: no camera intrinsics ({exc})", camera_file) from None
+    focal = float(read_camera_intrinsics(camera_file)[0, 0])
     return read_tiff(depth_file).astype(np.float32), focal
 
 

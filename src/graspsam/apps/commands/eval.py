@@ -35,6 +35,13 @@ def register(subparsers: Any) -> None:
         default=None,
         help="backbone of --sam-checkpoint (default efficient_sam_vitt, as the paper)",
     )
+    p.add_argument("--depth", default=None, choices=("perfect", "stereo"),
+                   help="hand the detectors the datasets' depth (Jacquard's perfect or stereo depth; "
+                   "the simulator's folders have 'perfect' in both layouts)")
+    p.add_argument("--rerank", nargs="?", const="grasp_outcome_default", default=None, metavar="MODEL",
+                   help="rerank each model's grasps by a grasp-outcome model (default: the bundled "
+                   "grasp_outcome_default); needs --depth and datasets with camera intrinsics (the "
+                   "simulator's camera files)")
     p.add_argument(
         "--mask-iou-threshold",
         type=float,
@@ -69,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
     top_k = _parse_ints(args.top_k, "--top-k")
     if args.mask_iou_threshold is not None and not 0.0 <= args.mask_iou_threshold <= 1.0:
         raise UsageError(f"--mask-iou-threshold must be in [0, 1], got {args.mask_iou_threshold}")
+    if args.rerank and args.depth is None:
+        raise UsageError("--rerank needs --depth (the outcome model reads metric depth)")
     splits = [s.strip() for s in args.splits.split(",") if s.strip()]
     for spec in args.data:
         if ":" not in spec:
@@ -97,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         if args.sam_backbone:
             kwargs["sam_backbone"] = args.sam_backbone
         try:
-            det = build_detector(spec, **kwargs)
+            det = build_detector(spec, rerank=args.rerank, **kwargs)
         except (ValueError, FileNotFoundError) as exc:
             raise UsageError(f"--model {spec}: {exc}") from None
         detectors.append((spec, det))
@@ -111,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     for spec in args.data:
         fmt, _, root = spec.partition(":")
         try:
-            data = {s: build_dataset(fmt, root, split=s) for s in splits}
+            data = {s: build_dataset(fmt, root, split=s, depth=args.depth) for s in splits}
         except (ValueError, FileNotFoundError) as exc:
             raise UsageError(f"--data {spec}: {exc}") from None
         for model_spec, det in detectors:
@@ -131,6 +140,10 @@ def run(args: argparse.Namespace) -> int:
                     )
                 except LanguageModelUnavailable as exc:
                     raise UsageError(f"--prompt text: {exc}") from None
+                except ValueError as exc:
+                    if args.rerank is None:
+                        raise
+                    raise UsageError(f"--rerank on --data {spec}: {exc}") from None
                 r.model = model_spec
                 results.append(r)
     print(format_table(results))
