@@ -98,6 +98,24 @@ def test_a_target_buried_by_every_drop_is_dropped_last_onto_the_pile():
     assert [o.name for o in s.scene.objects][-1] == "ru350" and s.scene.mask(s.target).sum() > 50
 
 
+def test_an_object_that_falls_through_the_table_is_never_drawn():
+    """ru168 is too small for the table's collision: seed 3 used to draw it, and every one of its 5
+    scenarios stopped sim-eval with an error. It is replaced; the other 19 draws stay as they were."""
+    from graspsam.sim.evaluate import falls_through_table
+    from graspsam.sim.objects import random_urdf, random_urdf_objects
+
+    assert falls_through_table(random_urdf(168)) and not falls_through_table(random_urdf(167))
+    config = SimEvalConfig(seed=3, scenes=100, image_size=256)
+    names = [o.name for o in object_set_for_eval(config)]
+    rng = np.random.default_rng([3, 11])  # the raw draws, as object_set_for_eval makes them
+    base = random_urdf_objects("base")
+    new = random_urdf_objects("new")
+    raw = [base[i].name for i in sorted(rng.choice(len(base), 10, replace=False))]
+    raw += [new[i].name for i in sorted(rng.choice(len(new), 5, replace=False))]
+    assert "ru168" in raw and "ru168" not in names and len(set(names)) == 20
+    assert names[:10] == raw[:10] and len(set(names[10:15]) - set(raw[10:15])) == 1
+
+
 def test_a_bad_detector_fails_every_attempt():
     report = sim_eval(CornerDetector(), SimEvalConfig(seed=3, **TINY))
     assert report["success_rate"] == 0.0 and report["attempts"] == 2

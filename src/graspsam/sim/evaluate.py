@@ -75,15 +75,44 @@ class SimEvalConfig:
 
 
 def object_set_for_eval(config: SimEvalConfig) -> list[ObjectSpec]:
-    """The seeded evaluation set (default 20 objects: 10 Base, 5 New random_urdfs, 5 everyday)."""
+    """The seeded evaluation set (default 20 objects: 10 Base, 5 New random_urdfs, 5 everyday).
+
+    A drawn object that falls through the table when dropped on it alone (a few random_urdfs are too
+    small for the table's collision, e.g. ru168) could never be a target: it is replaced by the first
+    object of a seeded order of the rest of its pool that does not. The other draws are unchanged, so
+    a set without such an object is the one every earlier version drew.
+    """
     rng = np.random.default_rng([config.seed, 11])
     out: list[ObjectSpec] = []
-    for pool, k in ((random_urdf_objects("base"), config.base_objects),
-                    (random_urdf_objects("new"), config.new_objects), (everyday_objects(), config.everyday)):
+    pools = ((random_urdf_objects("base"), config.base_objects),
+             (random_urdf_objects("new"), config.new_objects), (everyday_objects(), config.everyday))
+    for p, (pool, k) in enumerate(pools):
         if k > len(pool):
             raise ValueError(f"asked for {k} objects from a pool of {len(pool)}")
-        out += [pool[i] for i in sorted(rng.choice(len(pool), size=k, replace=False))]
+        picked = [int(i) for i in sorted(rng.choice(len(pool), size=k, replace=False))]
+        if any(falls_through_table(pool[i]) for i in picked):
+            spares = (int(i) for i in np.random.default_rng([config.seed, 13, p]).permutation(len(pool))
+                      if int(i) not in picked)
+            picked = sorted(i if not falls_through_table(pool[i])
+                            else next(j for j in spares if not falls_through_table(pool[j])) for i in picked)
+        out += [pool[i] for i in picked]
     return out
+
+
+_FALLS_THROUGH: dict[tuple[str, str, float], bool] = {}
+
+
+def falls_through_table(spec: ObjectSpec) -> bool:
+    """Whether ``spec``, dropped alone from 5 cm onto the table, ends up below it (cached per object)."""
+    key = (spec.name, str(spec.path), float(spec.scale))
+    if key not in _FALLS_THROUGH:
+        from graspsam.sim.world import World
+
+        with World() as world:
+            body = world.add_object(spec, np.array([0.0, 0.0, 0.05]), np.array([0.0, 0.0, 0.0, 1.0]))
+            world.settle()
+            _FALLS_THROUGH[key] = bool(world.pose(body)[0][2] < -0.01)
+    return _FALLS_THROUGH[key]
 
 
 def make_prompt(scene: Scene, index: int, kind: str, rng: np.random.Generator) -> Prompt:
