@@ -498,7 +498,8 @@ def stage_card(args: argparse.Namespace) -> None:
         [f"ahead of every baseline on {t} H: {'yes' if ok else 'no'}" for t, ok in ahead.items()]
         + [f"physical success >= 86 % (the paper's robot): {'yes' if phys >= 0.86 else 'no'} "
            f"({100 * phys:.1f} %, the top grasp)"]
-        + ([f"with the outcome reranker: {'yes' if reranked >= 0.86 else 'no'} ({100 * reranked:.1f} %)"]
+        + ([f"with the outcome reranker: {'yes' if reranked >= 0.86 else 'no'} ({100 * reranked:.1f} % on "
+            f"these scenarios; `docs/default_model.md` gives further sets)"]
            if reranked is not None else [])
     )
     outcome_text = _outcome_text()
