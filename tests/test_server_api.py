@@ -239,3 +239,11 @@ def test_rerank_needs_depth_and_reorders_by_the_outcome_model() -> None:
         bad = _predict(c, [{"point_coords": [[100, 50]]}], files=files, intrinsics="[0, 300, 99.5, 49.5]",
                        rerank="true")
         assert bad.status_code == 422 and "fx and fy must be positive" in bad.json()["detail"]
+    broken = create_app({"standin": lambda: GraspPredictor(StandInGraspSAM())},
+                        outcome_model="/nonexistent/outcome.safetensors")
+    with TestClient(broken) as c:
+        r = _predict(c, [{"point_coords": [[100, 50]]}], files=files, intrinsics="[300, 300, 99.5, 49.5]",
+                     rerank="true")
+        assert r.status_code == 503 and "could not be loaded" in r.json()["detail"]
+        assert _predict(c, [{"point_coords": [[100, 50]]}], files=files,
+                        intrinsics="[300, 300, 99.5, 49.5]").status_code == 200  # the rest still serves

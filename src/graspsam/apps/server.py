@@ -193,7 +193,11 @@ def create_app(
 
         with detector_lock:
             if reranker_box["value"] is None:
-                reranker_box["value"] = GraspReranker(outcome_model)
+                try:
+                    reranker_box["value"] = GraspReranker(outcome_model)
+                except (ValueError, OSError) as exc:  # a server set up with a missing or bad file
+                    raise ApiError(503, f"the grasp-outcome model for rerank could not be loaded: "
+                                        f"{exc}") from None
             return reranker_box["value"]
 
     def get_text_detector() -> Any:

@@ -83,9 +83,18 @@ class GraspReranker:
         ``prompt`` (a :class:`Prompt` or its dict) is what the user clicked or boxed: it selects the
         mask's parts (``depth_step``), and a model with a prompt channel reads it. The grasps are
         placed on :meth:`target_mask`'s mask."""
+        return self.rerank_on_mask(grasps, mask, depth, intrinsics, top_k, prompt)[0]
+
+    def rerank_on_mask(self, grasps: Grasps, mask: np.ndarray | None, depth: np.ndarray, intrinsics: Any,
+                       top_k: int | None = None, prompt: Any = None) -> tuple[Grasps, np.ndarray]:
+        """:meth:`rerank`'s grasps and the mask they were placed on (:meth:`target_mask`'s)."""
         focal = CameraIntrinsics.from_any(intrinsics).fx
         depth = _as_2d(depth)
         target = self.target_mask(mask, depth, prompt)
+        return self._ranked(grasps, target, depth, focal, top_k, prompt), target
+
+    def _ranked(self, grasps: Grasps, target: np.ndarray, depth: np.ndarray, focal: float,
+                top_k: int | None, prompt: Any) -> Grasps:
         points = None
         if self.model.config.prompt_channel:
             if prompt is None:
@@ -119,8 +128,8 @@ class GraspReranker:
     def rerank_result(self, result: Any, depth: np.ndarray, intrinsics: Any, top_k: int | None = None) -> Any:
         """A :class:`~graspsam.inference.results.GraspResult` with its grasps reranked (top ``top_k``)
         and its mask the one they were placed on (:meth:`target_mask`); ``depth`` in metres."""
-        grasps = self.rerank(result.grasps, result.mask, depth, intrinsics, top_k=top_k, prompt=result.prompt)
-        mask = self.target_mask(result.mask, depth, result.prompt)
+        grasps, mask = self.rerank_on_mask(result.grasps, result.mask, depth, intrinsics, top_k,
+                                           result.prompt)
         return dataclasses.replace(result, grasps=grasps, mask=mask)
 
     def target_mask(self, mask: np.ndarray | None, depth: np.ndarray, prompt: Any = None) -> np.ndarray:
@@ -192,7 +201,7 @@ class RerankedDetector:
                                       ground_truth=ground_truth, top_k=max(top_k, DETECTOR_TOP_K))
         out = []
         for p, prompt in zip(preds, prompts):
-            grasps = self.reranker.rerank(p.grasps, p.mask, depth, intrinsics, top_k=top_k, prompt=prompt)
-            mask = None if p.mask is None else self.reranker.target_mask(p.mask, depth, prompt)
-            out.append(GraspPrediction(grasps=grasps, mask=mask, timings=dict(p.timings)))
+            grasps, mask = self.reranker.rerank_on_mask(p.grasps, p.mask, depth, intrinsics, top_k, prompt)
+            out.append(GraspPrediction(grasps=grasps, mask=None if p.mask is None else mask,
+                                       timings=dict(p.timings)))
         return out
