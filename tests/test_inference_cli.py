@@ -177,6 +177,25 @@ def test_demo(tmp_path: Path, capsys) -> None:
     assert sorted(r["object"] for r in report["results"]) == sorted(names * 2)
     for name in ("demo_points.png", "demo_boxes.png", "demo.json"):
         assert (tmp_path / "d" / name).is_file()
+    assert report["reranked_by"] is None
+
+
+def test_demo_reranks_on_the_example_depth(tmp_path: Path, capsys) -> None:
+    from graspsam.inference.results import rle_to_mask
+
+    args = ["demo", "--out", str(tmp_path / "d"), "--model", "graspsam_tiny_rein",
+            "--json", str(tmp_path / "r.json")]
+    assert main([*args, "--rerank"]) == 0
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["reranked_by"] == "grasp_outcome_default"
+    for item in report["results"]:
+        quality = [g["quality"] for g in item["grasps"]]
+        assert len(quality) == 3 and quality == sorted(quality, reverse=True)
+        mask = rle_to_mask(item["mask"])
+        if mask.any():  # reranked grasps are centred on the (depth-cut) mask they were placed on
+            assert mask[int(item["grasps"][0]["center"][1]), int(item["grasps"][0]["center"][0])]
+    assert main([*args, "--rerank", str(tmp_path / "missing.safetensors")]) == 2
+    assert "missing.safetensors" in capsys.readouterr().err
 
 
 def test_benchmark_tiny(tmp_path: Path) -> None:

@@ -3,7 +3,8 @@
 For every object of ``graspsam/assets/example_scene.json`` it prompts with a click (one point) and
 with the object's box, all decoded in batched calls on one encoded image, lifts each grasp to a 6-DoF
 pose with the example depth and intrinsics, and writes ``demo_points.png``, ``demo_boxes.png`` and
-``demo.json`` into ``--out``.
+``demo.json`` into ``--out``. ``--rerank`` reorders the grasps by the bundled grasp-outcome model on
+the example depth first (:mod:`graspsam.inference.reranker`).
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="model to use instead of the bundled graspsam_default (name or checkpoint)",
     )
     p.add_argument("--top-k", type=int, default=3, help="grasps per prompt (default 3)")
+    p.add_argument("--rerank", nargs="?", const="grasp_outcome_default", default=None, metavar="MODEL",
+                   help="rerank the grasps with a grasp-outcome model on the example depth (default: the "
+                   "bundled grasp_outcome_default)")
     p.add_argument("--precision", choices=("float32", "bfloat16"), default="float32")
     p.add_argument("--device", default="cpu")
     p.add_argument("--json", default=None, metavar="OUT", help="also write the report here ('-' = stdout)")
@@ -62,7 +66,20 @@ def run(args: argparse.Namespace) -> int:
         Prompt(point_coords=[o["point"]], point_labels=[1], meta={"object": o["name"]}) for o in objects
     ]
     box_prompts = [Prompt(box=o["box"], meta={"object": o["name"]}) for o in objects]
-    results = predictor.predict_batch(point_prompts + box_prompts, top_k=args.top_k)
+    if args.rerank:
+        from graspsam.inference.poses import depth_to_metres
+        from graspsam.inference.reranker import DETECTOR_TOP_K, GraspReranker
+        from graspsam.modeling.weights import CheckpointError
+
+        try:
+            reranker = GraspReranker(args.rerank, device=args.device)
+        except CheckpointError as exc:
+            raise UsageError(str(exc)) from None
+        results = predictor.predict_batch(point_prompts + box_prompts, top_k=max(args.top_k, DETECTOR_TOP_K))
+        metres = depth_to_metres(depth, meta["depth_scale"])
+        results = [reranker.rerank_result(r, metres, meta["intrinsics"], top_k=args.top_k) for r in results]
+    else:
+        results = predictor.predict_batch(point_prompts + box_prompts, top_k=args.top_k)
     elapsed = (time.perf_counter() - t0) * 1e3
 
     args.image = str(ASSETS / meta["image"])
@@ -72,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
     for item, o in zip(report["results"], objects + objects):
         item["object"] = o["name"]
     report["end_to_end_ms"] = elapsed
+    report["reranked_by"] = args.rerank
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     n = len(objects)
