@@ -14,7 +14,10 @@ jump pixels on their side, bar convex corner pixels, which touch the part only d
 A mask with no step inside it is returned unchanged, so a single object on a table is not touched.
 ``step`` is in the depth's own unit, metres for :func:`graspsam.inference.poses.depth_to_metres` depth.
 Its default (1 cm between adjacent pixels) sits above what a surface tilted by up to about 75 degrees
-gives at 2 mm per pixel and below the height of the thinnest objects the simulator drops.
+gives at 2 mm per pixel and below the height of the thinnest objects the simulator drops. It was
+chosen on rendered depth; a real sensor's noise grows with distance, and where it reaches the step
+between neighbouring pixels, flat surfaces break into parts (the clicked ones are kept): raise
+``step`` for such a camera. Pixels with no reading (NaN) always separate parts.
 """
 
 from __future__ import annotations
