@@ -510,7 +510,8 @@ def stage_card(args: argparse.Namespace) -> None:
         sim = results["sim_eval"]
         lifts_more = all(sim.get(ROWS[f"{d}_rerank"], {}).get("success_rate", 0.0)
                          > sim.get(ROWS[d], {}).get("success_rate", 1.0) for d in detectors)
-        verdict = (f"lower than their detectors' on {', '.join(lower)} H" if lower
+        named = " and ".join(filter(None, [", ".join(lower[:-1]), lower[-1]])) if lower else ""
+        verdict = (f"lower than their detectors' on the {named} H" if lower
                    else "not lower than their detectors' on every test set")
         outcome_text += "\n\n" + textwrap.fill(
             f"On the rectangle metric the reranked rows score {verdict}"
