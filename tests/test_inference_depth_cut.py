@@ -85,3 +85,12 @@ def test_bad_input_is_refused():
         cut_mask_at_depth_steps(both, depth, step=0.0)
     with pytest.raises(ValueError, match="depth must be an"):
         depth_steps(np.zeros((4, 4, 3)), 0.01)
+
+
+def test_exported_from_the_inference_package():
+    import graspsam.inference as inference
+    from graspsam.inference.reranker import GraspReranker
+
+    assert inference.cut_mask_at_depth_steps is cut_mask_at_depth_steps
+    assert inference.GraspReranker is GraspReranker
+    assert {"GraspReranker", "cut_mask_at_depth_steps"} <= set(inference.__all__)

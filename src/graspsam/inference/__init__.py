@@ -2,7 +2,8 @@
 
 ``GraspPredictor`` (set_image once, predict per prompt), ``GraspResult`` (mask, maps, ranked grasps,
 plot / save / JSON / poses), robot poses (``grasps_to_poses``, ``CameraIntrinsics``), text prompts
-through Grounding DINO (``GroundingDINO``), the detector protocol used by evaluation
+through Grounding DINO (``GroundingDINO``), reranking by a grasp-outcome model on metric depth
+(``GraspReranker``, ``cut_mask_at_depth_steps``), the detector protocol used by evaluation
 (``build_detector``), and benchmarks. Names are imported on first use, so ``import graspsam.inference``
 stays cheap.
 """
@@ -27,6 +28,8 @@ _EXPORTS = {
     "NoObjectDetected": "language",
     "LanguageModelUnavailable": "language",
     "CATEGORY_AGNOSTIC_PROMPT": "language",
+    "GraspReranker": "reranker",
+    "cut_mask_at_depth_steps": "depth_cut",
     "GraspDetector": "detector",
     "GraspPrediction": "detector",
     "build_detector": "detector",
