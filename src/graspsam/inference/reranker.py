@@ -1,10 +1,12 @@
 """Rerank grasps by a learned outcome model, from a depth image and the camera's focal length.
 
 GraspSAM (or any detector) answers a prompt with a mask and ranked grasps. :class:`GraspReranker`
-turns that into candidates (rectangles sampled over the mask by the annotator's own sampler,
-:mod:`graspsam.inference.candidates`, plus the detector's grasps, each also fitted to the mask's
-extent), drops those whose finger pads would land on something (:func:`fingers_blocked`), and orders
-the rest by the success probability of a :class:`~graspsam.modeling.grasp_outcome.GraspOutcomeNet`::
+first cuts the mask where the depth jumps, keeping the parts the prompt points at
+(:mod:`graspsam.inference.depth_cut`), turns it into candidates (rectangles sampled over the mask by
+the annotator's own sampler, :mod:`graspsam.inference.candidates`, plus the detector's grasps, each
+also fitted to the mask's extent), puts last those whose finger pads would land on something
+(:func:`fingers_blocked`) or that are centred off the mask, and orders the rest by the success
+probability of a :class:`~graspsam.modeling.grasp_outcome.GraspOutcomeNet`::
 
     reranker = GraspReranker()                      # the bundled grasp_outcome_default
     predictor.set_image(rgb, depth=depth_m)
