@@ -370,9 +370,9 @@ def create_app(
             pred = s.predictor()
             asked = top_k
             if reranker is not None:
-                from graspsam.inference.reranker import DETECTOR_TOP_K
+                from graspsam.inference.reranker import detector_top_k
 
-                asked = max(top_k, DETECTOR_TOP_K)
+                asked = detector_top_k(top_k)
             if all_objects:
                 results = pred.predict_all_objects(text=prompt_list[0]["text"], top_k=asked)
             else:

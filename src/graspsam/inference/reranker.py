@@ -46,6 +46,12 @@ from graspsam.structures.prompts import Prompt
 DETECTOR_TOP_K = 10
 
 
+def detector_top_k(top_k: int) -> int:
+    """How many grasps to ask the detector for when ``top_k`` reranked ones are wanted: the reranker
+    also weighs the detector's own best ``DETECTOR_TOP_K``."""
+    return max(int(top_k), DETECTOR_TOP_K)
+
+
 class GraspReranker:
     """Candidates over the mask and the detector's grasps, ordered by a grasp-outcome model.
 
@@ -200,7 +206,7 @@ class RerankedDetector:
                              f"got depth={'set' if depth is not None else None}, "
                              f"intrinsics={'set' if intrinsics is not None else None}")
         preds = self.detector.predict(image, prompts, depth=depth, intrinsics=intrinsics,
-                                      ground_truth=ground_truth, top_k=max(top_k, DETECTOR_TOP_K))
+                                      ground_truth=ground_truth, top_k=detector_top_k(top_k))
         out = []
         for p, prompt in zip(preds, prompts):
             grasps, mask = self.reranker.rerank_on_mask(p.grasps, p.mask, depth, intrinsics, top_k, prompt)

@@ -68,14 +68,14 @@ def run(args: argparse.Namespace) -> int:
     box_prompts = [Prompt(box=o["box"], meta={"object": o["name"]}) for o in objects]
     if args.rerank:
         from graspsam.inference.poses import depth_to_metres
-        from graspsam.inference.reranker import DETECTOR_TOP_K, GraspReranker
+        from graspsam.inference.reranker import GraspReranker, detector_top_k
         from graspsam.modeling.weights import CheckpointError
 
         try:
             reranker = GraspReranker(args.rerank, device=args.device)
         except CheckpointError as exc:
             raise UsageError(str(exc)) from None
-        results = predictor.predict_batch(point_prompts + box_prompts, top_k=max(args.top_k, DETECTOR_TOP_K))
+        results = predictor.predict_batch(point_prompts + box_prompts, top_k=detector_top_k(args.top_k))
         metres = depth_to_metres(depth, meta["depth_scale"])
         results = [reranker.rerank_result(r, metres, meta["intrinsics"], top_k=args.top_k) for r in results]
     else:

@@ -269,8 +269,11 @@ def run(args: argparse.Namespace) -> int:
     depth = load_depth(args.depth) if args.depth else None
     predictor = make_predictor(args)
     if rerank:
-        from graspsam.inference.reranker import DETECTOR_TOP_K
-    asked = max(args.top_k, DETECTOR_TOP_K) if rerank else args.top_k  # the reranker weighs the model's
+        from graspsam.inference.reranker import detector_top_k
+
+        asked = detector_top_k(args.top_k)
+    else:
+        asked = args.top_k
     try:
         predictor.set_image(image, depth=depth)
         results = list(predictor.predict_batch(prompts, top_k=asked)) if prompts else []
