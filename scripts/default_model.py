@@ -354,15 +354,16 @@ def _outcome_text() -> str:
     trials = facts.get("trials", {})
     recipe = yaml.safe_load((CONFIGS / "outcome.yaml").read_text())
     views = ["the object's true mask"]
+    kinds = recipe.get("prompts", ["points10"])
     if recipe.get("mask_model"):
-        clicks = recipe.get("clicks", 10)
-        views.append(f"the mask `{recipe['mask_model']}` predicts for {clicks} clicks on it")
+        views.append(f"the mask `{recipe['mask_model']}` predicts for its prompt ({', '.join(kinds)}), cut "
+                     f"where the depth jumps")
     if recipe.get("bleed_negatives"):
         views.append("its mask united with a touching neighbour's, the neighbour's successful grasps "
                      "then counting as failures")
     seen = ("; every trial seen with " + ", with ".join(views)) if len(views) > 1 else ""
-    prompt = (" The model also sees the prompt's clicks, so it can keep to the part of a spread mask "
-              "the user meant.") if recipe.get("prompt_channel") else ""
+    prompt = (" The model also sees the prompt's clicks (a box: its centre), so it can keep to the part of "
+              "a spread mask the user meant.") if recipe.get("prompt_channel") else ""
     tests = ", ".join(f"{v:.3f} on `{Path(k).name}`" for k, v in (facts.get("test_auc") or {}).items())
     text = (f"The `+ outcome reranker` rows execute the best grasp of the detector's 10 and 64 candidates "
             f"over its predicted mask, first cut where the depth jumps to the parts the clicks are on "

@@ -366,35 +366,36 @@ def test_training_needs_failed_trials(tmp_path):
     (tmp_path / "list.yaml").write_text("- a\n- b\n")
     with pytest.raises(ValueError, match="must be a mapping"):
         OutcomeTrainConfig.from_yaml(tmp_path / "list.yaml")
-    (tmp_path / "ok.yaml").write_text("train: [data]\nclicks: 3\n")
+    (tmp_path / "ok.yaml").write_text("train: [data]\nprompts: [points3, box]\n")
     loaded = OutcomeTrainConfig.from_yaml(tmp_path / "ok.yaml", {"epochs": 2})
-    assert loaded.train == ["data"] and loaded.clicks == 3 and loaded.epochs == 2
-    with pytest.raises(ValueError, match="clicks must be >= 1"):
-        OutcomeTrainConfig.from_dict({"train": ["x"], "clicks": 0})
+    assert loaded.train == ["data"] and loaded.prompts == ["points3", "box"] and loaded.epochs == 2
+    for bad in (["points0"], ["clicks"], ["text"]):
+        with pytest.raises(ValueError, match="prompt kind must be"):
+            OutcomeTrainConfig.from_dict({"train": ["x"], "prompts": bad})
+    with pytest.raises(ValueError, match="'prompts' is empty"):
+        OutcomeTrainConfig.from_dict({"train": ["x"], "prompts": []})
+    with pytest.raises(ValueError, match="depth_step must be > 0"):
+        OutcomeTrainConfig.from_dict({"train": ["x"], "depth_step": 0})
 
 
-def test_trials_are_also_seen_with_predicted_and_spread_masks(tmp_path):
-    """Two touching boxes a scene: each trial with the true mask, the predictor's mask, and the two
-    masks united, where the neighbour's successes count as failures for the prompted box."""
-    from types import SimpleNamespace
-
+def _write_two_box_scenes(root, boxes, scenes: int = 2, heights=(0.0, 0.0)) -> None:
+    """Grasp-Anything-layout scenes of two boxes (``boxes``: (rows, cols) slices) on a table at 0.6 m,
+    their tops ``heights`` metres above it; 2 won and 1 failed trial per box."""
     import tifffile
+    from PIL import Image
 
     from graspsam.sim.writers import grasp_anything_tensor
-    from graspsam.training.grasp_outcome import collect_trials
 
-    root = tmp_path / "data"
     for sub in ("image", "mask", "depth", "camera", "grasp_label_positive", "grasp_label_negative", "splits"):
         (root / sub).mkdir(parents=True)
-    boxes = [(slice(44, 84), slice(59, 69)), (slice(44, 84), slice(71, 81))]  # 2 px apart
     keys = []
-    for s_ in range(2):
+    for s_ in range(scenes):
         sha = f"{s_:064x}"
         depth = np.full((128, 128), 0.6, np.float32)
+        for (rows, cols), h in zip(boxes, heights):
+            depth[rows, cols] = 0.6 - h
         tifffile.imwrite(root / "depth" / f"{sha}.tiff", depth)
         (root / "camera" / f"{sha}.json").write_text(json.dumps({"camera": {"intrinsics": K.tolist()}}))
-        from PIL import Image
-
         Image.fromarray(np.zeros((128, 128, 3), np.uint8)).save(root / "image" / f"{sha}.jpg")
         for k, (rows, cols) in enumerate(boxes):
             mask = np.zeros((128, 128), np.uint8)
@@ -408,22 +409,39 @@ def test_trials_are_also_seen_with_predicted_and_spread_masks(tmp_path):
     (root / "splits" / "seen.txt").write_text("\n".join(keys) + "\n")
     (root / "splits" / "unseen.txt").write_text("")
 
-    class SpreadingPredictor:
-        """Every prompt gets both boxes: a mask that spread onto the neighbour."""
 
-        def set_image(self, image):
-            self.shape = image.shape[:2]
+class _SpreadingPredictor:
+    """Every prompt gets both boxes (a mask that spread onto the neighbour); records the prompts."""
 
-        def predict_batch(self, prompts):
-            both = np.zeros(self.shape, bool)
-            for rows, cols in boxes:
-                both[rows, cols] = True
-            return [SimpleNamespace(mask=both) for _ in prompts]
+    def __init__(self, boxes) -> None:
+        self.boxes, self.prompts = boxes, []
 
+    def set_image(self, image):
+        self.shape = image.shape[:2]
+
+    def predict_batch(self, prompts):
+        from types import SimpleNamespace
+
+        self.prompts += list(prompts)
+        both = np.zeros(self.shape, bool)
+        for rows, cols in self.boxes:
+            both[rows, cols] = True
+        return [SimpleNamespace(mask=both) for _ in prompts]
+
+
+def test_trials_are_also_seen_with_predicted_and_spread_masks(tmp_path):
+    """Two touching boxes a scene: each trial with the true mask, the predictor's mask, and the two
+    masks united, where the neighbour's successes count as failures for the prompted box."""
+    pytest.importorskip("tifffile")
+    from graspsam.training.grasp_outcome import collect_trials
+
+    root = tmp_path / "data"
+    boxes = [(slice(44, 84), slice(59, 69)), (slice(44, 84), slice(71, 81))]  # 2 px apart
+    _write_two_box_scenes(root, boxes)
     cfg = GraspOutcomeConfig(cells=16, prompt_channel=True)
     plain = collect_trials(root, "all", cfg)
     assert plain.views == {"true": 2 * 2 * 3, "predicted": 0, "bleed": 0}
-    every = collect_trials(root, "all", cfg, predictor=SpreadingPredictor(), bleed=True)
+    every = collect_trials(root, "all", cfg, predictor=_SpreadingPredictor(boxes), bleed=True)
     # Per object: its 3 trials with the true and the predicted mask; spread: its 3 and the other's 2.
     assert every.views == {"true": 12, "predicted": 12, "bleed": 2 * 2 * (3 + 2)}
     assert len(every) == 12 + 12 + 20 and every.crops.shape[1] == 5
@@ -431,8 +449,63 @@ def test_trials_are_also_seen_with_predicted_and_spread_masks(tmp_path):
     assert every.labels.tolist() == ([1, 1, 0] * 2 + [1, 1, 0, 0, 0]) * 4
     # The prompt channel holds the clicks.
     assert float(every.crops[:, 4].amax()) > 0.5
-    again = collect_trials(root, "all", cfg, predictor=SpreadingPredictor(), bleed=True)
+    again = collect_trials(root, "all", cfg, predictor=_SpreadingPredictor(boxes), bleed=True)
     assert torch.equal(every.crops, again.crops)  # seeded
+
+
+def test_object_prompts_of_each_kind_and_their_mix(tmp_path):
+    pytest.importorskip("tifffile")
+    from graspsam.training.grasp_outcome import collect_trials, object_prompt
+
+    mask = np.zeros((32, 32), bool)
+    mask[5:9, 10:20] = True
+    box = object_prompt(mask, "box", np.random.default_rng(0))
+    assert box.point_coords is None and box.box.tolist() == [10, 5, 20, 9]
+    for kind, n in (("point1", 1), ("points10", 10)):
+        p = object_prompt(mask, kind, np.random.default_rng(0))
+        assert p.box is None and p.point_coords.shape == (n, 2)
+        cols, rows = np.floor(p.point_coords).astype(int).T
+        assert mask[rows, cols].all()
+        again = object_prompt(mask, kind, np.random.default_rng(0))
+        assert np.array_equal(p.point_coords, again.point_coords)
+
+    root = tmp_path / "data"
+    boxes = [(slice(44, 84), slice(59, 69)), (slice(44, 84), slice(71, 81))]
+    _write_two_box_scenes(root, boxes, scenes=6)
+    cfg = GraspOutcomeConfig(cells=16, prompt_channel=True)
+    seen = _SpreadingPredictor(boxes)
+    collect_trials(root, "all", cfg, prompts=["point1", "box"], predictor=seen)
+    kinds = ["box" if p.box is not None else len(p.point_coords) for p in seen.prompts]
+    assert len(kinds) == 12 and set(kinds) == {1, "box"}  # one drawn per object, both kinds drawn
+    # With one kind, the clicks are those the single-kind default draws.
+    ten, default = _SpreadingPredictor(boxes), _SpreadingPredictor(boxes)
+    collect_trials(root, "all", cfg, prompts=["points10"], predictor=ten)
+    collect_trials(root, "all", cfg, predictor=default)
+    assert all(np.array_equal(a.point_coords, b.point_coords) for a, b in zip(ten.prompts, default.prompts))
+    with pytest.raises(ValueError, match="prompt kind must be"):
+        collect_trials(root, "all", cfg, prompts=["three clicks"])
+
+
+def test_predicted_masks_are_cut_at_depth_steps_as_the_reranker_cuts_them(tmp_path):
+    """Two touching boxes 5 cm apart in height: the mask that spread over both is cut back to the
+    clicked box for the predicted view (depth_step), or kept whole (depth_step=None)."""
+    pytest.importorskip("tifffile")
+    from graspsam.training.grasp_outcome import collect_trials
+
+    root = tmp_path / "data"
+    boxes = [(slice(44, 84), slice(50, 64)), (slice(44, 84), slice(64, 78))]  # touching
+    _write_two_box_scenes(root, boxes, heights=(0.03, 0.08))
+    cfg = GraspOutcomeConfig(cells=16)
+    cut = collect_trials(root, "all", cfg, predictor=_SpreadingPredictor(boxes))
+    whole = collect_trials(root, "all", cfg, predictor=_SpreadingPredictor(boxes), depth_step=None)
+    # Each object: its 3 trials with the true mask, then with the predicted one. The cut keeps the
+    # clicked box but its convex corner pixels, so the masks agree to within those.
+    assert cut.views == whole.views == {"true": 12, "predicted": 12, "bleed": 0}
+    for obj in range(4):
+        true = cut.crops[6 * obj:6 * obj + 3, 1].float()
+        predicted = cut.crops[6 * obj + 3:6 * obj + 6, 1].float()
+        spread = whole.crops[6 * obj + 3:6 * obj + 6, 1].float()
+        assert float((predicted - true).abs().mean()) < 0.2 * float((spread - true).abs().mean())
 
 
 def test_roc_auc_matches_the_pairwise_definition():

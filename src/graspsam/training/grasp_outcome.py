@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,7 @@ from torch.nn import functional as F
 from graspsam.data.errors import DatasetError
 from graspsam.data.grasp_anything import parse_grasp_anything_rows
 from graspsam.data.io import read_camera_intrinsics, read_npy, read_pt_tensor, read_rgb, read_tiff
+from graspsam.inference.depth_cut import DEFAULT_DEPTH_STEP, cut_mask_at_depth_steps
 from graspsam.modeling.grasp_outcome import (
     GraspOutcomeConfig,
     GraspOutcomeNet,
@@ -59,8 +61,12 @@ class OutcomeTrainConfig:
     cells: int = 48
     threads: int | None = None  # torch threads (None: torch's default)
     prompt_channel: bool = False  # the model also sees the prompt's clicks (GraspOutcomeConfig)
-    clicks: int = 10  # clicks per object for the prompt channel and the predicted masks
+    # The prompt of each object (for the prompt channel and the predicted masks), one kind drawn per
+    # object, seeded: "points<N>" (N clicks on the mask, "point1" for one) or "box" (its bounding box).
+    prompts: list[str] = dataclasses.field(default_factory=lambda: ["points10"])
     mask_model: str | None = None  # a GraspSAM (name or path) whose masks give a second view
+    # The predicted masks are cut at depth steps as the reranker cuts them (None: as predicted).
+    depth_step: float | None = DEFAULT_DEPTH_STEP
     bleed_negatives: bool = False  # a third view: masks spread onto a touching neighbour
 
     @classmethod
@@ -73,8 +79,13 @@ class OutcomeTrainConfig:
             raise ValueError("grasp-outcome training: epochs and batch_size must be >= 1")
         if config.lr <= 0:
             raise ValueError(f"grasp-outcome training: lr must be > 0, got {config.lr}")
-        if config.clicks < 1:
-            raise ValueError(f"grasp-outcome training: clicks must be >= 1, got {config.clicks}")
+        if not config.prompts:
+            raise ValueError("grasp-outcome training: 'prompts' is empty; give prompt kinds, e.g. [points10]")
+        for kind in config.prompts:
+            parse_prompt_kind(kind)
+        if config.depth_step is not None and not config.depth_step > 0:
+            raise ValueError(f"grasp-outcome training: depth_step must be > 0 or null, "
+                             f"got {config.depth_step}")
         return config
 
     @classmethod
@@ -105,25 +116,46 @@ def _read_grasps(path: Path) -> Grasps:
     return parse_grasp_anything_rows(read_pt_tensor(path), path)[0]
 
 
-def _clicks(mask: np.ndarray, n: int, rng: np.random.Generator) -> Prompt:
-    """``n`` positive clicks on the mask, as ``sim-eval`` and the ``10points`` protocol prompt."""
+def parse_prompt_kind(kind: str) -> int:
+    """Clicks of a prompt kind: ``"points<N>"`` / ``"point1"`` -> N (>= 1), ``"box"`` -> 0."""
+    if kind == "box":
+        return 0
+    match = re.fullmatch(r"points?(\d+)", str(kind))
+    if not match or int(match.group(1)) < 1:
+        raise ValueError(f"grasp-outcome training: prompt kind must be 'points<N>' (N >= 1), 'point1' or "
+                         f"'box', got {kind!r}")
+    return int(match.group(1))
+
+
+def object_prompt(mask: np.ndarray, kind: str, rng: np.random.Generator) -> Prompt:
+    """The prompt ``sim-eval`` makes for an object: N positive clicks on its mask, or its box."""
     ys, xs = np.nonzero(mask)
+    n = parse_prompt_kind(kind)
+    if n == 0:
+        return Prompt(box=np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], dtype=np.float32))
     pick = rng.choice(len(xs), size=n, replace=len(xs) < n)
     return Prompt(point_coords=np.stack([xs[pick], ys[pick]], 1) + 0.5, point_labels=np.ones(n, np.int64))
 
 
-def collect_trials(root: str | Path, split: str, config: GraspOutcomeConfig, *, clicks: int = 10,
-                   predictor: Any = None, bleed: bool = False, seed: int = 0) -> Trials:
+def collect_trials(root: str | Path, split: str, config: GraspOutcomeConfig, *,
+                   prompts: tuple[str, ...] | list[str] = ("points10",), predictor: Any = None,
+                   depth_step: float | None = DEFAULT_DEPTH_STEP, bleed: bool = False,
+                   seed: int = 0) -> Trials:
     """The trials of one Grasp-Anything-layout root's ``split`` as crops and outcomes.
 
-    Every trial is cropped with the object's true mask. With ``predictor`` (a ``GraspPredictor``)
-    every trial is cropped a second time with the mask it predicts for ``clicks`` seeded clicks on the
-    object, the mask a detector gives at test time. With ``bleed`` a third view imitates a mask that
-    spread onto a touching neighbour: the two true masks united, the object's own trials as they are
-    and the neighbour's successful grasps as failures (they lift the wrong object).
+    Each object gets a seeded prompt of one of the ``prompts`` kinds (:func:`object_prompt`), which the
+    prompt channel shows. Every trial is cropped with the object's true mask. With ``predictor`` (a
+    ``GraspPredictor``) every trial is cropped a second time with the mask it predicts for that
+    prompt, cut at ``depth_step`` as the reranker cuts it: the mask the reranker sees at test time.
+    With ``bleed`` a third view imitates a mask that spread onto a touching neighbour: the two true
+    masks united, the object's own trials as they are and the neighbour's successful grasps as
+    failures (they lift the wrong object).
     """
     from graspsam.data import build_dataset
 
+    kinds = list(prompts)
+    for kind in kinds:
+        parse_prompt_kind(kind)
     root = Path(root)
     dataset = build_dataset("grasp-anything", root, split=split)
     by_scene: dict[str, list[Any]] = {}
@@ -148,11 +180,18 @@ def collect_trials(root: str | Path, split: str, config: GraspOutcomeConfig, *, 
             neg = root / "grasp_label_negative" / f"{record.key}.pt"  # absent: every trial succeeded
             fails.append(_read_grasps(neg) if neg.is_file() else Grasps.empty())
             index = int(record.key.rpartition("_")[2])
-            prompts.append(_clicks(truths[-1], clicks, np.random.default_rng([seed, n, index])))
+            # The kind is drawn from a stream of its own: the clicks do not depend on the list.
+            kind = kinds[0] if len(kinds) == 1 else kinds[int(np.random.default_rng([seed, n, index, 2])
+                                                                 .integers(len(kinds)))]
+            prompts.append(object_prompt(truths[-1], kind, np.random.default_rng([seed, n, index])))
         predicted = None
         if predictor is not None:
             predictor.set_image(read_rgb(root / "image" / f"{sha}.jpg"))
-            predicted = [r.mask.astype(bool) for r in predictor.predict_batch(prompts)]
+            predicted = []
+            for r, prompt in zip(predictor.predict_batch(prompts), prompts):
+                mask = r.mask.astype(bool)
+                predicted.append(mask if depth_step is None else
+                                 cut_mask_at_depth_steps(mask, depth, prompt, depth_step))
         for k, prompt in enumerate(prompts):
             points = prompt_points(prompt)
             masks = [("true", truths[k])] + ([("predicted", predicted[k])] if predicted is not None else [])
@@ -214,8 +253,8 @@ def train_grasp_outcome(config: OutcomeTrainConfig) -> dict[str, Any]:
         from graspsam.inference.predictor import GraspPredictor
 
         predictor = GraspPredictor.from_pretrained(config.mask_model)
-    views = {"clicks": config.clicks, "predictor": predictor, "bleed": config.bleed_negatives,
-             "seed": config.seed}
+    views = {"prompts": config.prompts, "predictor": predictor, "depth_step": config.depth_step,
+             "bleed": config.bleed_negatives, "seed": config.seed}
 
     def gather(roots: list[str], split: str) -> Trials:
         parts = [collect_trials(r, split, model_config, **views) for r in roots]
@@ -225,7 +264,7 @@ def train_grasp_outcome(config: OutcomeTrainConfig) -> dict[str, Any]:
 
     train, val = gather(config.train, "train"), gather(config.train, "val")
     # Test sets: true masks only, the trials as the annotator tried them.
-    tests = {str(r): collect_trials(r, "all", model_config, clicks=config.clicks, seed=config.seed)
+    tests = {str(r): collect_trials(r, "all", model_config, prompts=config.prompts, seed=config.seed)
              for r in config.test}
     print(f"grasp-outcome trials: {len(train)} train ({float(train.labels.mean()):.1%} lifted), "
           f"{len(val)} val, " + ", ".join(f"{len(v)} in {k}" for k, v in tests.items()), flush=True)
