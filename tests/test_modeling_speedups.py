@@ -305,6 +305,8 @@ def test_fusion_only_where_no_gradient_is_needed():
 
 
 @needs_onednn
+@pytest.mark.skipif(not fused_ops.BF16_AVAILABLE, reason="this CPU has no oneDNN bfloat16 kernels "
+                    "(they need AVX512 BW/VL/DQ, AVX-NE-CONVERT or AMX)")
 def test_fused_kernels_under_bfloat16_autocast_match_autocast():
     g = torch.Generator().manual_seed(0)
     x = torch.randn(1, 16, 12, 12, generator=g).contiguous(memory_format=torch.channels_last)
@@ -321,6 +323,17 @@ def test_fused_kernels_under_bfloat16_autocast_match_autocast():
     for out, ref in pairs:
         assert out.dtype == ref.dtype == torch.bfloat16
         assert _rel(out.float(), ref.float()) < 2e-2  # bfloat16 rounding, ~3 significant digits
+
+
+@needs_onednn
+def test_without_bfloat16_kernels_autocast_takes_the_plain_path(monkeypatch):
+    """A CPU whose oneDNN refuses bfloat16 (no AVX512 / AMX) still runs bfloat16 autocast, unfused."""
+    monkeypatch.setattr(fused_ops, "BF16_AVAILABLE", False)
+    x, w = torch.randn(1, 16, 12, 12), torch.randn(32, 16, 1, 1)
+    assert fused_ops.fusable(x, torch.nn.GELU(), w)  # float32 is unaffected
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert not fused_ops.fusable(x, torch.nn.GELU(), w)
+        assert not fused_ops.fusable(x.to(torch.bfloat16), torch.nn.GELU(), w)
 
 
 @needs_onednn

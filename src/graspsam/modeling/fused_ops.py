@@ -9,8 +9,8 @@ Inductor emits on CPU), so the activation costs no extra pass over memory. In Ti
 These kernels have no autograd formula, so they are used only where nothing needs a gradient:
 with the fast paths on (:mod:`graspsam.modeling.fast_paths`), on CPU, for float32 tensors (under
 bfloat16 autocast also bfloat16 ones; both are cast to bfloat16 first, as autocast casts a conv or
-linear), and with gradients off or neither the input nor the weights requiring them. Everything
-else takes the plain ``act(layer(x))``.
+linear, where the CPU has oneDNN's bfloat16 kernels), and with gradients off or neither the input
+nor the weights requiring them. Everything else takes the plain ``act(layer(x))``.
 """
 
 from __future__ import annotations
@@ -33,7 +33,17 @@ def _kernels_available() -> bool:
         return False
 
 
+def _bf16_kernels_available() -> bool:
+    # oneDNN's bfloat16 kernels need AVX512 (BW/VL/DQ), AVX-NE-CONVERT or AMX; on other CPUs it refuses
+    # them, while autocast's own conv / linear still run in bfloat16.
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
 _AVAILABLE = _kernels_available()
+BF16_AVAILABLE = _AVAILABLE and _bf16_kernels_available()
 
 
 def _autocast_dtype(x: torch.Tensor) -> torch.dtype | None:
@@ -52,7 +62,7 @@ def fusable(x: torch.Tensor, act: nn.Module, *params: torch.Tensor | None) -> bo
     if x.device.type != "cpu":
         return False
     autocast = _autocast_dtype(x)
-    if autocast not in (None, torch.bfloat16):
+    if autocast not in (None, torch.bfloat16) or (autocast is torch.bfloat16 and not BF16_AVAILABLE):
         return False
     # Under bfloat16 autocast the previous layer's output is already bfloat16.
     if x.dtype != torch.float32 and not (autocast is torch.bfloat16 and x.dtype == torch.bfloat16):
