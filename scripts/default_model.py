@@ -354,10 +354,10 @@ def _outcome_text() -> str:
     trials = facts.get("trials", {})
     recipe = yaml.safe_load((CONFIGS / "outcome.yaml").read_text())
     views = ["the object's true mask"]
-    kinds = recipe.get("prompts", ["points10"])
     if recipe.get("mask_model"):
-        views.append(f"the mask `{recipe['mask_model']}` predicts for its prompt ({', '.join(kinds)}), cut "
-                     f"where the depth jumps")
+        kinds = ", ".join(recipe.get("prompts", ["points10"]))
+        views.append(f"the mask `{recipe['mask_model']}` predicts for its prompt ({kinds}), cut where the "
+                     f"depth jumps")
     if recipe.get("bleed_negatives"):
         views.append("its mask united with a touching neighbour's, the neighbour's successful grasps "
                      "then counting as failures")

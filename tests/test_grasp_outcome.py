@@ -459,6 +459,8 @@ def test_object_prompts_of_each_kind_and_their_mix(tmp_path):
 
     mask = np.zeros((32, 32), bool)
     mask[5:9, 10:20] = True
+    with pytest.raises(ValueError, match="mask is empty"):
+        object_prompt(np.zeros((32, 32), bool), "point1", np.random.default_rng(0))
     box = object_prompt(mask, "box", np.random.default_rng(0))
     assert box.point_coords is None and box.box.tolist() == [10, 5, 20, 9]
     for kind, n in (("point1", 1), ("points10", 10)):

@@ -131,6 +131,8 @@ def object_prompt(mask: np.ndarray, kind: str, rng: np.random.Generator) -> Prom
     """The prompt ``sim-eval`` makes for an object: N positive clicks on its mask, or its box."""
     ys, xs = np.nonzero(mask)
     n = parse_prompt_kind(kind)
+    if not len(xs):
+        raise ValueError("cannot prompt an object whose mask is empty")
     if n == 0:
         return Prompt(box=np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], dtype=np.float32))
     pick = rng.choice(len(xs), size=n, replace=len(xs) < n)
