@@ -98,6 +98,37 @@ def test_a_target_buried_by_every_drop_is_dropped_last_onto_the_pile():
     assert [o.name for o in s.scene.objects][-1] == "ru350" and s.scene.mask(s.target).sum() > 50
 
 
+@pytest.mark.parametrize(("z", "falls"), [(float("nan"), True), (-59.3, True), (-0.02, True), (0.004, False)])
+def test_a_lost_or_exploded_drop_counts_as_falling_through(monkeypatch, z, falls):
+    """A fall through the table goes on for the whole settle, and Bullet's pose can end as NaN (seen
+    on one machine in a full test run): only an object at rest on the table passes."""
+    from dataclasses import replace
+
+    from graspsam.sim import world as world_module
+    from graspsam.sim.evaluate import falls_through_table
+    from graspsam.sim.objects import random_urdf
+
+    class Dropped:
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def add_object(self, spec, position, orientation):
+            return 1
+
+        def settle(self):
+            pass
+
+        def pose(self, body):
+            return (np.array([0.0, 0.0, z]), np.array([0.0, 0.0, 0.0, 1.0]))
+
+    monkeypatch.setattr(world_module, "World", Dropped)
+    spec = replace(random_urdf(167), name=f"probe{z}")  # its own cache entry
+    assert falls_through_table(spec) is falls
+
+
 def test_an_object_that_falls_through_the_table_is_never_drawn():
     """ru168 is too small for the table's collision: seed 3 used to draw it, and every one of its 5
     scenarios stopped sim-eval with an error. It is replaced; the other 19 draws stay as they were."""

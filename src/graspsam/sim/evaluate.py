@@ -111,7 +111,9 @@ def falls_through_table(spec: ObjectSpec) -> bool:
         with World() as world:
             body = world.add_object(spec, np.array([0.0, 0.0, 0.05]), np.array([0.0, 0.0, 0.0, 1.0]))
             world.settle()
-            _FALLS_THROUGH[key] = bool(world.pose(body)[0][2] < -0.01)
+            # An object that fell through keeps falling while the world settles, and in a long fall
+            # Bullet's pose can end as NaN: anything not at rest on the table counts.
+            _FALLS_THROUGH[key] = not bool(world.pose(body)[0][2] >= -0.01)
     return _FALLS_THROUGH[key]
 
 
