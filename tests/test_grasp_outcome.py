@@ -370,7 +370,7 @@ def test_training_needs_failed_trials(tmp_path):
     loaded = OutcomeTrainConfig.from_yaml(tmp_path / "ok.yaml", {"epochs": 2})
     assert loaded.train == ["data"] and loaded.prompts == ["points3", "box"] and loaded.epochs == 2
     for bad in (["points0"], ["clicks"], ["text"]):
-        with pytest.raises(ValueError, match="prompt kind must be"):
+        with pytest.raises(ValueError, match="grasp-outcome training: prompt kind must be"):
             OutcomeTrainConfig.from_dict({"train": ["x"], "prompts": bad})
     with pytest.raises(ValueError, match="'prompts' is empty"):
         OutcomeTrainConfig.from_dict({"train": ["x"], "prompts": []})
@@ -455,20 +455,21 @@ def test_trials_are_also_seen_with_predicted_and_spread_masks(tmp_path):
 
 def test_object_prompts_of_each_kind_and_their_mix(tmp_path):
     pytest.importorskip("tifffile")
-    from graspsam.training.grasp_outcome import collect_trials, object_prompt
+    from graspsam.sim.evaluate import mask_prompt
+    from graspsam.training.grasp_outcome import collect_trials
 
     mask = np.zeros((32, 32), bool)
     mask[5:9, 10:20] = True
     with pytest.raises(ValueError, match="mask is empty"):
-        object_prompt(np.zeros((32, 32), bool), "point1", np.random.default_rng(0))
-    box = object_prompt(mask, "box", np.random.default_rng(0))
+        mask_prompt(np.zeros((32, 32), bool), "point1", np.random.default_rng(0))
+    box = mask_prompt(mask, "box", np.random.default_rng(0))
     assert box.point_coords is None and box.box.tolist() == [10, 5, 20, 9]
     for kind, n in (("point1", 1), ("points10", 10)):
-        p = object_prompt(mask, kind, np.random.default_rng(0))
+        p = mask_prompt(mask, kind, np.random.default_rng(0))
         assert p.box is None and p.point_coords.shape == (n, 2)
         cols, rows = np.floor(p.point_coords).astype(int).T
         assert mask[rows, cols].all()
-        again = object_prompt(mask, kind, np.random.default_rng(0))
+        again = mask_prompt(mask, kind, np.random.default_rng(0))
         assert np.array_equal(p.point_coords, again.point_coords)
 
     root = tmp_path / "data"

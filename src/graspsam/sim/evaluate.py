@@ -20,6 +20,7 @@ random draw is seeded from ``[seed, i]``, so a report is reproducible.
 
 from __future__ import annotations
 
+import re
 import sys
 import time
 from collections import Counter
@@ -117,17 +118,34 @@ def falls_through_table(spec: ObjectSpec) -> bool:
     return _FALLS_THROUGH[key]
 
 
-def make_prompt(scene: Scene, index: int, kind: str, rng: np.random.Generator) -> Prompt:
-    mask = scene.mask(index)
-    ys, xs = np.nonzero(mask)
-    if kind in ("points10", "point1"):
-        n = 10 if kind == "points10" else 1
-        pick = rng.choice(len(xs), size=n, replace=len(xs) < n)
-        pts = np.stack([xs[pick], ys[pick]], 1) + 0.5
-        return Prompt(point_coords=pts, point_labels=np.ones(n, dtype=np.int64))
+def prompt_clicks(kind: str) -> int:
+    """Clicks of a mask prompt kind: ``"points<N>"`` / ``"point1"`` -> N (>= 1), ``"box"`` -> 0."""
     if kind == "box":
+        return 0
+    match = re.fullmatch(r"points?(\d+)", str(kind))
+    if not match or int(match.group(1)) < 1:
+        raise ValueError(f"prompt kind must be 'points<N>' (N >= 1), 'point1' or 'box', got {kind!r}")
+    return int(match.group(1))
+
+
+def mask_prompt(mask: np.ndarray, kind: str, rng: np.random.Generator) -> Prompt:
+    """The prompt sim-eval makes from an object's mask: N positive clicks on it (pixel centres, drawn
+    from ``rng``) or its box (``x1``, ``y1`` exclusive); ``kind`` as :func:`prompt_clicks` reads it."""
+    n = prompt_clicks(kind)
+    ys, xs = np.nonzero(mask)
+    if not len(xs):
+        raise ValueError("cannot prompt an object whose mask is empty")
+    if n == 0:
         return Prompt(box=np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], dtype=np.float32))
-    return Prompt(text=scene.objects[index].text)
+    pick = rng.choice(len(xs), size=n, replace=len(xs) < n)
+    pts = np.stack([xs[pick], ys[pick]], 1) + 0.5
+    return Prompt(point_coords=pts, point_labels=np.ones(n, dtype=np.int64))
+
+
+def make_prompt(scene: Scene, index: int, kind: str, rng: np.random.Generator) -> Prompt:
+    if kind == "text":
+        return Prompt(text=scene.objects[index].text)
+    return mask_prompt(scene.mask(index), kind, rng)
 
 
 def _needs_ground_truth(detector: Any) -> bool:
@@ -378,6 +396,6 @@ def print_progress(k: int, n: int, record: dict[str, Any]) -> None:
 
 
 __all__ = [
-    "PROMPTS", "Scenario", "SimEvalConfig", "build_scenario", "make_prompt", "object_set_for_eval",
-    "sim_eval", "summarize",
+    "PROMPTS", "Scenario", "SimEvalConfig", "build_scenario", "make_prompt", "mask_prompt",
+    "object_set_for_eval", "prompt_clicks", "sim_eval", "summarize",
 ]

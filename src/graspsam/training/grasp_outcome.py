@@ -19,7 +19,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import re
 import time
 from pathlib import Path
 from typing import Any
@@ -40,8 +39,8 @@ from graspsam.modeling.grasp_outcome import (
     prompt_points,
     save_grasp_outcome,
 )
+from graspsam.sim.evaluate import mask_prompt, prompt_clicks
 from graspsam.structures.grasps import Grasps
-from graspsam.structures.prompts import Prompt
 from graspsam.utils.config import check_keys
 
 BLEED_PX = 4  # a neighbour within this many pixels of the object's mask "touches" it
@@ -82,7 +81,10 @@ class OutcomeTrainConfig:
         if not config.prompts:
             raise ValueError("grasp-outcome training: 'prompts' is empty; give prompt kinds, e.g. [points10]")
         for kind in config.prompts:
-            parse_prompt_kind(kind)
+            try:
+                prompt_clicks(kind)
+            except ValueError as exc:
+                raise ValueError(f"grasp-outcome training: {exc}") from None
         if config.depth_step is not None and not config.depth_step > 0:
             raise ValueError(f"grasp-outcome training: depth_step must be > 0 or null, "
                              f"got {config.depth_step}")
@@ -116,48 +118,25 @@ def _read_grasps(path: Path) -> Grasps:
     return parse_grasp_anything_rows(read_pt_tensor(path), path)[0]
 
 
-def parse_prompt_kind(kind: str) -> int:
-    """Clicks of a prompt kind: ``"points<N>"`` / ``"point1"`` -> N (>= 1), ``"box"`` -> 0."""
-    if kind == "box":
-        return 0
-    match = re.fullmatch(r"points?(\d+)", str(kind))
-    if not match or int(match.group(1)) < 1:
-        raise ValueError(f"grasp-outcome training: prompt kind must be 'points<N>' (N >= 1), 'point1' or "
-                         f"'box', got {kind!r}")
-    return int(match.group(1))
-
-
-def object_prompt(mask: np.ndarray, kind: str, rng: np.random.Generator) -> Prompt:
-    """The prompt ``sim-eval`` makes for an object: N positive clicks on its mask, or its box."""
-    ys, xs = np.nonzero(mask)
-    n = parse_prompt_kind(kind)
-    if not len(xs):
-        raise ValueError("cannot prompt an object whose mask is empty")
-    if n == 0:
-        return Prompt(box=np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], dtype=np.float32))
-    pick = rng.choice(len(xs), size=n, replace=len(xs) < n)
-    return Prompt(point_coords=np.stack([xs[pick], ys[pick]], 1) + 0.5, point_labels=np.ones(n, np.int64))
-
-
 def collect_trials(root: str | Path, split: str, config: GraspOutcomeConfig, *,
                    prompts: tuple[str, ...] | list[str] = ("points10",), predictor: Any = None,
                    depth_step: float | None = DEFAULT_DEPTH_STEP, bleed: bool = False,
                    seed: int = 0) -> Trials:
     """The trials of one Grasp-Anything-layout root's ``split`` as crops and outcomes.
 
-    Each object gets a seeded prompt of one of the ``prompts`` kinds (:func:`object_prompt`), which the
-    prompt channel shows. Every trial is cropped with the object's true mask. With ``predictor`` (a
-    ``GraspPredictor``) every trial is cropped a second time with the mask it predicts for that
-    prompt, cut at ``depth_step`` as the reranker cuts it: the mask the reranker sees at test time.
-    With ``bleed`` a third view imitates a mask that spread onto a touching neighbour: the two true
-    masks united, the object's own trials as they are and the neighbour's successful grasps as
-    failures (they lift the wrong object).
+    Each object gets a seeded prompt of one of the ``prompts`` kinds, drawn as sim-eval draws it
+    (:func:`graspsam.sim.evaluate.mask_prompt`); the prompt channel shows it. Every trial is cropped
+    with the object's true mask. With ``predictor`` (a ``GraspPredictor``) every trial is cropped a
+    second time with the mask it predicts for that prompt, cut at ``depth_step`` as the reranker cuts
+    it: the mask the reranker sees at test time. With ``bleed`` a third view imitates a mask that
+    spread onto a touching neighbour: the two true masks united, the object's own trials as they are
+    and the neighbour's successful grasps as failures (they lift the wrong object).
     """
     from graspsam.data import build_dataset
 
     kinds = list(prompts)
     for kind in kinds:
-        parse_prompt_kind(kind)
+        prompt_clicks(kind)
     root = Path(root)
     dataset = build_dataset("grasp-anything", root, split=split)
     by_scene: dict[str, list[Any]] = {}
@@ -185,7 +164,7 @@ def collect_trials(root: str | Path, split: str, config: GraspOutcomeConfig, *,
             # The kind is drawn from a stream of its own: the clicks do not depend on the list.
             kind = kinds[0] if len(kinds) == 1 else kinds[int(np.random.default_rng([seed, n, index, 2])
                                                                  .integers(len(kinds)))]
-            prompts.append(object_prompt(truths[-1], kind, np.random.default_rng([seed, n, index])))
+            prompts.append(mask_prompt(truths[-1], kind, np.random.default_rng([seed, n, index])))
         predicted = None
         if predictor is not None:
             predictor.set_image(read_rgb(root / "image" / f"{sha}.jpg"))
