@@ -154,7 +154,7 @@ def collect_trials(root: str | Path, split: str, config: GraspOutcomeConfig, *,
 
     for n, (sha, records) in enumerate(by_scene.items()):
         depth, focal = _scene_camera(root, sha)
-        truths, wins, fails, prompts = [], [], [], []
+        truths, wins, fails, object_prompts = [], [], [], []
         for record in records:
             truths.append(read_npy(record.files["mask"]).astype(bool))
             wins.append(_read_grasps(record.files["grasps"]))
@@ -164,16 +164,16 @@ def collect_trials(root: str | Path, split: str, config: GraspOutcomeConfig, *,
             # The kind is drawn from a stream of its own: the clicks do not depend on the list.
             kind = kinds[0] if len(kinds) == 1 else kinds[int(np.random.default_rng([seed, n, index, 2])
                                                                  .integers(len(kinds)))]
-            prompts.append(mask_prompt(truths[-1], kind, np.random.default_rng([seed, n, index])))
+            object_prompts.append(mask_prompt(truths[-1], kind, np.random.default_rng([seed, n, index])))
         predicted = None
         if predictor is not None:
             predictor.set_image(read_rgb(root / "image" / f"{sha}.jpg"))
             predicted = []
-            for r, prompt in zip(predictor.predict_batch(prompts), prompts):
+            for r, prompt in zip(predictor.predict_batch(object_prompts), object_prompts):
                 mask = r.mask.astype(bool)
                 predicted.append(mask if depth_step is None else
                                  cut_mask_at_depth_steps(mask, depth, prompt, depth_step))
-        for k, prompt in enumerate(prompts):
+        for k, prompt in enumerate(object_prompts):
             points = prompt_points(prompt)
             masks = [("true", truths[k])] + ([("predicted", predicted[k])] if predicted is not None else [])
             for view, mask in masks:
