@@ -271,3 +271,18 @@ def test_early_strides_reach_the_built_model_and_are_checked():
         load_config(None, ["model.early_strides=[8]"])
     with pytest.raises(ValueError, match=r"model\.early_strides"):
         load_config(None, ["model.arch=ggcnn", "model.early_strides=[4]"])
+
+
+def test_bf16_on_a_cpu_without_bf16_units_is_warned(monkeypatch):
+    import graspsam.modeling.fused_ops as fused_ops
+    from graspsam.training.config import bf16_cpu_warning
+
+    monkeypatch.setattr(fused_ops, "cpu_bf16_supported", lambda: False)
+    msg = bf16_cpu_warning("bf16-mixed", "cpu")
+    assert msg is not None and "bf16-mixed" in msg and "precision 32" in msg
+    assert bf16_cpu_warning("bf16-true", "cpu") is not None
+    assert bf16_cpu_warning("32", "cpu") is None
+    assert bf16_cpu_warning("16-mixed", "cpu") is None
+    assert bf16_cpu_warning("bf16-mixed", "gpu") is None  # the GPU's own bfloat16
+    monkeypatch.setattr(fused_ops, "cpu_bf16_supported", lambda: True)
+    assert bf16_cpu_warning("bf16-mixed", "cpu") is None

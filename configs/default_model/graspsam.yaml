@@ -11,7 +11,8 @@
 # the object's top (docs/default_model.md). Too-narrow openings count 4x in the width loss (an expectile
 # loss, loss.width_under_weight): the width head opens wider where it is unsure (seventh session).
 # Since the fourteenth session: the 900 cluttered training scenes of data.yaml (12 epochs = 4128 steps),
-# and bfloat16 mixed precision (trainer.precision; this CPU's AMX units; weights kept in float32),
+# and bfloat16 mixed precision (trainer.precision; that CPU's AMX units; weights kept in float32; on a CPU
+# without bfloat16 units it is emulated and ~10x slower: there use trainer.precision=32),
 # as the two baselines: 65 min on one thread beside both baselines' training (docs/default_model.md).
 # Run: python scripts/default_model.py train
 model:

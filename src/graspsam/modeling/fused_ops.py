@@ -33,9 +33,11 @@ def _kernels_available() -> bool:
         return False
 
 
-def _bf16_kernels_available() -> bool:
-    # oneDNN's bfloat16 kernels need AVX512 (BW/VL/DQ), AVX-NE-CONVERT or AMX; on other CPUs it refuses
-    # them, while autocast's own conv / linear still run in bfloat16.
+def cpu_bf16_supported() -> bool:
+    """Whether this CPU has oneDNN's bfloat16 kernels (AVX512 BW/VL/DQ, AVX-NE-CONVERT or AMX).
+
+    Without them oneDNN refuses its bfloat16 kernels, while autocast's own conv / linear still run in
+    bfloat16, emulated and many times slower than float32."""
     try:
         return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
     except (AttributeError, RuntimeError):
@@ -43,7 +45,7 @@ def _bf16_kernels_available() -> bool:
 
 
 _AVAILABLE = _kernels_available()
-BF16_AVAILABLE = _AVAILABLE and _bf16_kernels_available()
+BF16_AVAILABLE = _AVAILABLE and cpu_bf16_supported()
 
 
 def _autocast_dtype(x: torch.Tensor) -> torch.dtype | None:

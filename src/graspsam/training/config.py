@@ -22,6 +22,24 @@ PRECISIONS = ("32", "32-true", "bf16-mixed", "bf16-true", "16-mixed")
 ARCHS = ("graspsam", "ggcnn", "grconvnet")
 
 
+def bf16_cpu_warning(precision: str, accelerator: str) -> str | None:
+    """What to warn when bfloat16 is asked of a CPU without bfloat16 units; None otherwise.
+
+    Lightning accepts ``bf16-mixed`` on any CPU, but without AVX512-BF16 / AMX autocast emulates it:
+    on an AVX2 CPU 15 GraspSAM training steps took ~10x as long as in float32 (docs/training.md)."""
+    import torch
+
+    from graspsam.modeling.fused_ops import cpu_bf16_supported
+
+    if not str(precision).startswith("bf16"):
+        return None
+    on_cpu = accelerator == "cpu" or (accelerator == "auto" and not torch.cuda.is_available())
+    if not on_cpu or cpu_bf16_supported():
+        return None
+    return (f"precision {precision!r} on a CPU without bfloat16 units (AVX512-BF16 / AMX): bfloat16 is "
+            "emulated and trains many times slower than float32; use precision 32 on this machine")
+
+
 @dataclass
 class ModelConfig:
     arch: str = "graspsam"  # graspsam | ggcnn | grconvnet (the baselines train on masked images)

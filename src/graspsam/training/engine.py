@@ -32,7 +32,7 @@ from lightning.pytorch.loggers.logger import rank_zero_experiment
 from lightning.pytorch.plugins.io import CheckpointIO
 from lightning.pytorch.utilities import rank_zero_warn
 
-from graspsam.training.config import TrainConfig, save_config
+from graspsam.training.config import TrainConfig, bf16_cpu_warning, save_config
 from graspsam.training.datamodule import GraspDataModule
 from graspsam.training.module import CheckpointError, GraspModule
 
@@ -372,6 +372,9 @@ def build_trainer(
         loggers.append(L.pytorch.loggers.TensorBoardLogger(str(run_dir), name="tensorboard", version=""))
     all_callbacks = [_ConsumedBatches(), best, last, _ExportBest(checkpoints, run_dir / "export"),
                      *(callbacks or [])]
+    slow = bf16_cpu_warning(str(t.precision), t.accelerator)
+    if slow:
+        rank_zero_warn(slow)
     kwargs: dict[str, Any] = dict(
         max_epochs=t.epochs,
         max_steps=t.max_steps,

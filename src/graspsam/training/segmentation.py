@@ -15,6 +15,7 @@ stays a plausible scene under it.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,7 @@ import torch.nn.functional as F
 from safetensors.torch import save_file
 
 from graspsam.modeling.sam import Sam
-from graspsam.training.config import PRECISIONS
+from graspsam.training.config import PRECISIONS, bf16_cpu_warning
 from graspsam.utils.config import check_keys
 
 POINT_CHOICES = (1, 3, 5, 10)
@@ -373,6 +374,9 @@ def pretrain(config: PretrainConfig) -> dict[str, Any]:
     total = config.max_steps or config.epochs * len(train_loader)
     module = SamSegmentationModule(sam, config.lr, config.weight_decay, total,
                                    min(config.warmup_steps, total - 1), config.seed)
+    slow = bf16_cpu_warning(config.precision, "auto")
+    if slow:
+        warnings.warn(slow, stacklevel=2)
     trainer = L.Trainer(
         max_epochs=config.epochs if not config.max_steps else -1,
         max_steps=config.max_steps or -1,
