@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from graspsam.evaluation.metric import GraspSuccessMetric
+from graspsam.evaluation.metric import GraspSuccessMetric, SampleResult
 from graspsam.inference.detector import GraspDetector, GroundTruth
 from graspsam.structures.prompts import Prompt, PromptError
 
@@ -166,6 +166,9 @@ def evaluate(
         text_prompts = TextPrompts()  # one grounding model for the whole run, loaded on first use
     metric = GraspSuccessMetric(top_k=top_k, **(metric_kwargs or {}))
     samples: dict[str, int] = {}
+    # Each scored sample's outcome, by its index in the split: what a paired comparison of two models
+    # on the same samples needs (graspsam.evaluation.paired).
+    per_sample: dict[str, dict[str, Any]] = {}
     skipped = {"no_ground_truth": 0, "empty_mask": 0}
     no_text_box = 0
     t0 = time.perf_counter()
@@ -180,6 +183,9 @@ def evaluate(
             if tqdm is not None:
                 indices = tqdm(indices, desc=f"{dataset_name or 'eval'} {split} {prompt}", leave=False)
         count = 0
+        rows: dict[str, Any] = {"index": [], "success": {str(k): [] for k in top_k}, "mask_iou": [],
+                                "wrong_object": []}
+        per_sample[split] = rows
         for i in indices:
             sample = data[i]
             gt_grasps = sample["grasps"]
@@ -196,7 +202,7 @@ def evaluate(
                 no_text_box += 1
                 from graspsam.structures.grasps import Grasps
 
-                metric.update(Grasps.empty(), gt_grasps, split)
+                _record(rows, i, metric.update(Grasps.empty(), gt_grasps, split))
                 continue
             pred = detector.predict(
                 sample["image"],
@@ -206,7 +212,7 @@ def evaluate(
                 ground_truth=[GroundTruth(mask, gt_grasps)],
                 top_k=max(top_k),
             )[0]
-            metric.update(pred.grasps, gt_grasps, split, pred_mask=pred.mask, gt_mask=mask)
+            _record(rows, i, metric.update(pred.grasps, gt_grasps, split, pred_mask=pred.mask, gt_mask=mask))
         samples[split] = count
     seconds = time.perf_counter() - t0
     computed = metric.compute()
@@ -218,6 +224,7 @@ def evaluate(
         "mean_mask_iou": {s: computed[s]["mean_mask_iou"] for s in rates},
         "no_prediction": {s: computed[s]["no_prediction"] for s in rates},
         "metric": computed["settings"],
+        "per_sample": {s: per_sample[s] for s in rates},
     }
     return EvalResult(
         getattr(detector, "name", type(detector).__name__),
@@ -230,6 +237,14 @@ def evaluate(
         details,
         seconds,
     )
+
+
+def _record(rows: dict[str, Any], index: int, res: SampleResult) -> None:
+    rows["index"].append(int(index))
+    for k, ok in res.success.items():
+        rows["success"][str(k)].append(bool(ok))
+    rows["mask_iou"].append(None if res.mask_iou is None else round(float(res.mask_iou), 4))
+    rows["wrong_object"].append(bool(res.wrong_object))
 
 
 def _fmt(x: float | None) -> str:

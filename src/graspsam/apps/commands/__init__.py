@@ -11,6 +11,7 @@ COMMAND_MODULES = [
     "sim",
     "train",
     "eval",
+    "compare",
     "predict",
     "demo",
     "serve",
