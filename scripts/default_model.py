@@ -247,6 +247,51 @@ def stage_eval(args: argparse.Namespace) -> None:
     (out / "results.md").write_text(_markdown(grasp_results, summary["sim_eval"],
                                               summary["sim_eval_clearance"], cfg) + "\n")
     print((out / "results.md").read_text())
+    paired = _paired(cfg)
+    write_json(paired, str(out / "paired.json"))
+    (out / "paired.md").write_text(_paired_markdown(paired, cfg) + "\n")
+    print((out / "paired.md").read_text())
+
+
+# GraspSAM's rows against the baselines' rows of the same pipeline, for the paired comparison.
+PAIRED = (("graspsam", "ggcnn"), ("graspsam", "grconvnet"),
+          ("graspsam_rerank", "ggcnn_rerank"), ("graspsam_rerank", "grconvnet_rerank"))
+
+
+def _paired(cfg: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per pair of rows (``PAIRED``) and test set, and for sim-eval (the ``sim_seeds`` pooled, openings
+    as predicted): the exact McNemar comparison on the same samples / attempts. A set is left out where
+    either row's results are missing or older than per-sample outcomes."""
+    from graspsam.evaluation.paired import compare_reports
+
+    out: dict[str, dict[str, Any]] = {}
+    for a, b in PAIRED:
+        cells: dict[str, Any] = {}
+        files = [RUNS / "eval" / f"grasp_{key}.json" for key in (a, b)]
+        if all(f.is_file() for f in files):
+            ga, gb = (json.loads(f.read_text()) for f in files)
+            for name in cfg["test_sets"]:
+                if name in ga and name in gb and "per_sample" in ga[name] and "per_sample" in gb[name]:
+                    cells[name] = compare_reports([ga[name]], [gb[name]])["all"].to_dict()
+        sims = [[f for _, margin, f in _sim_runs(cfg, key) if margin == 0.0] for key in (a, b)]
+        if all(f.is_file() for side in sims for f in side):
+            reports = [[json.loads(f.read_text()) for f in side] for side in sims]
+            cells["sim_eval"] = compare_reports(*reports)["all"].to_dict()
+        if cells:
+            out[f"{a} vs {b}"] = {"a": ROWS[a], "b": ROWS[b], **cells}
+    return out
+
+
+def _paired_markdown(paired: dict[str, dict[str, Any]], cfg: dict[str, Any]) -> str:
+    """``| GraspSAM (ours, bundled) | GR-ConvNet (two-stage) | 15 / 6 (p = 0.078) | ...``: per set, the
+    items only GraspSAM's row got right, those only the baseline's did, and the exact McNemar p."""
+    sets = [*cfg["test_sets"], "sim_eval"]
+    lines = ["| model | against | " + " | ".join(sets) + " |", "|" + "---|" * (2 + len(sets))]
+    for cells in paired.values():
+        row = [f"{cells[s]['only_a']} / {cells[s]['only_b']} (p = {cells[s]['p_value']:.3f})"
+               if s in cells else "-" for s in sets]
+        lines.append(f"| {cells['a']} | {cells['b']} | " + " | ".join(row) + " |")
+    return "\n".join(lines)
 
 
 def _pct(x: Any) -> str:
@@ -413,6 +458,12 @@ def stage_card(args: argparse.Namespace) -> None:
     pre = json.loads((RUNS / "pretrain" / "metrics.json").read_text())
     stage2 = _last_metrics(RUNS / "graspsam" / "logs" / "metrics.csv")
     table = (RUNS / "eval" / "results.md").read_text().strip()
+    paired_file = RUNS / "eval" / "paired.md"
+    paired_text = ("Paired on the same samples and attempts (`graspsam compare`): per test set, how many "
+                   "only GraspSAM's row got right / how many only the baseline's did, and the exact "
+                   "McNemar p-value (sim-eval: the sets of scenarios pooled, openings as predicted). A "
+                   "difference with p above 0.05 is within noise.\n\n"
+                   + paired_file.read_text().strip()) if paired_file.is_file() else ""
     results = json.loads((RUNS / "eval" / "results.json").read_text())
     header = json.loads((WEIGHTS / "config.json").read_text())
     data = _data_config()
@@ -574,6 +625,8 @@ Baselines: two-stage GG-CNN / GR-ConvNet trained on the same data, batch size, t
 augmentation ({budget}), segmenting with the stage-1 SAM. n = samples.
 
 {table}
+
+{paired_text}
 
 | sim-eval | success [95 % interval] (per set) | attempts | Base objects | New objects | \
 success, openings +{clearance_cm:g} cm |

@@ -223,3 +223,40 @@ def test_shipped_data_recipe_extends_only_a_set_of_the_same_seed_and_kind():
         base = sets[spec["extends"]]
         assert (base["seed"], base["kind"]) == (spec["seed"], spec["kind"])
         assert base["scenes"] < spec["scenes"]
+
+
+def test_recipe_pairs_graspsam_with_each_baseline_on_the_same_items(tmp_path, monkeypatch):
+    """The eval stage's paired table: per test set and for sim-eval, only-GraspSAM / only-baseline counts
+    and the exact McNemar p; sets without per-sample outcomes are dashes."""
+    recipe = _recipe_script()
+    monkeypatch.setattr(recipe, "RUNS", tmp_path)
+    cfg = recipe._eval_config()
+    (tmp_path / "eval").mkdir()
+
+    def grasp(successes):
+        rows = {"index": list(range(len(successes))), "success": {"1": successes}}
+        return {"single": {"model": "m", "dataset": "single", "prompt": "10points", "seed": 0,
+                           "rates": {}, "top_k": {"1": {}}, "metric": {"top_k": [1]},
+                           "per_sample": {"base": rows}},
+                "clutter": {"model": "m", "dataset": "clutter", "rates": {}}}  # an older file's set
+
+    def sim(seed, successes):
+        return {"config": {"seed": seed}, "attempt_log": [
+            {"scene": i, "target": "t", "success": ok} for i, ok in enumerate(successes)]}
+
+    write = lambda name, obj: (tmp_path / "eval" / name).write_text(json.dumps(obj))  # noqa: E731
+    write("grasp_graspsam.json", grasp([True] * 9 + [False]))
+    write("grasp_grconvnet.json", grasp([False] * 6 + [True] * 3 + [False]))
+    for seed in cfg["sim_seeds"]:
+        write(f"sim_eval_graspsam_seed{seed}.json", sim(seed, [True, True, False]))
+        write(f"sim_eval_grconvnet_seed{seed}.json", sim(seed, [True, False, False]))
+    paired = recipe._paired(cfg)
+    assert list(paired) == ["graspsam vs grconvnet"]
+    cells = paired["graspsam vs grconvnet"]
+    assert (cells["single"]["only_a"], cells["single"]["only_b"]) == (6, 0)
+    assert cells["single"]["p_value"] == pytest.approx(2 / 64)
+    assert "clutter" not in cells
+    assert cells["sim_eval"]["only_a"] == len(cfg["sim_seeds"])
+    table = recipe._paired_markdown(paired, cfg).splitlines()
+    assert table[2].startswith("| GraspSAM (ours, bundled) | GR-ConvNet (two-stage) | 6 / 0 (p = 0.031) "
+                               "| - |")
