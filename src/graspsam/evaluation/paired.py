@@ -146,8 +146,8 @@ def compare_reports(a: Sequence[Mapping[str, Any]], b: Sequence[Mapping[str, Any
     """Pool each side's reports (e.g. one sim-eval report per scenario seed) and pair them.
 
     Returns ``{"all": comparison}``, plus one comparison per group when ``by`` is ``"dataset"`` (grasp
-    success per dataset and prompt) or ``"split"`` (per dataset, prompt and Base / New split; for sim-eval
-    reports, per scenario seed)."""
+    success per dataset and prompt) or ``"split"`` (per dataset, prompt and Base / New split). Sim-eval
+    reports are grouped per scenario seed either way."""
     if by not in (None, "dataset", "split"):
         raise ValueError(f"by must be None, 'dataset' or 'split', got {by!r}")
     pooled = []
