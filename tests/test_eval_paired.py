@@ -88,6 +88,8 @@ def test_sim_eval_reports_pool_over_seeds():
         compare_reports([a[0], a[0]], b)
     with pytest.raises(ValueError, match="different items"):
         compare_reports(a[:1], b)
+    with pytest.raises(ValueError, match="malformed report: KeyError 'success'"):
+        outcomes({"config": {"seed": 0}, "attempt_log": [{"scene": 0, "target": "t"}]})
 
 
 def test_compare_outcomes_rejects_empty_and_mismatched():

@@ -115,6 +115,14 @@ def _eval_cells(report: Mapping[str, Any]) -> list[Mapping[str, Any]]:
 def outcomes(report: Mapping[str, Any]) -> Outcomes:
     """Item -> success of one model's report (a sim-eval report or grasp-success results; see the module
     docstring for the keys). Grasp success is taken at each result's headline k (its first top-k)."""
+    try:
+        return _outcomes(report)
+    except (KeyError, TypeError, IndexError) as exc:
+        # A truncated or hand-edited report: name what is missing rather than fail deep inside.
+        raise ValueError(f"malformed report: {type(exc).__name__} {exc}") from None
+
+
+def _outcomes(report: Mapping[str, Any]) -> Outcomes:
     if "attempt_log" in report:
         seed = report.get("config", {}).get("seed")
         out: Outcomes = {}
