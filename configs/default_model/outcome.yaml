@@ -5,7 +5,7 @@ train: [data_sim/train_clutter]
 # Scored whole for the record (the trials of the dense-label test scenes); never used for a choice.
 test: [data_sim/test_clutter_dense]
 output: runs/default_model/outcome/grasp_outcome.safetensors
-# A variant measured in the seventeenth session (docs/default_model.md) reads the prompt's clicks and
+# A variant measured in the seventeenth session (docs/default_model_experiments.md) reads the prompt's clicks and
 # sees every trial also with GraspSAM's predicted mask and with a mask spread onto a touching
 # neighbour (prompt_channel: true, prompts: [points10], mask_model: graspsam_default,
 # bleed_negatives: true, epochs: 12, depth_step: null). It lifted more with the 10-click protocol
