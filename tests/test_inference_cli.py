@@ -145,7 +145,12 @@ def test_predict_bad_image_files(tmp_path: Path, capsys) -> None:
     assert (
         main(["predict", str(tmp_path / "rgba.png"), "--point", "1,1", "--model", "graspsam_tiny_rein"]) == 2
     )
-    assert "mode 'RGBA'" in capsys.readouterr().err
+    assert "transparency" in capsys.readouterr().err
+    Image.fromarray(np.zeros((8, 8), np.uint8)).save(tmp_path / "grey.png")
+    assert (
+        main(["predict", str(tmp_path / "grey.png"), "--point", "1,1", "--model", "graspsam_tiny_rein"]) == 2
+    )
+    assert "mode 'L' (1 channel)" in capsys.readouterr().err
     assert main(["predict", str(tmp_path / "missing.png"), "--point", "1,1"]) == 2
     assert "does not exist" in capsys.readouterr().err
 
@@ -319,3 +324,22 @@ def test_predict_with_test_time_augmentation(scene: tuple[Path, Path], tmp_path:
     text = capsys.readouterr().out
     report = json.loads(text[text.index("{") : text.rindex("}") + 1])
     assert len(report["results"]) == 1 and made == [True]
+
+
+def test_image_file_to_rgb_modes() -> None:
+    from graspsam.utils.images import image_file_to_rgb
+
+    rgb = np.random.default_rng(1).integers(0, 256, (6, 9, 3), dtype=np.uint8)
+    opaque = Image.fromarray(np.dstack([rgb, np.full((6, 9), 255, np.uint8)]), "RGBA")
+    np.testing.assert_array_equal(image_file_to_rgb(opaque, "x"), rgb)
+    alpha = np.full((6, 9), 255, np.uint8)
+    alpha[2, 3] = 254  # one pixel not quite opaque is enough to refuse
+    with pytest.raises(ValueError, match=r"x has transparency \(1 of 54 pixels"):
+        image_file_to_rgb(Image.fromarray(np.dstack([rgb, alpha]), "RGBA"), "x")
+    palette = Image.fromarray(rgb).convert("P")
+    np.testing.assert_array_equal(image_file_to_rgb(palette, "x"), np.asarray(palette.convert("RGB")))
+    palette.info["transparency"] = int(np.asarray(palette)[0, 0])  # that palette entry is see-through
+    with pytest.raises(ValueError, match="transparency"):
+        image_file_to_rgb(palette, "x")
+    with pytest.raises(ValueError, match=r"mode 'I;16' \(1 channel\)"):
+        image_file_to_rgb(Image.fromarray(np.zeros((4, 4), np.uint16)), "x")

@@ -67,6 +67,19 @@ def test_health_models_schema_page(client: TestClient) -> None:
     assert "http://" not in page.text and "https://" not in page.text  # nothing fetched from outside
 
 
+def test_opaque_rgba_upload_is_its_rgb(client: TestClient) -> None:
+    # PNG screenshots carry an alpha channel that is opaque everywhere: the same image as its RGB.
+    rgba = np.dstack([IMAGE, np.full((H, W), 255, np.uint8)])
+    prompts = [{"point_coords": [[120, 40]], "point_labels": [1]}]
+    r_rgba = _predict(client, prompts, files={"image": ("x.png", _png(rgba, "RGBA"), "image/png")})
+    r_rgb = _predict(client, prompts)
+    assert r_rgba.status_code == 200, r_rgba.text
+    def without_timings(r):
+        return [{k: v for k, v in res.items() if k != "timings_ms"} for res in r.json()["results"]]
+
+    assert without_timings(r_rgba) == without_timings(r_rgb)
+
+
 @pytest.mark.parametrize("model", ["standin", "standin_eff"])
 def test_point_prompt_upload(client: TestClient, model: str) -> None:
     r = _predict(client, [{"point_coords": [[120, 40]], "point_labels": [1]}], model=model, top_k=2)
@@ -120,7 +133,12 @@ def test_poses_with_depth(client: TestClient) -> None:
     [
         ({"image": ("x.txt", b"hello, not an image", "text/plain")}, 400, "not a readable image"),
         ({"image": ("x.png", b"", "image/png")}, 400, "empty"),
-        ({"image": ("x.png", _png(np.zeros((H, W, 4), np.uint8), "RGBA"), "image/png")}, 422, "4 channels"),
+        ({"image": ("x.png", _png(np.zeros((H, W, 4), np.uint8), "RGBA"), "image/png")}, 422, "transparency"),
+        (
+            {"image": ("x.npy", _npy(np.zeros((H, W, 4), np.uint8)), "application/octet-stream")},
+            422,
+            "4 channels",
+        ),
         ({"image": ("x.png", _png(np.zeros((H, W), np.uint8)), "image/png")}, 422, "1 channel"),
         (
             {"image": ("x.npy", _npy(np.zeros((50, 60, 3), np.float32)), "application/octet-stream")},

@@ -12,7 +12,9 @@ Endpoints (OpenAPI schema at ``/openapi.json``, interactive docs at ``/docs``):
   with those, ``rerank=true`` reorders the grasps by the bundled grasp-outcome model
   (:mod:`graspsam.inference.reranker`), the mask cut where the depth jumps.
 
-Bad input never gives a 500: not an image -> 400; wrong channels / dtype, bad prompt, prompt outside
+An image file's opaque alpha channel is dropped (``graspsam.utils.images.image_file_to_rgb``); a
+transparent or single-channel one is refused. Bad input never gives a 500: not an image -> 400;
+wrong channels / dtype, bad prompt, prompt outside
 the image, no prompt, text with no detection -> 422; unknown model or image_id -> 404; upload over
 the limit -> 413. Model calls are serialised with a lock (one predictor per model, not thread-safe),
 so the server keeps answering under concurrent requests; the encoded images are kept in a small LRU
@@ -63,8 +65,13 @@ def decode_image(data: bytes, *, what: str = "image", max_pixels: int = MAX_PIXE
                     413, f"{what} is {im.width}x{im.height} pixels; the limit is {max_pixels} pixels"
                 )
             im.load()
-            if what == "image" and im.mode == "P":
-                im = im.convert("RGB")
+            if what == "image":
+                from graspsam.utils.images import image_file_to_rgb
+
+                try:
+                    return image_file_to_rgb(im, "image")
+                except ValueError as exc:
+                    raise ApiError(422, str(exc)) from None
             return np.asarray(im).copy()
     except ApiError:
         raise

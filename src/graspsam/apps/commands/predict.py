@@ -117,8 +117,11 @@ def parse_numbers(text: str, n: int | tuple[int, ...], what: str) -> list[float]
 
 
 def load_rgb(path: str | Path) -> np.ndarray:
-    """An image file as HWC uint8 RGB; grey or RGBA files are refused with their mode named."""
+    """An image file as HWC uint8 RGB (``graspsam.utils.images.image_file_to_rgb``: opaque alpha is
+    dropped; transparent, grey or 16-bit files are refused with the reason)."""
     from PIL import Image, UnidentifiedImageError
+
+    from graspsam.utils.images import image_file_to_rgb
 
     path = Path(path)
     if not path.is_file():
@@ -126,11 +129,9 @@ def load_rgb(path: str | Path) -> np.ndarray:
     try:
         with Image.open(path) as im:
             im.load()
-            if im.mode == "P":  # palette PNGs are RGB images stored compactly
-                im = im.convert("RGB")
-            if im.mode != "RGB":
-                raise _usage_error()(f"image {path} has mode {im.mode!r}; an RGB image is expected")
-            return np.asarray(im).copy()
+            return image_file_to_rgb(im, f"image {path}")
+    except ValueError as exc:
+        raise _usage_error()(str(exc)) from None
     except (UnidentifiedImageError, OSError) as exc:
         raise _usage_error()(f"{path} is not a readable image: {exc}") from None
 
