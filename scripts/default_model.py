@@ -156,36 +156,16 @@ def _models(cfg: dict[str, Any]) -> dict[str, tuple[str, dict[str, Any]]]:
     }
 
 
-def _test_splits(spec: dict[str, Any], depth: str | None = None) -> dict[str, Any]:
-    """``{"base": dataset, "new": dataset}`` for one test set of ``eval.yaml``; ``depth="perfect"``
-    hands the detector the rendered depth (with the camera files' intrinsics, which every sample of
-    the simulator's folders carries).
-
-    Single-object scenes come as two folders (Base objects, New objects), each used whole. Cluttered
-    scenes mix Base and New objects in one folder: every seen key is Base, every unseen key New.
-    """
-    from torch.utils.data import ConcatDataset
-
-    from graspsam.data import build_dataset
-
-    fmt = spec["format"]
-    if "base" in spec:
-        return {"base": build_dataset(fmt, spec["base"], split="all", depth=depth),
-                "new": build_dataset(fmt, spec["new"], split="all", depth=depth)}
-    root = spec["root"]
-    seen = ConcatDataset([build_dataset(fmt, root, split="trainval", depth=depth),
-                          build_dataset(fmt, root, split="base", depth=depth)])
-    return {"base": seen, "new": build_dataset(fmt, root, split="new", depth=depth)}
-
-
 def stage_eval(args: argparse.Namespace) -> None:
     """Per model: grasp success on the test sets and the sim-eval report, each saved as JSON under
     ``runs/default_model/eval``; then the table of every model that has both (``results.md``)."""
     from graspsam.evaluation.engine import evaluate, format_table
+    from graspsam.evaluation.test_sets import build_test_set, read_test_sets
     from graspsam.inference.detector import build_detector
     from graspsam.utils.io import write_json
 
     cfg = _eval_config()
+    test_sets = read_test_sets(CONFIGS / "eval.yaml")  # what `graspsam eval --data eval.yaml` scores
     out = RUNS / "eval"
     out.mkdir(parents=True, exist_ok=True)
     models = _models(cfg)
@@ -205,8 +185,8 @@ def stage_eval(args: argparse.Namespace) -> None:
         elif not (args.reuse and grasp_file.is_file()):
             det = build_detector(spec, **kwargs)
             fresh, per_set = [], {}
-            for set_name, set_spec in cfg["test_sets"].items():
-                res = evaluate(det, _test_splits(set_spec, depth), prompt=cfg["prompt"], seed=cfg["seed"],
+            for set_name, set_spec in test_sets.items():
+                res = evaluate(det, build_test_set(set_spec, depth), prompt=cfg["prompt"], seed=cfg["seed"],
                                top_k=(1,), dataset_name=set_name)
                 res.model = key
                 fresh.append(res)

@@ -77,6 +77,49 @@ def test_eval_rejects_bad_arguments(jacquard):
     assert main(bad) == 2
 
 
+def test_eval_test_set_file(jacquard, tmp_path, capsys):
+    held_out = tmp_path / "held_out"
+    _write_jacquard(held_out, n_seen=3, n_unseen=2)
+    sets = tmp_path / "sets.yaml"
+    sets.write_text(
+        "test_sets:\n"
+        f"  mixed: {{format: jacquard, root: {jacquard}}}\n"
+        f"  folders: {{format: jacquard, base: {jacquard}, new: {held_out}}}\n"
+    )
+    out = tmp_path / "r.json"
+    cmd = ["eval", "--model", "oracle", "--data", str(sets), "--data", f"jacquard:{jacquard}"]
+    cmd.append("--no-progress")
+    assert main([*cmd, "--json", str(out)]) == 0
+    results = {r["dataset"]: r for r in json.loads(out.read_text())["results"]}
+    # One root: every seen key is Base (not only the benchmark's last-10 % Base split), every unseen New.
+    assert results["mixed"]["samples"] == {"base": 10, "new": 4}
+    # Two folders: each used whole.
+    assert results["folders"]["samples"] == {"base": 14, "new": 5}
+    # FORMAT:ROOT keeps the benchmark protocol: Base is the last 10 % of the seen keys.
+    assert results["jacquard"]["samples"] == {"base": 1, "new": 4}
+    header = capsys.readouterr().out.splitlines()[1]
+    assert header.index("mixed") < header.index("folders") < header.index("jacquard")
+
+    bad = tmp_path / "bad.yaml"
+    for text, message in [
+        ("model: x\n", "no 'test_sets' mapping"),
+        (f"test_sets: {{one: {{format: jacquard, base: {jacquard}}}}}\n", "needs either 'base' and 'new'"),
+        (f"test_sets: {{one: {{format: jacquard, root: {jacquard}, split: x}}}}\n", "unknown keys ['split']"),
+        ("test_sets: [\n", "not valid YAML"),
+    ]:
+        bad.write_text(text)
+        assert main(["eval", "--model", "oracle", "--data", str(bad)]) == 2
+        assert message in capsys.readouterr().err
+    assert main(["eval", "--model", "oracle", "--data", str(tmp_path / "missing.yaml")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["eval", "--model", "oracle", "--data", str(sets), "--splits", "new"]) == 2
+    assert "--splits does not apply" in capsys.readouterr().err
+    nowhere = tmp_path / "nowhere"
+    bad.write_text(f"test_sets: {{one: {{format: jacquard, base: {jacquard}, new: {nowhere}}}}}\n")
+    assert main(["eval", "--model", "oracle", "--data", str(bad)]) == 2
+    assert "nowhere" in capsys.readouterr().err
+
+
 def test_train_cli_tiny_graspsam_then_export(jacquard, tmp_path, capsys):
     out = tmp_path / "run"
     rc = main(

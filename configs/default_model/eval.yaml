@@ -12,6 +12,7 @@ sam_checkpoint: runs/default_model/pretrain/sam.safetensors
 # The grasp-outcome model of the *_rerank rows (`python scripts/default_model.py outcome`, then `bundle`):
 # each detector's grasps, plus candidates over its mask, reranked by it (graspsam.inference.reranker).
 outcome: grasp_outcome_default
+# Also `graspsam eval --model M --data configs/default_model/eval.yaml` (graspsam.evaluation.test_sets).
 test_sets:
   single: {format: jacquard, base: data_sim/test_single_base, new: data_sim/test_single_new}
   clutter: {format: grasp-anything, root: data_sim/test_clutter}

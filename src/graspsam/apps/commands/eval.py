@@ -16,7 +16,14 @@ def register(subparsers: Any) -> None:
         "--model takes a registered name (oracle, ggcnn, grconvnet, graspsam...) or a checkpoint folder.",
     )
     p.add_argument("--model", action="append", required=True, metavar="NAME|CHECKPOINT")
-    p.add_argument("--data", action="append", required=True, metavar="FORMAT:ROOT")
+    p.add_argument(
+        "--data",
+        action="append",
+        required=True,
+        metavar="FORMAT:ROOT|SETS.yaml",
+        help="a benchmark folder, scored on --splits; or a YAML file whose 'test_sets' name each set's "
+        "Base and New folders (graspsam.evaluation.test_sets), e.g. configs/default_model/eval.yaml",
+    )
     p.add_argument(
         "--prompt",
         default="10points",
@@ -79,9 +86,22 @@ def run(args: argparse.Namespace) -> int:
     if args.rerank and args.depth is None:
         raise UsageError("--rerank needs --depth (the outcome model reads metric depth)")
     splits = [s.strip() for s in args.splits.split(",") if s.strip()]
+    from graspsam.evaluation.test_sets import build_test_set, read_test_sets
+
+    test_sets: dict[str, dict[str, Any]] = {}  # --data spec -> its sets, for YAML files
     for spec in args.data:
-        if ":" not in spec:
-            raise UsageError(f"--data {spec!r} must be FORMAT:ROOT, e.g. jacquard:/data/jacquard")
+        if spec.endswith((".yaml", ".yml")):
+            if args.splits != "base,new":
+                raise UsageError(
+                    f"--splits does not apply to {spec}: its sets name their Base and New folders"
+                )
+            try:
+                test_sets[spec] = read_test_sets(spec)
+            except ValueError as exc:
+                raise UsageError(f"--data {exc}") from None
+        elif ":" not in spec:
+            raise UsageError(f"--data {spec!r} must be FORMAT:ROOT (e.g. jacquard:/data/jacquard) or a "
+                             "test-set YAML file")
     if "text" in prompts:
         try:
             import graspsam.inference.language  # noqa: F401
@@ -116,13 +136,22 @@ def run(args: argparse.Namespace) -> int:
         from graspsam.evaluation.engine import TextPrompts
 
         text_prompts = TextPrompts()  # one Grounding DINO for every model and dataset
-    results = []
+
+    # (--data spec, row label, {split: dataset}), every folder opened before any model runs
+    datasets: list[tuple[str, str, dict[str, Any]]] = []
     for spec in args.data:
-        fmt, _, root = spec.partition(":")
         try:
-            data = {s: build_dataset(fmt, root, split=s, depth=args.depth) for s in splits}
+            if spec in test_sets:
+                for name, set_spec in test_sets[spec].items():
+                    datasets.append((spec, name, build_test_set(set_spec, depth=args.depth)))
+            else:
+                fmt, _, root = spec.partition(":")
+                data = {s: build_dataset(fmt, root, split=s, depth=args.depth) for s in splits}
+                datasets.append((spec, fmt, data))
         except (ValueError, FileNotFoundError) as exc:
             raise UsageError(f"--data {spec}: {exc}") from None
+    results = []
+    for spec, label, data in datasets:
         for model_spec, det in detectors:
             for prompt in prompts:
                 try:
@@ -132,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
                         prompt=prompt,
                         seed=args.seed,
                         top_k=top_k,
-                        dataset_name=fmt,
+                        dataset_name=label,
                         max_samples=args.max_samples,
                         progress=not args.no_progress,
                         text_prompts=text_prompts,
