@@ -174,6 +174,29 @@ def test_bad_images(image: object, message: str) -> None:
         pred.set_image(image)
 
 
+def test_image_from_a_path_or_pil(tmp_path) -> None:
+    from PIL import Image
+
+    rgb = _image()
+    ref = GraspPredictor(StandInGraspSAM())
+    ref.set_image(rgb)
+    want = ref.predict(point_coords=[[120, 40]]).grasps
+    Image.fromarray(np.dstack([rgb, np.full(rgb.shape[:2], 255, np.uint8)]), "RGBA").save(tmp_path / "x.png")
+    for image in (tmp_path / "x.png", str(tmp_path / "x.png"), Image.open(tmp_path / "x.png")):
+        pred = GraspPredictor(StandInGraspSAM())
+        pred.set_image(image)
+        np.testing.assert_allclose(pred.predict(point_coords=[[120, 40]]).grasps.center, want.center)
+    with pytest.raises(FileNotFoundError, match=r"missing\.png does not exist"):
+        ref.set_image(tmp_path / "missing.png")
+    (tmp_path / "notes.png").write_text("not an image")
+    with pytest.raises(ValueError, match="not a readable image"):
+        ref.set_image(tmp_path / "notes.png")
+    with pytest.raises(ValueError, match="applies to arrays"):
+        ref.set_image(tmp_path / "x.png", image_format="BGR")
+    with pytest.raises(ValueError, match=r"PIL image has mode 'L' \(1 channel\)"):
+        ref.set_image(Image.fromarray(rgb[..., 0]))
+
+
 def test_bad_image_format_and_depth() -> None:
     pred = GraspPredictor(StandInGraspSAM())
     with pytest.raises(ValueError, match="image_format"):

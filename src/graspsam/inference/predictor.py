@@ -27,6 +27,7 @@ Not thread-safe: one predictor holds one image; the server serialises calls with
 from __future__ import annotations
 
 import contextlib
+import os
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
@@ -106,14 +107,20 @@ def _as_rgb_uint8(image: Any, image_format: str) -> np.ndarray:
         raise ValueError(f"image_format must be 'RGB' or 'BGR', got {image_format!r}")
     from PIL import Image as PILImage
 
+    from graspsam.utils.images import image_file_to_rgb, read_rgb_file
+
+    if isinstance(image, (str, os.PathLike)):
+        if image_format != "RGB":
+            raise ValueError(f"image_format={image_format!r} applies to arrays; an image file is read as RGB")
+        image = read_rgb_file(image)
     if isinstance(image, PILImage.Image):
-        if image.mode != "RGB":
-            raise ValueError(f"PIL image mode is {image.mode!r}; expected 'RGB' (use image.convert('RGB'))")
-        image = np.asarray(image)
+        # An image file's rules: palette expanded, opaque alpha dropped, anything else refused.
+        image = image_file_to_rgb(image, "PIL image")
     if isinstance(image, torch.Tensor):
         raise TypeError("image must be a numpy HWC uint8 array (not a torch tensor); use tensor.numpy()")
     if not isinstance(image, np.ndarray):
-        raise TypeError(f"image must be a numpy array (HWC uint8 RGB), got {type(image).__name__}")
+        raise TypeError(f"image must be a numpy array (HWC uint8 RGB), a PIL image or an image file path, "
+                        f"got {type(image).__name__}")
     if image.ndim == 2:
         raise ValueError(f"image has shape {image.shape}: a single-channel image; expected (H, W, 3) RGB")
     if image.ndim != 3:
@@ -269,7 +276,10 @@ class GraspPredictor:
 
     # --- image ----------------------------------------------------------------------------------
     def set_image(self, image: Any, image_format: str = "RGB", depth: np.ndarray | None = None) -> None:
-        """Validate, preprocess and encode ``image`` (HWC uint8); the embedding is kept for ``predict``.
+        """Validate, preprocess and encode ``image``; the embedding is kept for ``predict``.
+
+        ``image``: an HWC uint8 array (RGB, or BGR with ``image_format="BGR"``), a PIL image or an
+        image file's path (``graspsam.utils.images``: palette expanded, opaque alpha dropped).
 
         ``depth`` (optional, (H, W) like the image) is kept for :meth:`GraspResult.to_poses`.
         """

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -35,3 +37,19 @@ def image_file_to_rgb(im: Image.Image, name: str) -> np.ndarray:
         raise ValueError(f"{name} has mode {im.mode!r} ({bands} channel{'s' if bands > 1 else ''}); "
                          "an RGB image is expected")
     return np.asarray(im, dtype=np.uint8).copy()
+
+
+def read_rgb_file(path: str | os.PathLike) -> np.ndarray:
+    """An image file (PNG, JPEG, ...) as HWC uint8 RGB by :func:`image_file_to_rgb`'s rules; a missing
+    file is a ``FileNotFoundError``, an unreadable or unsuitable one a ``ValueError``, each naming it."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"image {path} does not exist")
+    try:
+        with Image.open(path) as im:
+            im.load()
+            return image_file_to_rgb(im, f"image {path}")
+    except (UnidentifiedImageError, OSError) as exc:
+        raise ValueError(f"{path} is not a readable image: {exc}") from None

@@ -117,23 +117,14 @@ def parse_numbers(text: str, n: int | tuple[int, ...], what: str) -> list[float]
 
 
 def load_rgb(path: str | Path) -> np.ndarray:
-    """An image file as HWC uint8 RGB (``graspsam.utils.images.image_file_to_rgb``: opaque alpha is
+    """An image file as HWC uint8 RGB (``graspsam.utils.images.read_rgb_file``: opaque alpha is
     dropped; transparent, grey or 16-bit files are refused with the reason)."""
-    from PIL import Image, UnidentifiedImageError
+    from graspsam.utils.images import read_rgb_file
 
-    from graspsam.utils.images import image_file_to_rgb
-
-    path = Path(path)
-    if not path.is_file():
-        raise _usage_error()(f"image {path} does not exist")
     try:
-        with Image.open(path) as im:
-            im.load()
-            return image_file_to_rgb(im, f"image {path}")
-    except ValueError as exc:
+        return read_rgb_file(path)
+    except (FileNotFoundError, ValueError) as exc:
         raise _usage_error()(str(exc)) from None
-    except (UnidentifiedImageError, OSError) as exc:
-        raise _usage_error()(f"{path} is not a readable image: {exc}") from None
 
 
 def load_depth(path: str | Path) -> np.ndarray:
