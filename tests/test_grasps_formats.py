@@ -67,3 +67,27 @@ def test_bad_rows_are_rejected_with_the_format_named(rows):
 def test_empty_rows_give_empty_grasps():
     assert len(Grasps.from_jacquard(np.zeros((0, 5)))) == 0
     assert len(Grasps.from_grasp_anything(torch.zeros(0, 6))) == 0
+
+
+def test_xywhr_is_ultralytics_obb_of_the_same_rectangles():
+    g = Grasps(center=[[40.0, 30.0], [10.0, 70.0], [5.0, 5.0]], angle=[0.3, -1.2, np.pi / 2 - 1e-3],
+               width=[50.0, 20.0, 8.0], jaw=[12.0, 9.0, 4.0], quality=[0.9, 0.5, 0.1])
+    xywhr = g.xywhr
+    assert xywhr.shape == (3, 5) and ((xywhr[:, 4] >= 0) & (xywhr[:, 4] < np.pi)).all()
+    # Ultralytics' definition of an oriented box's corners: the w side along (cos r, sin r) in image
+    # axes, the h side along (-sin r, cos r).
+    cx, cy, w, h, r = xywhr.T
+    along = np.stack([np.cos(r), np.sin(r)], axis=1) * (w / 2)[:, None]
+    across = np.stack([-np.sin(r), np.cos(r)], axis=1) * (h / 2)[:, None]
+    ctr = np.stack([cx, cy], axis=1)
+    theirs = np.stack(
+        [ctr + along + across, ctr + along - across, ctr - along - across, ctr - along + across], axis=1
+    )
+    for mine, other in zip(g.corners, theirs):
+        # the same four points, in whatever order each writes them
+        assert np.abs(mine[:, None] - other[None]).sum(-1).min(axis=1).max() < 1e-9
+    back = Grasps.from_xywhr(xywhr, quality=g.quality)
+    np.testing.assert_allclose(back.corners, g.corners, atol=1e-9)
+    np.testing.assert_allclose(back.quality, g.quality)
+    with pytest.raises(ValueError, match="xywhr rows"):
+        Grasps.from_xywhr(np.zeros((2, 4)))

@@ -105,3 +105,40 @@ def test_map_at_image_size_and_poses() -> None:
     pred.set_image(res.image, depth=np.full((100, 200), 900, np.uint16))
     (pose, *_) = pred.predict(point_coords=[[120, 40]]).to_poses(None, [300, 300, 100, 50], depth_scale=0.001)
     assert pose.position[2] == pytest.approx(0.9)
+
+
+def test_to_supervision_detections() -> None:
+    sv = pytest.importorskip("supervision")
+    mask = np.zeros((100, 200), bool)
+    mask[20:60, 90:150] = True
+    grasps = Grasps(center=[[120, 40], [100, 30], [140, 55]], angle=[0.4, -1.0, 1.5], width=[37.5, 20, 30],
+                    jaw=[18.75, 10, 15], quality=[0.9, 0.7, 0.4])
+    res = GraspResult(grasps=grasps, mask=mask, image_size=(100, 200))
+    det = res.to_supervision()
+    assert isinstance(det, sv.Detections) and len(det) == len(res.grasps) == 3
+    corners = det.data["xyxyxyxy"]
+    np.testing.assert_allclose(corners, res.grasps.corners, rtol=1e-6)
+    np.testing.assert_allclose(det.xyxy[:, :2], corners.min(axis=1))
+    np.testing.assert_allclose(det.xyxy[:, 2:], corners.max(axis=1))
+    np.testing.assert_allclose(det.confidence, res.grasps.quality, rtol=1e-6)
+    np.testing.assert_allclose(det.data["width"], res.grasps.width)
+    assert det.mask.shape == (3, 100, 200) and (det.mask == res.mask[None]).all()
+    assert res.to_supervision(include_mask=False).mask is None
+    assert (det.class_id == 0).all() and list(det.data["class_name"]) == ["grasp"] * 3
+    # supervision's own oriented-box annotator draws them where the corners are.
+    blank = np.zeros((100, 200, 3), np.uint8)
+    drawn = sv.OrientedBoxAnnotator(thickness=1).annotate(blank.copy(), det[:1])
+    x, y = np.round(corners[0].mean(axis=0)).astype(int)  # the rectangle's centre stays unpainted
+    painted = np.argwhere(drawn.any(axis=2))
+    assert len(painted) and not drawn[y, x].any()
+    assert np.abs(painted[:, ::-1].mean(axis=0) - corners[0].mean(axis=0)).max() < 3
+    empty = GraspResult(grasps=Grasps.empty(), mask=np.zeros((100, 200), bool), image_size=(100, 200))
+    assert len(empty.to_supervision()) == 0
+
+
+def test_to_supervision_names_the_missing_package(monkeypatch) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "supervision", None)
+    with pytest.raises(ImportError, match="pip install supervision"):
+        _result().to_supervision()

@@ -1,7 +1,8 @@
 """What one prompt on one image gives back: mask, grasp maps, ranked grasps, timings.
 
 Shaped like Ultralytics' ``Results``: the data in original image pixels, plus ``.plot()``,
-``.save()``, ``.to_dict()`` / ``.to_json()`` / ``from_dict`` and ``.to_poses()`` for a robot.
+``.save()``, ``.to_dict()`` / ``.to_json()`` / ``from_dict``, ``.to_supervision()`` and ``.to_poses()``
+for a robot.
 
 Maps are kept at the model's output resolution (1/4 of the model input), cropped to the part that
 covers the image; ``maps_scale`` = original pixels per map pixel in (x, y). ``quality`` is in [0, 1],
@@ -202,6 +203,37 @@ class GraspResult:
         else:
             Image.fromarray(self.plot(image)).save(path)
         return path
+
+    # --- interop ------------------------------------------------------------------------------
+    def to_supervision(self, include_mask: bool = True) -> Any:
+        """The grasps as a ``supervision.Detections``, one detection per grasp, best first.
+
+        ``xyxy`` is each rectangle's axis-aligned bound (not clipped to the image), ``confidence`` its
+        quality, ``class_id`` 0 (``data["class_name"]`` ``"grasp"``), ``data["xyxyxyxy"]`` its corners
+        (supervision's oriented-box key, which ``sv.OrientedBoxAnnotator`` draws), ``data["angle"]``
+        (radians, this package's convention), ``data["width"]`` (opening) and ``data["jaw"]`` in pixels;
+        ``mask`` repeats the object's mask for each grasp (``include_mask=False`` leaves it out).
+        Needs ``pip install supervision``.
+        """
+        try:
+            import supervision as sv
+            from supervision.config import ORIENTED_BOX_COORDINATES
+        except ImportError as exc:
+            raise ImportError(
+                f"to_supervision needs the supervision package (pip install supervision): {exc}"
+            ) from None
+        g = self.grasps
+        corners = g.corners.astype(np.float32)
+        xyxy = np.concatenate([corners.min(axis=1), corners.max(axis=1)], axis=1).reshape(-1, 4)
+        mask = np.repeat(np.asarray(self.mask, bool)[None], len(g), axis=0) if include_mask else None
+        return sv.Detections(
+            xyxy=xyxy,
+            mask=mask,
+            confidence=g.quality.astype(np.float32),
+            class_id=np.zeros(len(g), int),  # one class, so annotators colour by class out of the box
+            data={ORIENTED_BOX_COORDINATES: corners, "angle": g.angle.copy(), "width": g.width.copy(),
+                  "jaw": g.jaw.copy(), "class_name": np.array(["grasp"] * len(g))},
+        )
 
     # --- serialisation ------------------------------------------------------------------------
     def to_dict(self, include_maps: bool = False, include_mask: bool = True) -> dict[str, Any]:

@@ -13,6 +13,8 @@ Conventions (one for the whole package):
 * ``quality`` is a score in [0, 1] (1 for ground truth).
 * ``corners`` are ``(N, 4, 2)`` (x, y): p0 -> p1 runs along the grasp axis, p1 -> p2 across it,
   as in Cornell's files.
+* ``xywhr`` is the same rectangle as Ultralytics' oriented boxes write it (``cx, cy, w, h, r`` with r
+  in image axes, so ``r = -angle`` modulo pi).
 """
 
 from __future__ import annotations
@@ -75,6 +77,25 @@ class Grasps:
         across = c[:, 2] - c[:, 1]
         angle = np.arctan2(-axis[:, 1], axis[:, 0])
         return cls(center, angle, np.linalg.norm(axis, axis=1), np.linalg.norm(across, axis=1), quality)
+
+    # --- oriented boxes (Ultralytics OBB) ------------------------------------------------------
+    # Ultralytics' ``xywhr`` turns its w side from +x towards +y in image axes (clockwise on screen),
+    # the opposite sense of our angle, and keeps r in [0, pi).
+
+    @classmethod
+    def from_xywhr(cls, xywhr: np.ndarray, quality: np.ndarray | float = 1.0) -> Grasps:
+        """From ``(N, 5)`` oriented boxes ``cx, cy, w, h, r`` (Ultralytics OBB ``xywhr``, r in radians
+        in image axes), w read as the opening and h as the jaw."""
+        r = _as_rows(xywhr, 5, "xywhr rows (cx, cy, w, h, r)")
+        return cls(r[:, 0:2], -r[:, 4], r[:, 2], r[:, 3], quality)
+
+    @property
+    def xywhr(self) -> np.ndarray:
+        """``(N, 5)`` ``cx, cy, w, h, r`` as Ultralytics' OBB ``xywhr``: w = opening, h = jaw, r =
+        ``-angle`` modulo pi in [0, pi) (radians in image axes, y down), the same rectangles as
+        :attr:`corners`."""
+        r = np.mod(-self.angle, np.pi)
+        return np.stack([self.center[:, 0], self.center[:, 1], self.width, self.jaw, r], axis=1)
 
     # --- dataset formats ------------------------------------------------------------------------
     # Jacquard and Grasp-Anything write the angle in degrees measured in image axes (y down), i.e.
