@@ -162,6 +162,13 @@ def test_train_cli_tiny_graspsam_then_export(jacquard, tmp_path, capsys):
     assert rc == 0
     r = json.loads(report.read_text())
     assert 0.0 <= r["h"] <= 1.0 and r["results"][0]["samples"] == {"base": 1, "new": 2}
+    # --tta goes to the model factory (GraspSAM takes it, the oracle refuses it) and names the row.
+    rc = main(["eval", "--model", str(out / "export"), "--data", f"jacquard:{jacquard}", "--prompt", "box",
+               "--max-samples", "2", "--tta", "--json", str(report), "--no-progress"])
+    assert rc == 0 and json.loads(report.read_text())["model"] == f"{out / 'export'} (TTA)"
+    capsys.readouterr()
+    assert main(["eval", "--model", "oracle", "--data", f"jacquard:{jacquard}", "--tta"]) == 2
+    assert "no option(s) tta" in capsys.readouterr().err
 
 
 def test_eval_rerank_needs_camera_intrinsics_in_the_data(tmp_path, capsys):

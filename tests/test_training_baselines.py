@@ -111,6 +111,31 @@ def test_baseline_trains_and_runs_two_stage(arch, precision, tmp_path):
     # The same folder is found by path alone (the checkpoint loader used by `graspsam eval --model DIR`).
     det2 = build_detector(str(tmp_path / "run" / "export"), sam=sam)
     assert det2.arch == arch
+    det_tta = build_detector(str(tmp_path / "run" / "export"), sam=sam, tta=True)
+    assert det_tta.tta and len(det_tta.predict(s["image"], [Prompt(box=np.array([10, 10, 60, 60]))])) == 1
+
+
+@pytest.mark.parametrize("arch, size", [("ggcnn", 60), ("grconvnet", 48)])
+def test_baseline_tta_maps_turn_with_the_input(arch, size):
+    """Averaged over the 8 symmetries, the maps of a turned (or mirrored) input are the turned maps:
+    quality and opening move, and the grasp angle turns with the image (cos 2θ, sin 2θ change sign as
+    ``undo_dihedral_maps`` says). A plain network is not equivariant, so the check can fail."""
+    from graspsam.structures.grasp_maps import apply_dihedral
+    from graspsam.training.baselines.detectors import TwoStageDetector
+    from graspsam.training.module import BaselineGraspModel
+
+    torch.manual_seed(0)
+    net = BaselineGraspModel(arch, 3, size, channels=8, dropout=0.0)
+    x = torch.randn(1, 3, size, size)
+    plain = TwoStageDetector(net, arch, size, "rgb", sam=None)
+    tta = TwoStageDetector(net, arch, size, "rgb", sam=None, tta=True)
+    for d, (cos_sign, sin_sign) in ((1, (-1, -1)), (2, (1, 1)), (4, (1, -1)), (5, (-1, 1))):
+        want, got = tta.grasp_maps(x), tta.grasp_maps(apply_dihedral(x, d))
+        signs = {"quality": 1, "width": 1, "angle_cos": cos_sign, "angle_sin": sin_sign}
+        for name, sign in signs.items():
+            torch.testing.assert_close(got[name], sign * apply_dihedral(want[name], d), rtol=1e-4, atol=1e-5)
+    raw, raw_turned = plain.grasp_maps(x), plain.grasp_maps(apply_dihedral(x, 1))
+    assert (raw_turned["quality"] - apply_dihedral(raw["quality"], 1)).abs().max() > 1e-3
 
 
 @pytest.mark.parametrize("arch, size", [("ggcnn", 60), ("grconvnet", 48)])

@@ -40,6 +40,7 @@ from torch.nn import functional as F
 
 from graspsam.data.transforms import DIHEDRAL
 from graspsam.inference.results import GraspResult
+from graspsam.structures.grasp_maps import apply_dihedral
 from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt, PromptError
 
@@ -314,8 +315,7 @@ class GraspPredictor:
                 # data.augment=dihedral; _run_group maps each prediction back and averages them.
                 tta_features = []
                 for d in range(1, DIHEDRAL):
-                    t = torch.rot90(tensor, d % 4, dims=(-2, -1))
-                    t = t.flip(-1) if d >= 4 else t
+                    t = apply_dihedral(tensor, d)
                     if self.channels_last:
                         t = t.contiguous(memory_format=torch.channels_last)
                     tta_features.append(self.model.encode_image(t))

@@ -551,6 +551,14 @@ def dihedral_points(xy: torch.Tensor, d: int, size: int) -> torch.Tensor:
     return torch.stack([x, y], dim=-1)
 
 
+def apply_dihedral(x: torch.Tensor, d: int) -> torch.Tensor:
+    """A square image tensor ``(..., H, W)`` under symmetry ``d``: ``d % 4`` quarter turns (as
+    ``np.rot90``), then a left-right mirror when ``d >= 4``; :func:`undo_dihedral_maps` inverts it for
+    the maps predicted on the result."""
+    x = torch.rot90(x, int(d) % 4, dims=(-2, -1))
+    return x.flip(-1) if int(d) >= 4 else x
+
+
 def undo_dihedral_maps(maps: dict[str, torch.Tensor], d: int) -> dict[str, torch.Tensor]:
     """Maps ``(..., H, W)`` predicted on an image under symmetry ``d``, back in the original frame.
 

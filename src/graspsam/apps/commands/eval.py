@@ -49,6 +49,9 @@ def register(subparsers: Any) -> None:
                    help="rerank each model's grasps by a grasp-outcome model (default: the bundled "
                    "grasp_outcome_default); needs --depth and datasets with camera intrinsics (the "
                    "simulator's camera files)")
+    p.add_argument("--tta", action="store_true",
+                   help="test-time augmentation: every model's grasp maps averaged over the 8 flips / "
+                   "quarter turns of its input (GraspSAM and the two-stage baselines alike)")
     p.add_argument(
         "--mask-iou-threshold",
         type=float,
@@ -125,6 +128,8 @@ def run(args: argparse.Namespace) -> int:
             kwargs["sam_checkpoint"] = args.sam_checkpoint
         if args.sam_backbone:
             kwargs["sam_backbone"] = args.sam_backbone
+        if args.tta:
+            kwargs["tta"] = True
         try:
             det = build_detector(spec, rerank=args.rerank, **kwargs)
         except (ValueError, FileNotFoundError) as exc:
@@ -173,7 +178,7 @@ def run(args: argparse.Namespace) -> int:
                     if args.rerank is None:
                         raise
                     raise UsageError(f"--rerank on --data {spec}: {exc}") from None
-                r.model = model_spec
+                r.model = f"{model_spec} (TTA)" if args.tta else model_spec
                 results.append(r)
     print(format_table(results))
     if len(top_k) > 1:

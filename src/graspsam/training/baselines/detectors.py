@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F
 from PIL import Image
 
+from graspsam.data.transforms import DIHEDRAL
 from graspsam.inference.detector import (
     GraspPrediction,
     GroundTruth,
@@ -33,6 +34,7 @@ from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt
 
 BASELINE_INPUT_SIZE = {"ggcnn": 300, "grconvnet": 224}
+MAP_FIELDS = ("quality", "angle_cos", "angle_sin", "width")  # what the grasp networks predict
 _CHANNELS = {"rgb": 3, "depth": 1, "rgbd": 4}
 
 
@@ -104,12 +106,16 @@ class TwoStageDetector:
         sam: Any,
         device: str = "cpu",
         decode_kwargs: dict[str, Any] | None = None,
+        tta: bool = False,
     ) -> None:
         self.net = net.eval().to(device)
         self.sam = sam.eval().to(device) if sam is not None else None
         self.arch, self.input_size, self.modality = arch, input_size, modality
         self.device = device
         self.decode_kwargs = decode_kwargs or {}
+        # Test-time augmentation as GraspPredictor(tta=True): the grasp maps averaged over the 8
+        # symmetries of the square network input (the SAM mask is computed once).
+        self.tta = bool(tta)
         self.name = f"{arch}*"
 
     def _sam_masks(self, image: np.ndarray, prompts: list[Prompt]) -> list[np.ndarray]:
@@ -135,6 +141,22 @@ class TwoStageDetector:
         return masks
 
     @torch.no_grad()
+    def grasp_maps(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The network's maps for inputs ``[B, C, s, s]`` (:data:`MAP_FIELDS`, each ``[B, 1, s, s]``),
+        averaged over the 8 symmetries when ``tta`` (cos 2θ / sin 2θ averaged as vectors)."""
+        from graspsam.structures.grasp_maps import apply_dihedral, undo_dihedral_maps
+
+        out = self.net(x)
+        total = {k: getattr(out, k).float() for k in MAP_FIELDS}
+        if not self.tta:
+            return total
+        for d in range(1, DIHEDRAL):
+            o = self.net(apply_dihedral(x, d))
+            back = undo_dihedral_maps({k: getattr(o, k).float() for k in MAP_FIELDS}, d)
+            total = {k: total[k] + back[k] for k in MAP_FIELDS}
+        return {k: v / DIHEDRAL for k, v in total.items()}
+
+    @torch.no_grad()
     def predict(
         self,
         image: np.ndarray,
@@ -157,8 +179,8 @@ class TwoStageDetector:
         out = []
         for mask in masks:
             x = torch.from_numpy(baseline_input(image, mask, depth, s, self.modality))[None].to(self.device)
-            maps = self.net(x)
-            q, c, sn, wd = (m[0, 0] for m in (maps.quality, maps.angle_cos, maps.angle_sin, maps.width))
+            maps = self.grasp_maps(x)
+            q, c, sn, wd = (maps[k][0, 0] for k in MAP_FIELDS)
             grasps = decode_grasp_maps(q, c, sn, wd, width_scale=s / 2, top_k=top_k, **self.decode_kwargs)[0]
             grasps = grasps.scaled(w / s, h / s) if len(grasps) else Grasps.empty()
             out.append(GraspPrediction(grasps=grasps, mask=mask))
@@ -186,9 +208,11 @@ def load_baseline(
     sam_checkpoint: str | None = "pretrained",
     sam: Any = None,
     device: str = "cpu",
+    tta: bool = False,
     **shared: Any,
 ) -> TwoStageDetector:
-    """A trained baseline (an ``export/`` folder or a training checkpoint folder) as a detector."""
+    """A trained baseline (an ``export/`` folder or a training checkpoint folder) as a detector;
+    ``tta`` averages its grasp maps over the 8 symmetries (:meth:`TwoStageDetector.grasp_maps`)."""
     from safetensors.torch import load_file
 
     from graspsam.inference.detector import check_shared_options
@@ -220,7 +244,8 @@ def load_baseline(
     )
     net.load_state_dict(state, strict=True)
     return TwoStageDetector(
-        net, cfg.arch, size, cfg.baseline_modality, _load_sam(sam_backbone, sam_checkpoint, sam), device
+        net, cfg.arch, size, cfg.baseline_modality, _load_sam(sam_backbone, sam_checkpoint, sam), device,
+        tta=tta,
     )
 
 
