@@ -14,11 +14,10 @@ Endpoints (OpenAPI schema at ``/openapi.json``, interactive docs at ``/docs``):
 
 An image file's opaque alpha channel is dropped (``graspsam.utils.images.image_file_to_rgb``); a
 transparent or single-channel one is refused. Bad input never gives a 500: not an image -> 400;
-wrong channels / dtype, bad prompt, prompt outside
-the image, no prompt, text with no detection -> 422; unknown model or image_id -> 404; upload over
-the limit -> 413. Model calls are serialised with a lock (one predictor per model, not thread-safe),
-so the server keeps answering under concurrent requests; the encoded images are kept in a small LRU
-cache keyed by the image bytes' SHA-256.
+wrong channels / dtype, bad prompt, prompt outside the image, no prompt, text with no detection ->
+422; unknown model or image_id -> 404; upload over the limit -> 413. Model calls are serialised with
+a lock (one predictor per model, not thread-safe), so the server keeps answering under concurrent
+requests; the encoded images are kept in a small LRU cache keyed by the image bytes' SHA-256.
 """
 
 # No ``from __future__ import annotations`` here: FastAPI reads the endpoint annotations at runtime
