@@ -1,4 +1,4 @@
-"""What the command line and the server accept as a colour image file."""
+"""What the predictor, the command line and the server take as a colour image file."""
 
 from __future__ import annotations
 
