@@ -38,6 +38,7 @@ from graspsam.utils.config import check_keys
 
 from .adapters import ADAPTER_KINDS, EncoderAdapter, block_width, build_adapter, encoder_block_groups
 from .grasp_decoder import GraspDecoder, check_angle_bins, check_angle_quality, check_early_strides
+from .prompt_encoder import labelled_points
 
 __all__ = [
     "GraspOutput",
@@ -341,21 +342,42 @@ class GraspSAM(nn.Module):
     ) -> GraspOutput:
         """Predict mask and grasp maps for ``P`` prompts per image (see the module docstring)."""
         b = features.batch_size
-        coords, labels, boxes, p = _check_prompts(b, point_coords, point_labels, boxes)
+        coords, labels, boxes, p = check_prompts(b, point_coords, point_labels, boxes)
         device = features.embedding.device
-        points = None
-        if coords is not None:
-            points = (coords.to(device, torch.float32), labels.to(device))  # type: ignore[union-attr]
-        if boxes is not None:
-            boxes = boxes.to(device, torch.float32)
-        sparse, dense = self.sam.prompt_encoder(points=points, boxes=boxes)
+        coords, labels = labelled_points(
+            None if coords is None else coords.to(device),
+            None if labels is None else labels.to(device),
+            None if boxes is None else boxes.to(device),
+            pad_without_box=self.sam.prompt_encoder.pads_without_box,
+        )
+        return self.decode_labelled_points(
+            features.embedding,
+            features.mask_features,
+            features.grasp_features,
+            coords.view(b, p, -1, 2),
+            labels.view(b, p, -1),
+        )
 
-        src = features.embedding.repeat_interleave(p, dim=0)
-        if dense is not None:
-            src = src + dense
-        image_pe = self.sam.prompt_encoder.get_dense_pe()
+    def decode_labelled_points(
+        self,
+        embedding: torch.Tensor,
+        mask_features: torch.Tensor,
+        grasp_features: torch.Tensor,
+        coords: torch.Tensor,
+        labels: torch.Tensor,
+    ) -> GraspOutput:
+        """:meth:`decode` after validation, for ``[B, P, T, 2]`` / ``[B, P, T]`` prompts in the
+        labelled-point form of ``prompt_encoder.labelled_points`` (box corners labelled 2 / 3, SAM's
+        padding point included). The exported ONNX decoder graph is this method (``graspsam.export``)."""
+        b, p, t = labels.shape
+        encoder = self.sam.prompt_encoder
+        sparse = encoder.embed_labelled_points(coords.reshape(b * p, t, 2), labels.reshape(b * p, t))
+        src = embedding.repeat_interleave(p, dim=0)
+        no_mask = getattr(encoder, "no_mask_embed", None)
+        if no_mask is not None:  # SAM's dense prompt without a mask; EfficientSAM has none
+            src = src + no_mask.weight.reshape(1, -1, 1, 1)
         out = self.decoder(
-            self.sam.mask_decoder, src, image_pe, sparse, features.mask_features, features.grasp_features
+            self.sam.mask_decoder, src, encoder.get_dense_pe(), sparse, mask_features, grasp_features
         )
         fields = {k: out[k].view(b, p, *out[k].shape[-2:]) for k in OUTPUT_FIELDS}
         for key in ("angle_logits", "width_bins"):
@@ -373,7 +395,7 @@ class GraspSAM(nn.Module):
         return self.decode(self.encode_image(images), point_coords, point_labels, boxes)
 
 
-def _check_prompts(
+def check_prompts(
     b: int,
     point_coords: torch.Tensor | None,
     point_labels: torch.Tensor | None,

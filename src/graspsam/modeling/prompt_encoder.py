@@ -19,6 +19,11 @@ label   SAM / MobileSAM                        EfficientSAM
 
 Boxes (``[B, 4]`` XYXY) become two corner tokens in both families (SAM: ``point_embeddings.2/3``;
 EfficientSAM: labels 2/3 after the points, which is how its official API takes boxes).
+
+Both encoders compute their tokens from one *labelled-point* form, :func:`labelled_points`: the points,
+SAM's padding point where there is no box, then each box as two points labelled 2 and 3. That form
+(segment-anything's ONNX convention) is also the input of GraspSAM's exported decoder graph
+(``graspsam.export``), so a prompt takes the same path through PyTorch and ONNX.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ from torch import nn
 from graspsam.modeling.common import LayerNorm2d
 from graspsam.structures.prompts import PromptError
 
-__all__ = ["EfficientSamPromptEncoder", "PositionEmbeddingRandom", "SamPromptEncoder"]
+__all__ = ["EfficientSamPromptEncoder", "PositionEmbeddingRandom", "SamPromptEncoder", "labelled_points"]
 
 Points = tuple[torch.Tensor, torch.Tensor]
 
@@ -87,6 +92,36 @@ def _check_boxes(boxes: torch.Tensor) -> torch.Tensor:
     return boxes
 
 
+def labelled_points(
+    coords: torch.Tensor | None,
+    labels: torch.Tensor | None,
+    boxes: torch.Tensor | None,
+    *,
+    pad_without_box: bool,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Points ``[B, N, 2]`` / ``[B, N]`` and boxes ``[B, 4]`` -> one labelled-point prompt ``(coords
+    [B, T, 2] float32, labels [B, T] long)``: the points, a padding point (0, 0) labelled -1 when
+    ``pad_without_box`` and there is no box (SAM's rule), then each box's corners labelled 2 and 3."""
+    if coords is None and boxes is None:
+        raise PromptError("a prompt needs points or a box")
+    coords_list, labels_list = [], []
+    if coords is not None:
+        assert labels is not None
+        coords_list.append(coords.to(torch.float32))
+        labels_list.append(labels.to(torch.long))
+        if pad_without_box and boxes is None:
+            coords_list.append(coords.new_zeros((coords.shape[0], 1, 2), dtype=torch.float32))
+            labels_list.append(torch.full((coords.shape[0], 1), -1, dtype=torch.long, device=coords.device))
+    if boxes is not None:
+        coords_list.append(boxes.to(torch.float32).reshape(-1, 2, 2))
+        labels_list.append(torch.tensor([2, 3], device=boxes.device).expand(boxes.shape[0], 2))
+    _batch_size(*coords_list)
+    device = coords_list[0].device
+    return torch.cat([c.to(device) for c in coords_list], dim=1), torch.cat(
+        [lab.to(device) for lab in labels_list], dim=1
+    )
+
+
 def _batch_size(*tensors: torch.Tensor | None) -> int:
     sizes = {t.shape[0] for t in tensors if t is not None}
     if len(sizes) > 1:
@@ -102,6 +137,8 @@ class SamPromptEncoder(nn.Module):
     ``no_mask_embed`` broadcast over the embedding grid; the mask decoder adds it to the image
     embedding.
     """
+
+    pads_without_box = True  # labelled_points' rule for this family
 
     def __init__(
         self,
@@ -134,24 +171,16 @@ class SamPromptEncoder(nn.Module):
         """Positional encoding of the image-embedding grid, ``[1, C, h, w]``."""
         return self.pe_layer(self.image_embedding_size).unsqueeze(0)
 
-    def _embed_points(self, coords: torch.Tensor, labels: torch.Tensor, pad: bool) -> torch.Tensor:
-        coords = coords.to(torch.float32) + 0.5
-        if pad:
-            coords = torch.cat([coords, coords.new_zeros((coords.shape[0], 1, 2))], dim=1)
-            labels = torch.cat([labels, -labels.new_ones((labels.shape[0], 1))], dim=1)
-        emb = self.pe_layer.forward_with_coords(coords, self.input_image_size)
+    def embed_labelled_points(self, coords: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """Tokens ``[B, T, C]`` of a :func:`labelled_points` prompt: labels -1 / 0 / 1 / 2 / 3 (padding,
+        negative, positive, box top-left, box bottom-right). No validation: callers check first."""
+        emb = self.pe_layer.forward_with_coords(coords.to(torch.float32) + 0.5, self.input_image_size)
         lab = labels[..., None]
         emb = torch.where(lab == -1, torch.zeros_like(emb), emb)
         emb = emb + (lab == -1) * self.not_a_point_embed.weight
-        emb = emb + (lab == 0) * self.point_embeddings[0].weight
-        emb = emb + (lab == 1) * self.point_embeddings[1].weight
+        for i, embedding in enumerate(self.point_embeddings):
+            emb = emb + (lab == i) * embedding.weight
         return emb
-
-    def _embed_boxes(self, boxes: torch.Tensor) -> torch.Tensor:
-        corners = (boxes.to(torch.float32) + 0.5).reshape(-1, 2, 2)
-        emb = self.pe_layer.forward_with_coords(corners, self.input_image_size)
-        corner_emb = torch.cat([self.point_embeddings[2].weight, self.point_embeddings[3].weight], dim=0)
-        return emb + corner_emb
 
     def _embed_masks(self, masks: torch.Tensor) -> torch.Tensor:
         if masks.ndim != 4 or masks.shape[1] != 1 or tuple(masks.shape[2:]) != self.mask_input_size:
@@ -174,11 +203,10 @@ class SamPromptEncoder(nn.Module):
             boxes = _check_boxes(boxes)
         bs = _batch_size(coords, boxes, masks)
         device = self.no_mask_embed.weight.device
-        sparse = torch.empty((bs, 0, self.embed_dim), device=device)
-        if coords is not None:
-            sparse = torch.cat([sparse, self._embed_points(coords, labels, pad=boxes is None)], dim=1)
-        if boxes is not None:
-            sparse = torch.cat([sparse, self._embed_boxes(boxes)], dim=1)
+        if coords is None and boxes is None:
+            sparse = torch.empty((bs, 0, self.embed_dim), device=device)
+        else:
+            sparse = self.embed_labelled_points(*labelled_points(coords, labels, boxes, pad_without_box=True))
         if masks is not None:
             dense = self._embed_masks(masks)
         else:
@@ -194,6 +222,8 @@ class EfficientSamPromptEncoder(nn.Module):
     No padding point is added here (EfficientSAM's own predictor pads to 6 points with -1, which
     ``Sam.predict_masks`` reproduces).
     """
+
+    pads_without_box = False
 
     def __init__(
         self,
@@ -214,7 +244,8 @@ class EfficientSamPromptEncoder(nn.Module):
     def get_dense_pe(self) -> torch.Tensor:
         return self.pe_layer(self.image_embedding_size).unsqueeze(0)
 
-    def _embed_points(self, coords: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    def embed_labelled_points(self, coords: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """Tokens ``[B, T, C]`` of a :func:`labelled_points` prompt (see the module docstring's table)."""
         emb = self.pe_layer.forward_with_coords(coords.to(torch.float32) + 0.5, self.input_image_size)
         lab = labels[..., None]
         emb = emb + (lab == -1) * self.invalid_points.weight
@@ -231,19 +262,12 @@ class EfficientSamPromptEncoder(nn.Module):
     ) -> tuple[torch.Tensor, None]:
         if masks is not None:
             raise PromptError("EfficientSAM takes no mask prompt")
-        coords_list, labels_list = [], []
+        coords = labels = None
         if points is not None:
-            c, lab = _check_points(points, {-1, 0, 1, 2, 3})
-            coords_list.append(c.to(torch.float32))
-            labels_list.append(lab)
+            coords, labels = _check_points(points, {-1, 0, 1, 2, 3})
         if boxes is not None:
             boxes = _check_boxes(boxes)
-            coords_list.append(boxes.to(torch.float32).reshape(-1, 2, 2))
-            corner_labels = torch.tensor([2, 3], device=boxes.device)
-            labels_list.append(corner_labels.expand(boxes.shape[0], 2))
-        if not coords_list:
+        if coords is None and boxes is None:
             raise PromptError("EfficientSAM needs at least one point or box prompt")
-        _batch_size(*coords_list)
-        coords = torch.cat(coords_list, dim=1)
-        labels = torch.cat([lab.to(coords.device, torch.long) for lab in labels_list], dim=1)
-        return self._embed_points(coords, labels), None
+        prompt = labelled_points(coords, labels, boxes, pad_without_box=False)
+        return self.embed_labelled_points(*prompt), None

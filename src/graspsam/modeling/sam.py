@@ -28,7 +28,7 @@ from torch import nn
 
 from graspsam.structures.prompts import PromptError
 
-__all__ = ["FAMILIES", "Sam", "Transform"]
+__all__ = ["FAMILIES", "Sam", "Transform", "make_transform", "preprocess_image"]
 
 FAMILIES = ("mobile_sam", "efficient_sam")
 
@@ -132,6 +132,45 @@ def _check_image(image: np.ndarray) -> np.ndarray:
     return image
 
 
+def make_transform(family: str, img_size: int, original_size: tuple[int, int]) -> Transform:
+    """The coordinate map of a ``family`` model with an S = ``img_size`` input."""
+    if family not in FAMILIES:
+        raise ValueError(f"family must be one of {FAMILIES}, got {family!r}")
+    mode = "resize_longest" if family == "mobile_sam" else "stretch"
+    return Transform(tuple(int(v) for v in original_size), img_size, mode)
+
+
+def preprocess_image(
+    image: np.ndarray, family: str, img_size: int, device: torch.device | str | None = None
+) -> tuple[torch.Tensor, Transform]:
+    """A family's preprocessing (the module docstring): uint8 HWC RGB -> (``[1, 3, S, S]`` float32,
+    Transform). A function of the family and size alone, so an exported model (``graspsam.export``)
+    is fed exactly what the PyTorch model is."""
+    image = _check_image(image)
+    transform = make_transform(family, img_size, image.shape[:2])
+    s = img_size
+    if family == "mobile_sam":
+        mean, std = SAM_PIXEL_MEAN, SAM_PIXEL_STD
+        h, w = transform.input_size
+        if (h, w) != image.shape[:2]:
+            image = np.asarray(Image.fromarray(image).resize((w, h), Image.BILINEAR))
+        x = torch.tensor(image, device=device).permute(2, 0, 1)[None].float()
+        x = (x - torch.tensor(mean, device=device).view(1, 3, 1, 1)) / torch.tensor(
+            std, device=device
+        ).view(1, 3, 1, 1)
+        x = F.pad(x, (0, s - w, 0, s - h))
+    else:
+        mean, std = IMAGENET_MEAN, IMAGENET_STD
+        x = torch.tensor(image, device=device).permute(2, 0, 1)[None].float()
+        x = x / 255.0
+        if x.shape[-2:] != (s, s):
+            x = F.interpolate(x, (s, s), mode="bilinear", align_corners=False)
+        x = (x - torch.tensor(mean, device=device).view(1, 3, 1, 1)) / torch.tensor(
+            std, device=device
+        ).view(1, 3, 1, 1)
+    return x, transform
+
+
 class Sam(nn.Module):
     """A Segment Anything model of one family (``mobile_sam`` or ``efficient_sam``).
 
@@ -176,29 +215,12 @@ class Sam(nn.Module):
 
     # ------------------------------------------------------------------ preprocessing
     def make_transform(self, original_size: tuple[int, int]) -> Transform:
-        mode = "resize_longest" if self.family == "mobile_sam" else "stretch"
-        return Transform(tuple(int(v) for v in original_size), self.img_size, mode)
+        return make_transform(self.family, self.img_size, original_size)
 
     def preprocess(self, image: np.ndarray) -> tuple[torch.Tensor, Transform]:
         """uint8 HWC RGB image -> (normalised ``[1, 3, S, S]`` float32 tensor on the model's device,
         Transform)."""
-        image = _check_image(image)
-        transform = self.make_transform(image.shape[:2])
-        s = self.img_size
-        if self.family == "mobile_sam":
-            h, w = transform.input_size
-            if (h, w) != image.shape[:2]:
-                image = np.asarray(Image.fromarray(image).resize((w, h), Image.BILINEAR))
-            x = torch.tensor(image, device=self.device).permute(2, 0, 1)[None].float()
-            x = (x - self.pixel_mean) / self.pixel_std
-            x = F.pad(x, (0, s - w, 0, s - h))
-        else:
-            x = torch.tensor(image, device=self.device).permute(2, 0, 1)[None].float()
-            x = x / 255.0
-            if x.shape[-2:] != (s, s):
-                x = F.interpolate(x, (s, s), mode="bilinear", align_corners=False)
-            x = (x - self.pixel_mean) / self.pixel_std
-        return x, transform
+        return preprocess_image(image, self.family, self.img_size, device=self.device)
 
     def postprocess_masks(self, masks: torch.Tensor, transform: Transform) -> torch.Tensor:
         """Low-res mask logits ``[B, M, h, w]`` -> logits at the original image size.
