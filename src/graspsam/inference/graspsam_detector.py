@@ -53,9 +53,14 @@ class GraspSAMDetector:
 
 
 def is_graspsam_checkpoint(path: str | Path) -> bool:
-    """True for a folder with a GraspSAM ``config.json`` or a safetensors file with a GraspSAM header."""
+    """True for a folder with a GraspSAM ``config.json``, a safetensors file with a GraspSAM header, or
+    an ONNX export folder (``graspsam export``)."""
+    from graspsam.export.onnx import is_onnx_export
+
     path = Path(path)
     try:
+        if is_onnx_export(path):
+            return True
         if path.is_dir():
             config = path / "config.json"
             return config.is_file() and json.loads(config.read_text()).get("format") == "graspsam"

@@ -204,6 +204,8 @@ class GraspPredictor:
                 )
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        if precision != "float32" and not getattr(model, "supports_autocast", True):
+            raise ValueError(f"{type(model).__name__} runs in float32 only; got precision={precision!r}")
         self.model = model.eval()
         if device is not None:
             self.model.to(device)
@@ -692,13 +694,20 @@ def load_model(
 ) -> torch.nn.Module:
     """A GraspSAM from a checkpoint path (``save_graspsam`` output), a bundled model or a registry name.
 
-    Resolution order: an existing path; a model shipped in ``graspsam/weights/`` (``graspsam_default``);
+    Resolution order: an existing path (a checkpoint, or a ``graspsam export`` folder, which gives a
+    ``graspsam.export.OnnxGraspModel``); a model shipped in ``graspsam/weights/`` (``graspsam_default``);
     a registered configuration (``list_graspsam_models()``: random weights, fine for timing and tests).
     ``sam_checkpoint`` is the official SAM file a trainable-only checkpoint was trained on (or, for a
     registered name, the SAM weights to start from).
     """
     path = Path(spec)
     if path.exists():
+        from graspsam.export.onnx import OnnxGraspModel, is_onnx_export
+
+        if is_onnx_export(path):  # a `graspsam export` folder: onnxruntime behind the same interface
+            if sam_checkpoint is not None:
+                raise ValueError(f"{path} is an ONNX export, complete in itself: it takes no sam_checkpoint")
+            return OnnxGraspModel(path).to(device) if device is not None else OnnxGraspModel(path)
         from graspsam.modeling.serialization import load_graspsam
 
         model = load_graspsam(path, sam_checkpoint)

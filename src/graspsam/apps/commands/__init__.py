@@ -16,4 +16,5 @@ COMMAND_MODULES = [
     "demo",
     "serve",
     "benchmark",
+    "export",
 ]
