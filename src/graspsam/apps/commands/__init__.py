@@ -17,4 +17,5 @@ COMMAND_MODULES = [
     "serve",
     "benchmark",
     "export",
+    "weights",
 ]

@@ -39,13 +39,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
     import sys
     from pathlib import Path
 
     from graspsam.apps.cli import UsageError
     from graspsam.export.onnx import DEFAULT_ATOL, ExportError, export_onnx, is_onnx_export
     from graspsam.inference.predictor import ModelNotFoundError, load_model
+    from graspsam.utils.io import write_json
 
     if is_onnx_export(args.model):
         raise UsageError(f"{args.model} is already an ONNX export")
@@ -78,10 +78,5 @@ def run(args: argparse.Namespace) -> int:
         worst = max(diffs, key=diffs.get)
         print(f"onnxruntime vs PyTorch: largest |difference| {diffs[worst]:.2e} ({worst}), "
               f"atol {verified['atol']:g}")
-    if args.json:
-        text = json.dumps(manifest, indent=2)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text + "\n")
+    write_json(manifest, args.json)
     return 0
