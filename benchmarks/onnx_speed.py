@@ -39,12 +39,15 @@ def _median_ms(fn, repeats: int) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--model", default="graspsam_default")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0, help="the prompts' points")
-    parser.add_argument("--export-dir", default=None, help="keep the export here (default: a temporary folder)")
+    parser.add_argument("--export-dir", default=None,
+                        help="keep the export here (default: a temporary folder)")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
 
