@@ -6,6 +6,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from graspsam import __version__
 from graspsam.apps.commands import COMMAND_MODULES
@@ -13,6 +14,19 @@ from graspsam.apps.commands import COMMAND_MODULES
 
 class UsageError(Exception):
     """Raised by a command for bad user input; printed without a traceback, exit code 2."""
+
+
+def load_model_for_command(spec: Any, **kwargs: Any) -> Any:
+    """``inference.predictor.load_model``, with an unknown name or a bad checkpoint / export folder
+    reported as a :class:`UsageError` (exit 2, the reason) instead of a traceback."""
+    from graspsam.inference.predictor import ModelNotFoundError, load_model
+
+    try:
+        return load_model(spec, **kwargs)
+    except ModelNotFoundError as exc:
+        raise UsageError(str(exc)) from None
+    except ValueError as exc:  # CheckpointError (an ONNX ExportError too) and friends
+        raise UsageError(f"cannot load model {spec!r}: {exc}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:

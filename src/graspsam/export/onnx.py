@@ -30,7 +30,6 @@ verification and inference ``onnxruntime``: ``pip install "graspsam[export]"``.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import importlib
 import json
 import logging
@@ -44,10 +43,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from graspsam.modeling.graspsam import GraspOutput, GraspSAMConfig, ImageFeatures, check_prompts
-from graspsam.modeling.prompt_encoder import labelled_points
+from graspsam.modeling.graspsam import GraspOutput, GraspSAMConfig, ImageFeatures, labelled_prompts
 from graspsam.modeling.sam import FAMILIES, Transform, preprocess_image
-from graspsam.modeling.weights import CheckpointError
+from graspsam.modeling.weights import CheckpointError, sha256sum
 
 __all__ = ["MANIFEST_NAME", "ExportError", "OnnxGraspModel", "export_onnx", "is_onnx_export"]
 
@@ -99,14 +97,6 @@ def _quiet_exporter() -> Iterator[None]:
             yield
     finally:
         logger.setLevel(level)
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 class _EncoderGraph(nn.Module):
@@ -231,7 +221,7 @@ def export_onnx(
         "width_scale": float(model.width_scale),
         "opset": versions[0] if versions else None,
         "files": {
-            key: {"path": path.name, "sha256": _sha256(path), "bytes": path.stat().st_size}
+            key: {"path": path.name, "sha256": sha256sum(path), "bytes": path.stat().st_size}
             for key, path in paths.items()
         },
         "inputs": {"encoder": list(ENCODER_INPUTS), "decoder": [*FEATURE_NAMES, *PROMPT_INPUTS]},
@@ -338,7 +328,7 @@ class OnnxGraspModel(nn.Module):
             file = folder / str(entry["path"])
             if not file.is_file():
                 raise ExportError(f"{manifest_path} lists {file.name}, which is missing from {folder}")
-            if _sha256(file) != entry.get("sha256"):
+            if sha256sum(file) != entry.get("sha256"):
                 raise ExportError(
                     f"{file} does not match the SHA-256 in {MANIFEST_NAME}: the file is corrupt or replaced"
                 )
@@ -363,7 +353,16 @@ class OnnxGraspModel(nn.Module):
         return self._width_scale
 
     def to(self, *args: Any, **kwargs: Any) -> OnnxGraspModel:
-        device, dtype, _, _ = torch._C._nn._parse_to(*args, **kwargs)
+        """A no-op for the CPU and float32 (what the predictor asks); any other device or dtype is an
+        error, since onnxruntime's providers, not PyTorch, decide where the graphs run."""
+        device, dtype = kwargs.get("device"), kwargs.get("dtype")
+        for arg in args:
+            if isinstance(arg, torch.dtype):
+                dtype = arg
+            elif isinstance(arg, torch.Tensor):
+                device, dtype = arg.device, arg.dtype
+            else:
+                device = arg
         if device is not None and torch.device(device).type != "cpu":
             raise ValueError(
                 f"an ONNX model runs where its onnxruntime providers run, not on a torch device ({device}); "
@@ -402,9 +401,9 @@ class OnnxGraspModel(nn.Module):
         """``GraspSAM.decode``'s contract: ``[B, P, N, 2]`` / ``[B, P, N]`` points and/or ``[B, P, 4]``
         boxes in model-input pixels, validated the same way."""
         b = features.batch_size
-        coords, labels, flat_boxes, p = check_prompts(b, point_coords, point_labels, boxes)
-        coords, labels = labelled_points(coords, labels, flat_boxes, pad_without_box=self.pads_without_box)
-        coords, labels = coords.view(b, p, -1, 2), labels.view(b, p, -1)
+        coords, labels = labelled_prompts(
+            b, point_coords, point_labels, boxes, pad_without_box=self.pads_without_box
+        )
         per_image = []
         for i in range(b):
             feeds = {
@@ -417,15 +416,6 @@ class OnnxGraspModel(nn.Module):
             per_image.append(self.sessions["decoder"].run(list(DECODER_OUTPUTS), feeds))
         stacked = {k: np.concatenate([o[j] for o in per_image]) for j, k in enumerate(DECODER_OUTPUTS)}
         return GraspOutput(**{k: torch.from_numpy(v) for k, v in stacked.items()})
-
-    def forward(
-        self,
-        images: torch.Tensor,
-        point_coords: torch.Tensor | None = None,
-        point_labels: torch.Tensor | None = None,
-        boxes: torch.Tensor | None = None,
-    ) -> GraspOutput:
-        return self.decode(self.encode_image(images), point_coords, point_labels, boxes)
 
     def extra_repr(self) -> str:
         return f"{self.path}, family={self.family}, img_size={self._img_size}"

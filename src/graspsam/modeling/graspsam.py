@@ -341,21 +341,12 @@ class GraspSAM(nn.Module):
         boxes: torch.Tensor | None = None,
     ) -> GraspOutput:
         """Predict mask and grasp maps for ``P`` prompts per image (see the module docstring)."""
-        b = features.batch_size
-        coords, labels, boxes, p = check_prompts(b, point_coords, point_labels, boxes)
-        device = features.embedding.device
-        coords, labels = labelled_points(
-            None if coords is None else coords.to(device),
-            None if labels is None else labels.to(device),
-            None if boxes is None else boxes.to(device),
-            pad_without_box=self.sam.prompt_encoder.pads_without_box,
+        coords, labels = labelled_prompts(
+            features.batch_size, point_coords, point_labels, boxes,
+            pad_without_box=self.sam.prompt_encoder.pads_without_box, device=features.embedding.device,
         )
         return self.decode_labelled_points(
-            features.embedding,
-            features.mask_features,
-            features.grasp_features,
-            coords.view(b, p, -1, 2),
-            labels.view(b, p, -1),
+            features.embedding, features.mask_features, features.grasp_features, coords, labels
         )
 
     def decode_labelled_points(
@@ -449,6 +440,28 @@ def check_prompts(
     if p < 1:
         raise ValueError("at least one prompt per image is required (P >= 1)")
     return coords, labels, flat_boxes, p
+
+
+def labelled_prompts(
+    b: int,
+    point_coords: torch.Tensor | None,
+    point_labels: torch.Tensor | None,
+    boxes: torch.Tensor | None,
+    *,
+    pad_without_box: bool,
+    device: torch.device | str | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``decode``'s prompts, validated (:func:`check_prompts`), in the labelled-point form of
+    ``prompt_encoder.labelled_points``: ``(coords [B, P, T, 2], labels [B, P, T])``, what
+    ``decode_labelled_points`` and the exported decoder graph take."""
+    coords, labels, flat_boxes, p = check_prompts(b, point_coords, point_labels, boxes)
+    coords, labels = labelled_points(
+        None if coords is None else coords.to(device),
+        None if labels is None else labels.to(device),
+        None if flat_boxes is None else flat_boxes.to(device),
+        pad_without_box=pad_without_box,
+    )
+    return coords.view(b, p, -1, 2), labels.view(b, p, -1)
 
 
 # -- registry ---------------------------------------------------------------------------------

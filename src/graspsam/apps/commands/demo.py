@@ -41,9 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from PIL import Image
 
-    from graspsam.apps.cli import UsageError
+    from graspsam.apps.cli import UsageError, load_model_for_command
     from graspsam.apps.commands.predict import load_depth, load_rgb, make_report, overlay
-    from graspsam.inference.predictor import GraspPredictor, ModelNotFoundError, load_model
+    from graspsam.inference.predictor import GraspPredictor
     from graspsam.structures.prompts import Prompt
     from graspsam.utils.io import write_json
 
@@ -53,10 +53,7 @@ def run(args: argparse.Namespace) -> int:
     meta = json.loads(meta_path.read_text())
     image = load_rgb(ASSETS / meta["image"])
     depth = load_depth(ASSETS / meta["depth"])
-    try:
-        model = load_model(args.model, device=args.device)
-    except ModelNotFoundError as exc:
-        raise UsageError(str(exc)) from None
+    model = load_model_for_command(args.model, device=args.device)
     predictor = GraspPredictor(model, device=args.device, precision=args.precision)
 
     t0 = time.perf_counter()

@@ -42,9 +42,8 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from graspsam.apps.cli import UsageError
+    from graspsam.apps.cli import UsageError, load_model_for_command
     from graspsam.export.onnx import DEFAULT_ATOL, ExportError, export_onnx, is_onnx_export
-    from graspsam.inference.predictor import ModelNotFoundError, load_model
     from graspsam.utils.io import write_json
 
     if is_onnx_export(args.model):
@@ -52,12 +51,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a folder")
-    try:
-        model = load_model(args.model, sam_checkpoint=args.sam_checkpoint)
-    except ModelNotFoundError as exc:
-        raise UsageError(str(exc)) from None
-    except ValueError as exc:  # CheckpointError and friends
-        raise UsageError(f"cannot load model {args.model!r}: {exc}") from None
+    model = load_model_for_command(args.model, sam_checkpoint=args.sam_checkpoint)
     try:
         manifest = export_onnx(
             model, out, opset=args.opset, verify=not args.no_verify,

@@ -191,15 +191,11 @@ def build_prompts(args: argparse.Namespace) -> list[Any]:
 
 
 def make_predictor(args: argparse.Namespace) -> Any:
-    from graspsam.inference.predictor import GraspPredictor, ModelNotFoundError, load_model
+    from graspsam.apps.cli import load_model_for_command
+    from graspsam.inference.predictor import GraspPredictor
 
     UsageError = _usage_error()
-    try:
-        model = load_model(args.model, device=args.device)
-    except ModelNotFoundError as exc:
-        raise UsageError(str(exc)) from None
-    except ValueError as exc:  # CheckpointError and friends
-        raise UsageError(f"cannot load model {args.model!r}: {exc}") from None
+    model = load_model_for_command(args.model, device=args.device)
     text_detector = None
     if getattr(args, "text", None) or getattr(args, "all_objects", False):
         from graspsam.inference.language import (

@@ -36,7 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from graspsam.apps.cli import UsageError
+    from graspsam.apps.cli import UsageError, load_model_for_command
 
     try:
         import uvicorn
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
         from graspsam.apps.server import create_app
     except ImportError as exc:
         raise UsageError(f"serve needs the demo extra: pip install 'graspsam[demo]' ({exc})") from None
-    from graspsam.inference.predictor import GraspPredictor, ModelNotFoundError, load_model
+    from graspsam.inference.predictor import GraspPredictor
 
     specs = args.model or ["graspsam_default"]
     if args.max_upload_mb <= 0 or args.cache_size < 1:
@@ -52,12 +52,7 @@ def run(args: argparse.Namespace) -> int:
     # Load every model now, so a bad name fails here with a message rather than on the first request.
     models = {}
     for spec in specs:
-        try:
-            model = load_model(spec, device=args.device)
-        except ModelNotFoundError as exc:
-            raise UsageError(str(exc)) from None
-        except ValueError as exc:
-            raise UsageError(f"cannot load model {spec!r}: {exc}") from None
+        model = load_model_for_command(spec, device=args.device)
         models[str(spec)] = GraspPredictor(model, device=args.device, precision=args.precision)
 
     factory = None
