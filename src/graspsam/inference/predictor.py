@@ -707,7 +707,7 @@ def load_model(
         if is_onnx_export(path):  # a `graspsam export` folder: onnxruntime behind the same interface
             if sam_checkpoint is not None:
                 raise ValueError(f"{path} is an ONNX export, complete in itself: it takes no sam_checkpoint")
-            return OnnxGraspModel(path).to(device) if device is not None else OnnxGraspModel(path)
+            return OnnxGraspModel(path).to(device)  # .to: a CPU no-op, any other device refused
         from graspsam.modeling.serialization import load_graspsam
 
         model = load_graspsam(path, sam_checkpoint)
