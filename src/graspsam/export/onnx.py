@@ -164,6 +164,8 @@ def export_onnx(
             raise TypeError(f"export_onnx needs a GraspSAM (no {attr!r} on {type(model).__name__})")
     onnx = _require("onnx", "ONNX export")
     _require("onnxscript", "ONNX export (torch.onnx's exporter)")
+    if verify:  # before the tracing, which takes a while
+        _require("onnxruntime", "verifying an ONNX export")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     manifest_path = out / MANIFEST_NAME
