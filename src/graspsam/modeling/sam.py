@@ -140,6 +140,10 @@ def make_transform(family: str, img_size: int, original_size: tuple[int, int]) -
     return Transform(tuple(int(v) for v in original_size), img_size, mode)
 
 
+def _normalise(x: torch.Tensor, mean: tuple[float, ...], std: tuple[float, ...]) -> torch.Tensor:
+    return (x - x.new_tensor(mean).view(1, 3, 1, 1)) / x.new_tensor(std).view(1, 3, 1, 1)
+
+
 def preprocess_image(
     image: np.ndarray, family: str, img_size: int, device: torch.device | str | None = None
 ) -> tuple[torch.Tensor, Transform]:
@@ -154,10 +158,7 @@ def preprocess_image(
         h, w = transform.input_size
         if (h, w) != image.shape[:2]:
             image = np.asarray(Image.fromarray(image).resize((w, h), Image.BILINEAR))
-        x = torch.tensor(image, device=device).permute(2, 0, 1)[None].float()
-        x = (x - torch.tensor(mean, device=device).view(1, 3, 1, 1)) / torch.tensor(
-            std, device=device
-        ).view(1, 3, 1, 1)
+        x = _normalise(torch.tensor(image, device=device).permute(2, 0, 1)[None].float(), mean, std)
         x = F.pad(x, (0, s - w, 0, s - h))
     else:
         mean, std = IMAGENET_MEAN, IMAGENET_STD
@@ -165,9 +166,7 @@ def preprocess_image(
         x = x / 255.0
         if x.shape[-2:] != (s, s):
             x = F.interpolate(x, (s, s), mode="bilinear", align_corners=False)
-        x = (x - torch.tensor(mean, device=device).view(1, 3, 1, 1)) / torch.tensor(
-            std, device=device
-        ).view(1, 3, 1, 1)
+        x = _normalise(x, mean, std)
     return x, transform
 
 
