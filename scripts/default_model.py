@@ -1,6 +1,7 @@
 """The bundled ``graspsam_default`` model, reproducibly: one command per stage.
 
-    python scripts/default_model.py data        # simulated train + held-out test scenes (Bullet)
+    python scripts/default_model.py annotate    # physics of every set into the committed manifests
+    python scripts/default_model.py data        # the train + held-out test sets rendered from them
     python scripts/default_model.py pretrain    # stage 1: promptable segmentation of a fresh SAM
     python scripts/default_model.py train       # stage 2: GraspSAM on the frozen stage-1 SAM
     python scripts/default_model.py baselines   # two-stage GG-CNN and GR-ConvNet, same data and budget
@@ -50,50 +51,48 @@ def _data_config() -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- stages
-def link_scenes(src: Path, dst: Path) -> int:
-    """Hard-link into ``dst`` every file of the generated set ``src`` that ``dst`` lacks, except its
-    ``splits/`` lists; returns the files linked.
+def _manifest_path(cfg: dict[str, Any], name: str) -> Path:
+    spec = cfg["sets"][name]
+    return REPO / cfg["manifests"] / f"{spec.get('manifest', name)}.jsonl.gz"
 
-    ``sim generate`` makes scene ``i`` from the seed alone and never rewrites a finished scene's files
-    (the splits it rewrites by renaming a new file over them), so a set that extends another with the
-    same seed starts as links to it and then generates only the scenes beyond: the stage-1 SAM's
-    450-scene set stays as it was trained on, and the 900-scene set costs 450 new scenes.
-    """
-    import os
 
-    if not src.is_dir():
-        raise SystemExit(f"data: {src} (to extend) does not exist; generate it first")
-    linked = 0
-    for path in src.rglob("*"):
-        rel = path.relative_to(src)
-        if path.is_dir() or rel.parts[0] == "splits":
+def stage_annotate(args: argparse.Namespace) -> None:
+    """The physics of every set into its committed manifest (resumable: a rerun finishes the rest)."""
+    cfg = _data_config()
+    for name, spec in cfg["sets"].items():
+        if "manifest" in spec:  # a prefix of another set's scenes: no physics of its own
             continue
-        target = dst / rel
-        if not target.exists():
-            target.parent.mkdir(parents=True, exist_ok=True)
-            os.link(path, target)
-            linked += 1
-    return linked
+        cmd = [*_graspsam_cli(), "sim", "annotate", str(_manifest_path(cfg, name)), "--kind", spec["kind"],
+               "--scenes", str(spec["scenes"]), "--seed", str(spec["seed"]), "--split", spec["split"],
+               "--candidates", str(spec["candidates"]), "--image-size", str(cfg["image_size"]),
+               "--workers", str(args.workers or cfg["workers"]), "--quiet",
+               "--json", str(RUNS / "annotate" / f"{name}.json")]
+        if not args.dry_run:
+            (RUNS / "annotate").mkdir(parents=True, exist_ok=True)
+        _run(cmd, args.dry_run)
 
 
 def stage_data(args: argparse.Namespace) -> None:
+    """Every set rendered from its manifest: the training sets with the recipe's appearance, the test
+    sets plain (so their figures compare across models and versions)."""
+    import time
+
     cfg = _data_config()
-    common = ["--image-size", str(cfg["image_size"]), "--workers", str(args.workers or cfg["workers"])]
+    appearance = args.appearance or cfg["train_appearance"]
     for name, spec in cfg["sets"].items():
-        if spec.get("extends"):
-            base = cfg["sets"][spec["extends"]]
-            if base["seed"] != spec["seed"] or base["kind"] != spec["kind"]:
-                raise SystemExit(f"data: {name} extends {spec['extends']} but their seed or kind differ")
-            print(f"+ link {base['out']} -> {spec['out']}", flush=True)
-            if not args.dry_run:
-                print(f"  {link_scenes(Path(base['out']), Path(spec['out']))} files linked", flush=True)
-        cmd = [*_graspsam_cli(), "sim", "generate", spec["out"], "--kind", spec["kind"],
-               "--scenes", str(spec["scenes"]), "--seed", str(spec["seed"]), "--split", spec["split"],
-               "--candidates", str(spec["candidates"]), *common,
+        cmd = [*_graspsam_cli(), "sim", "render", str(_manifest_path(cfg, name)), spec["out"],
+               "--workers", str(args.workers or cfg["workers"]), "--quiet",
                "--json", str(RUNS / "data" / f"{name}.json")]
+        if "scenes" in spec and "manifest" in spec:
+            cmd += ["--scenes", str(spec["scenes"])]
+        if name.startswith("train_") and appearance != "plain":
+            cmd += ["--appearance", appearance, "--seed", str(cfg["train_render_seed"])]
         if not args.dry_run:
             (RUNS / "data").mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
         _run(cmd, args.dry_run)
+        if not args.dry_run:
+            print(f"  {name}: {time.perf_counter() - t0:.1f} s", flush=True)
 
 
 def stage_pretrain(args: argparse.Namespace) -> None:
@@ -686,6 +685,7 @@ Issue 8's goals: {goals}.
 
 
 STAGES = {
+    "annotate": stage_annotate,
     "data": stage_data,
     "pretrain": stage_pretrain,
     "train": stage_train,
@@ -704,7 +704,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("stage", choices=list(STAGES))
     parser.add_argument("overrides", nargs="*", help="key=value overrides for train / baselines")
     parser.add_argument("--dry-run", action="store_true", help="print the commands only")
-    parser.add_argument("--workers", type=int, default=None, help="data: parallel simulation workers")
+    parser.add_argument("--workers", type=int, default=None, help="annotate / data: parallel workers")
+    parser.add_argument("--appearance", default=None,
+                        help="data: appearance of the training renders (preset or YAML; default data.yaml's)")
     parser.add_argument("--skip-sim", action="store_true", help="eval: grasp success only, no sim-eval")
     parser.add_argument("--models", default=None, help="eval: comma-separated subset of " + ",".join(ROWS))
     parser.add_argument("--reuse", action="store_true",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import socket
 from pathlib import Path
@@ -192,37 +193,31 @@ def _recipe_script():
     return recipe
 
 
-def test_an_extending_set_starts_as_links_to_the_set_it_extends(tmp_path):
-    """``extends`` in data.yaml: the finished scenes are shared (hard links), the split lists are not,
-    and what the extending set already has is left alone."""
-    link_scenes = _recipe_script().link_scenes
-    src, dst = tmp_path / "c450", tmp_path / "c900"
-    for rel, text in {"image/a.jpg": "a", "mask/a_0.npy": "m", ".graspsam_sim/done/0000000.json": "{}",
-                      "splits/seen.txt": "a_0\n"}.items():
-        (src / rel).parent.mkdir(parents=True, exist_ok=True)
-        (src / rel).write_text(text)
-    (dst / "image").mkdir(parents=True)
-    (dst / "image" / "a.jpg").write_text("kept")
-    assert link_scenes(src, dst) == 2
-    assert (dst / "mask/a_0.npy").stat().st_ino == (src / "mask/a_0.npy").stat().st_ino
-    assert (dst / ".graspsam_sim/done/0000000.json").is_file()
-    assert not (dst / "splits").exists() and (dst / "image/a.jpg").read_text() == "kept"
-    assert link_scenes(src, dst) == 0  # a rerun links nothing more
-    with pytest.raises(SystemExit, match="does not exist"):
-        link_scenes(tmp_path / "missing", dst)
-
-
-def test_shipped_data_recipe_extends_only_a_set_of_the_same_seed_and_kind():
+def test_data_recipe_renders_every_set_from_a_committed_manifest(capsys):
+    """Every set of data.yaml has a manifest (its own, or a prefix of another's), the physics stage
+    writes only the sets that have no ``manifest:`` of another, and the data stage renders all."""
     import yaml
 
-    recipe = Path(__file__).resolve().parents[1] / "configs" / "default_model" / "data.yaml"
-    sets = yaml.safe_load(recipe.read_text())["sets"]
-    extending = [spec for spec in sets.values() if "extends" in spec]
-    assert extending  # the 900-scene training clutter extends the stage-1 SAM's 450 scenes
-    for spec in extending:
-        base = sets[spec["extends"]]
-        assert (base["seed"], base["kind"]) == (spec["seed"], spec["kind"])
-        assert base["scenes"] < spec["scenes"]
+    root = Path(__file__).resolve().parents[1]
+    cfg = yaml.safe_load((root / "configs" / "default_model" / "data.yaml").read_text())
+    recipe = _recipe_script()
+    for name, spec in cfg["sets"].items():
+        own = spec.get("manifest", name)
+        assert "kind" in cfg["sets"][own], name  # a prefix names a set with physics of its own
+        if "manifest" in spec:
+            assert spec["scenes"] < cfg["sets"][own]["scenes"]
+    args = argparse.Namespace(dry_run=True, workers=None, appearance=None)
+    recipe.stage_annotate(args)
+    annotated = [line for line in capsys.readouterr().out.splitlines() if " sim annotate " in line]
+    assert len(annotated) == sum(1 for spec in cfg["sets"].values() if "manifest" not in spec)
+    recipe.stage_data(argparse.Namespace(dry_run=True, workers=None, appearance="randomized"))
+    rendered = [line for line in capsys.readouterr().out.splitlines() if " sim render " in line]
+    assert len(rendered) == len(cfg["sets"])
+    for line in rendered:
+        randomised = "--appearance randomized" in line
+        assert randomised == (" data_sim/train_" in line), line  # test sets are always plain
+    assert any("train_clutter.jsonl.gz data_sim/train_clutter450" in line and "--scenes 450" in line
+               for line in rendered)
 
 
 def test_recipe_pairs_graspsam_with_each_baseline_on_the_same_items(tmp_path, monkeypatch):

@@ -59,13 +59,10 @@ class ObjectAnnotation:
     trials: int
     skipped: int
     outcomes: list[dict[str, Any]] = field(default_factory=list)
-
-    @property
-    def candidates(self) -> int:
-        return self.trials + self.skipped
+    candidates: Grasps | None = None  # every candidate, in the order of ``outcomes``
 
     def summary(self) -> dict[str, int]:
-        return {"candidates": self.candidates, "trials": self.trials, "skipped": self.skipped,
+        return {"candidates": self.trials + self.skipped, "trials": self.trials, "skipped": self.skipped,
                 "positives": len(self.positives), "negatives": len(self.negatives)}
 
 
@@ -145,7 +142,7 @@ def annotate_object(
             break
     world.restore_settled()
     return ObjectAnnotation(cands[pos] if pos else Grasps.empty(), cands[neg] if neg else Grasps.empty(),
-                            trials, skipped, outcomes)
+                            trials, skipped, outcomes, cands)
 
 
 def annotate_scene(

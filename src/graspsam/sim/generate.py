@@ -21,7 +21,6 @@ markers at the end of every run (rerun any shard once all are done to refresh th
 
 from __future__ import annotations
 
-import hashlib
 import json
 import multiprocessing as mp
 import sys
@@ -36,7 +35,7 @@ import numpy as np
 from graspsam.sim.annotate import AnnotationConfig, annotate_scene
 from graspsam.sim.objects import ObjectSpec, object_set
 from graspsam.sim.scenes import SceneConfig, build_scene, draw_objects
-from graspsam.sim.writers import GraspAnythingWriter, JacquardWriter, _atomic_write, write_split_files
+from graspsam.sim.writers import _atomic_write, write_split_files
 
 STATE_DIR = ".graspsam_sim"
 # Settings that change the content of a scene: a resumed run must use the same ones.
@@ -94,11 +93,6 @@ def parse_shard(text: str) -> tuple[int, int]:
     return i, n
 
 
-def scene_sha(config: GenerateConfig, index: int) -> str:
-    """The Grasp-Anything scene id: a sha256 like the real dataset's, stable for (kind, seed, index)."""
-    return hashlib.sha256(f"graspsam-sim:{config.kind}:{config.seed}:{index}".encode()).hexdigest()
-
-
 def plan_objects(config: GenerateConfig, pool: list[ObjectSpec], index: int) -> tuple[list[ObjectSpec], int]:
     """The objects of scene ``index`` and its view number (single scenes; 0 for clutter)."""
     if config.kind == "single":
@@ -108,53 +102,80 @@ def plan_objects(config: GenerateConfig, pool: list[ObjectSpec], index: int) -> 
     return draw_objects(pool, config.scene_config(), rng), 0
 
 
+def generator_settings(config: GenerateConfig) -> dict[str, Any]:
+    """What decides a scene's content, with the image size resolved: a manifest's ``generator``."""
+    return {**config.content(), "image_size": config.scene_config().size}
+
+
 # ------------------------------------------------------------------------------------------------
 # One scene
 # ------------------------------------------------------------------------------------------------
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(config: GenerateConfig, out: str) -> None:
+def _worker_init(config: GenerateConfig, out: str | None) -> None:
     from graspsam.sim.world import World
 
     _WORKER["world"] = World()
     _WORKER["config"] = config
-    _WORKER["out"] = Path(out)
+    _WORKER["out"] = Path(out) if out is not None else None
     _WORKER["pool"] = object_set(config.objects, config.split)
+    if out is not None:
+        from graspsam.sim.render import RenderConfig, SceneRenderer
+
+        _WORKER["renderer"] = SceneRenderer(out, generator_settings(config), RenderConfig(),
+                                            world=_WORKER["world"])
 
 
-def generate_scene(index: int) -> dict[str, Any]:
-    """Build, annotate and write scene ``index`` in this worker; returns its completion record."""
+def annotate_scene_record(index: int) -> dict[str, Any]:
+    """Build and annotate scene ``index`` in this worker (the physics); returns its manifest record."""
     from graspsam.sim.gripper import Gripper
+    from graspsam.sim.render import scene_record
 
-    world, config, out, pool = (_WORKER[k] for k in ("world", "config", "out", "pool"))
-    t0 = time.perf_counter()
+    world, config, pool = (_WORKER[k] for k in ("world", "config", "pool"))
     objects, view = plan_objects(config, pool, index)
     try:
         scene = build_scene(world, objects, config.scene_config(),
                             np.random.SeedSequence([config.seed, index]))
     except RuntimeError as exc:
         # Deterministic (same seed, same outcome), so retrying on resume would fail again: the scene
-        # is recorded as finished without samples, with the reason.
-        record = {"index": index, "objects": [o.name for o in objects], "samples": [], "error": str(exc),
-                  "stats": dict.fromkeys(("candidates", "trials", "skipped", "positives", "negatives"), 0),
-                  "seconds": round(time.perf_counter() - t0, 3)}
-        _atomic_write(marker_path(out, index), json.dumps(record).encode())
-        return record
+        # is recorded as finished without objects, with the reason.
+        return {"index": index, "view": view, "scene_seed": None, "error": str(exc),
+                "tried_objects": [o.name for o in objects], "objects": [], "camera": None,
+                "lighting": None, "table": None, "grasps": []}
     gripper = Gripper(world)
     ann_cfg = AnnotationConfig(candidates_per_object=config.candidates_per_object)
     annotations = annotate_scene(scene, gripper, np.random.default_rng([config.seed, index, 1]), ann_cfg)
-    rng_files = np.random.default_rng([config.seed, index, 2])
-    if config.kind == "single":
-        samples = JacquardWriter(out).write(scene, annotations, view, rng_files)
-    else:
-        samples = GraspAnythingWriter(out).write(scene, annotations, scene_sha(config, index), rng_files)
-    stats = {k: sum(a.summary()[k] for a in annotations)
-             for k in ("candidates", "trials", "skipped", "positives", "negatives")}
-    record = {"index": index, "objects": [o.name for o in scene.objects], "samples": samples,
-              "stats": stats, "seconds": round(time.perf_counter() - t0, 3)}
-    _atomic_write(marker_path(out, index), json.dumps(record).encode())
-    return record
+    return scene_record(scene, annotations, index, view)
+
+
+def record_stats(record: dict[str, Any]) -> dict[str, int]:
+    """candidates / trials / skipped / positives / negatives of one scene record."""
+    from graspsam.sim.manifest import Manifest
+
+    stats = Manifest({}, [record]).stats()
+    return {k: stats[k] for k in ("candidates", "trials", "skipped", "positives", "negatives")}
+
+
+def _timed_record(index: int) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    record = annotate_scene_record(index)
+    return {"index": index, "record": record, "seconds": round(time.perf_counter() - t0, 3)}
+
+
+def generate_scene(index: int) -> dict[str, Any]:
+    """Annotate scene ``index``, render it from its record and write its files; returns the completion
+    record (also written as the scene's marker)."""
+    t0 = time.perf_counter()
+    record = annotate_scene_record(index)
+    samples = [] if "error" in record else _WORKER["renderer"].render(record)
+    names = [o["name"] for o in record["objects"]] or record.get("tried_objects", [])
+    done = {"index": index, "objects": names, "samples": samples, "stats": record_stats(record),
+            "seconds": round(time.perf_counter() - t0, 3), "record": record}
+    if "error" in record:
+        done["error"] = record["error"]
+    _atomic_write(marker_path(_WORKER["out"], index), json.dumps(done).encode())
+    return done
 
 
 def marker_path(out: Path, index: int) -> Path:
@@ -173,7 +194,10 @@ def finished(out: Path) -> dict[int, dict[str, Any]]:
 # ------------------------------------------------------------------------------------------------
 # The run
 # ------------------------------------------------------------------------------------------------
-def _check_manifest(out: Path, config: GenerateConfig) -> None:
+MANIFEST_NAME = "manifest.jsonl.gz"
+
+
+def _check_settings(out: Path, config: GenerateConfig) -> None:
     path = out / STATE_DIR / "config.json"
     if path.is_file():
         old = json.loads(path.read_text())
@@ -187,22 +211,32 @@ def _check_manifest(out: Path, config: GenerateConfig) -> None:
 
 def generate(out: str | Path, config: GenerateConfig,
              progress: Callable[[int, int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
-    """Generate the missing scenes of this shard into ``out``; returns a summary of the whole folder."""
+    """Generate the missing scenes of this shard into ``out``; returns a summary of the whole folder.
+
+    Each scene is annotated (physics) and then drawn from its manifest record, the path
+    ``graspsam sim render`` takes, so a dataset and its manifest (``<out>/manifest.jsonl.gz``, every
+    finished scene) always agree.
+    """
+    from graspsam.sim.manifest import Manifest, make_header, write_manifest
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _check_manifest(out, config)
+    _check_settings(out, config)
     shard_i, shard_n = config.shard
     mine = [i for i in range(config.scenes) if i % shard_n == shard_i]
     done = finished(out)
     todo = [i for i in mine if i not in done]
     t0 = time.perf_counter()
-    for k, record in enumerate(_run(out, config, todo), 1):
+    for k, record in enumerate(_run(out, config, todo, generate_scene), 1):
         done[record["index"]] = record
         if progress is not None:
             progress(k, len(todo), record)
     elapsed = time.perf_counter() - t0
     samples = [s for i in sorted(done) for s in done[i]["samples"]]
     n_seen, n_unseen = write_split_files(out, samples)
+    if all("record" in d for d in done.values()):
+        write_manifest(out / MANIFEST_NAME, Manifest(make_header(generator_settings(config), config.scenes),
+                                                     [done[i]["record"] for i in sorted(done)]))
     totals = {k: sum(r["stats"][k] for r in done.values())
               for k in ("candidates", "trials", "skipped", "positives", "negatives")}
     return {
@@ -219,22 +253,83 @@ def generate(out: str | Path, config: GenerateConfig,
     }
 
 
-def _run(out: Path, config: GenerateConfig, todo: list[int]) -> Iterator[dict[str, Any]]:
+def annotate(manifest: str | Path, config: GenerateConfig,
+             progress: Callable[[int, int, dict[str, Any]], None] | None = None,
+             save_every_seconds: float = 60.0) -> dict[str, Any]:
+    """Run the physics of the missing scenes of this shard and write their records to ``manifest``.
+
+    Resumable and extendable: the scenes already in an existing manifest (written with the same
+    settings) are kept and skipped, and the file is rewritten with every finished scene at least every
+    ``save_every_seconds`` and at the end, so an interrupted run loses at most that much work.
+    """
+    from graspsam.sim.manifest import (
+        Manifest,
+        ManifestError,
+        make_header,
+        merge_scenes,
+        read_manifest,
+        write_manifest,
+    )
+
+    path = Path(manifest)
+    settings = generator_settings(config)
+    scenes: list[dict[str, Any]] = []
+    requested = config.scenes
+    if path.exists():
+        old = read_manifest(path)
+        diff = {k: (old.header["generator"].get(k), v) for k, v in settings.items()
+                if old.header["generator"].get(k) != v}
+        if diff:
+            raise ManifestError(f"{path} holds scenes made with other settings ({diff}: stored, requested); "
+                                "use another manifest path or the same settings")
+        scenes, requested = old.scenes, max(old.scenes_requested, config.scenes)
+    have = {int(s["index"]) for s in scenes}
+    shard_i, shard_n = config.shard
+    todo = [i for i in range(config.scenes) if i % shard_n == shard_i and i not in have]
+    header = make_header(settings, requested)
+    fresh: list[dict[str, Any]] = []
+    t0 = last_save = time.perf_counter()
+
+    def save() -> None:
+        write_manifest(path, Manifest(header, merge_scenes(scenes, fresh)))
+
+    try:
+        for k, done in enumerate(_run(None, config, todo, _timed_record), 1):
+            fresh.append(done["record"])
+            if progress is not None:
+                progress(k, len(todo), {**done, "objects": [o["name"] for o in done["record"]["objects"]],
+                                        "stats": record_stats(done["record"])})
+            if time.perf_counter() - last_save >= save_every_seconds:
+                save()
+                last_save = time.perf_counter()
+    finally:
+        save()
+    elapsed = time.perf_counter() - t0
+    result = read_manifest(path)
+    return {"manifest": str(path), "kind": config.kind, "scenes_requested": requested,
+            "scenes_this_run": len(todo), "scenes": len(result.scenes), "complete": result.complete,
+            "scenes_failed": sum(1 for s in result.scenes if "error" in s), **result.stats(),
+            "bytes": path.stat().st_size, "seconds": round(elapsed, 2),
+            "scenes_per_minute": round(60 * len(todo) / elapsed, 2) if todo and elapsed > 0 else None}
+
+
+def _run(out: Path | None, config: GenerateConfig, todo: list[int],
+         task: Callable[[int], dict[str, Any]]) -> Iterator[dict[str, Any]]:
     if not todo:
         return
     if config.workers == 1:
-        _worker_init(config, str(out))
+        _worker_init(config, str(out) if out is not None else None)
         try:
             for i in todo:
-                yield generate_scene(i)
+                yield task(i)
         finally:
             _WORKER.pop("world").close()
         return
     # spawn: a forked child would inherit the parent's Bullet state and thread locks.
     ctx = mp.get_context("spawn")
     with ctx.Pool(min(config.workers, len(todo)), initializer=_worker_init,
-                  initargs=(config, str(out))) as pool:
-        yield from pool.imap_unordered(generate_scene, todo, chunksize=1)
+                  initargs=(config, str(out) if out is not None else None)) as pool:
+        yield from pool.imap_unordered(task, todo, chunksize=1)
 
 
 def print_progress(k: int, n: int, record: dict[str, Any]) -> None:

@@ -93,6 +93,7 @@ class SceneObject:
     text: str  # prompt phrase, e.g. "red object", "duck"
     position: np.ndarray
     orientation: np.ndarray
+    rgba: tuple[float, float, float, float] | None = None  # colour the scene gave it (None: its own)
 
     @property
     def name(self) -> str:
@@ -105,8 +106,7 @@ class SceneObject:
     def to_dict(self) -> dict[str, Any]:
         return {
             "name": self.spec.name, "text": self.text, "split": self.spec.split, "source": self.spec.source,
-            "body": self.body, "position": self.position.tolist(),
-            "orientation_xyzw": self.orientation.tolist(),
+            "position": self.position.tolist(), "orientation_xyzw": self.orientation.tolist(),
         }
 
 
@@ -194,12 +194,14 @@ def build_scene(
             camera = top_down_camera(size, distance=float(np.mean(cr.distance)), fov_deg=cr.fov_deg)
         world.reset(table)
         placed: list[tuple[ObjectSpec, int, str]] = []
+        colours: dict[int, tuple[float, float, float, float]] = {}
         for spec in objects:
             text = spec.text
             body = world.add_object(spec, [0, 0, 1.0], _random_quaternion(rng))
             if spec.source == "random_urdfs" and config.randomize_appearance:
                 colour = str(rng.choice(list(PALETTE)))
-                world.client.changeVisualShape(body, -1, rgbaColor=[*PALETTE[colour], 1.0])
+                colours[body] = (*PALETTE[colour], 1.0)
+                world.client.changeVisualShape(body, -1, rgbaColor=list(colours[body]))
                 text = f"{colour} {spec.text}"
             elif spec.source == "random_urdfs":
                 text = f"{_nearest_colour(world, body)} {spec.text}"
@@ -232,7 +234,8 @@ def build_scene(
             if len(kept) < len(placed):
                 world.settle(max_steps=240)
                 rendering = world.render(camera, lighting)
-            scene_objects = [SceneObject(spec, body, text, *world.pose(body)) for spec, body, text in kept]
+            scene_objects = [SceneObject(spec, body, text, *world.pose(body), rgba=colours.get(body))
+                             for spec, body, text in kept]
             return Scene(config.kind, seed_int, scene_objects, rendering, lighting, table)
     raise RuntimeError(f"could not build a scene with visible objects from {[o.name for o in objects]} "
                        f"after {max_retries + 1} attempts")

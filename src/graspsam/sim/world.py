@@ -283,6 +283,14 @@ def _texture_image(kind: str, seed: int, size: int = 64) -> np.ndarray:
         y = np.arange(size)[:, None, None]
         img = np.broadcast_to(0.8 + 0.2 * ((y // period) % 2), (size, size, 3)).astype(np.float64)
         img = img * rng.uniform(0.92, 1.0, (size, size, 1))
+    elif kind == "wood":  # grain along x: a render-time texture (sim.appearance), never drawn at annotation
+        yy, xx = np.mgrid[:size, :size] / size
+        wobble = 0.15 * np.sin(2 * np.pi * rng.uniform(1, 3) * xx)
+        rings = np.sin(2 * np.pi * (rng.integers(3, 9) * yy + wobble))
+        img = (0.8 + 0.12 * rings + rng.uniform(-0.04, 0.04, (size, size)))[..., None].repeat(3, 2)
+    elif kind == "speckle":
+        img = np.where(rng.random((size, size, 1)) < 0.08, rng.uniform(0.5, 0.8, (size, size, 1)), 1.0)
+        img = img.repeat(3, 2)
     else:  # checker
         period = rng.integers(4, 16)
         yy, xx = np.mgrid[:size, :size]

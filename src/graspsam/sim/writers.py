@@ -35,6 +35,7 @@ import json
 import os
 import pickle
 from collections.abc import Iterable
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -79,19 +80,37 @@ def _tiff(array: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def stereo_depth(depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """A stereo-like depth: noise growing with distance, holes (-1) at depth edges and random dropouts.
+@dataclass(frozen=True)
+class StereoDepthModel:
+    """Parameters of :func:`stereo_depth`. The defaults are the plain renders' model."""
+
+    noise: float = 0.001  # standard deviation per metre squared of distance (stereo error grows as d^2)
+    edge_gradient: float = 0.004  # metres of depth change between neighbours that make an edge
+    edge_dilation: int = 2  # pixels of holes on each side of an edge
+    dropout: float = 0.002  # fraction of pixels invalid at random
+    step: float = 1e-4  # quantisation step, metres
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def stereo_depth(depth: np.ndarray, rng: np.random.Generator,
+                 model: StereoDepthModel | None = None) -> np.ndarray:
+    """A stereo-like depth: noise growing with distance, holes (-1) at depth edges and random dropouts,
+    quantised.
 
     A model of the artefacts, not a stereo matcher: Jacquard's stereo files mark invalid pixels -1.
     """
+    m = model or StereoDepthModel()
     d = depth.astype(np.float64)
-    out = d + rng.normal(0.0, 1.0, d.shape) * 0.001 * d**2
+    out = d + rng.normal(0.0, 1.0, d.shape) * m.noise * d**2
     gy, gx = np.gradient(np.nan_to_num(d, nan=0.0))
-    edges = np.hypot(gx, gy) > 0.004
+    edges = np.hypot(gx, gy) > m.edge_gradient
     from scipy.ndimage import binary_dilation
 
-    holes = binary_dilation(edges, iterations=2) | (rng.random(d.shape) < 0.002) | ~np.isfinite(d)
-    out = np.round(out / 1e-4) * 1e-4  # 0.1 mm steps, far below the noise: the file compresses 4x
+    holes = (binary_dilation(edges, iterations=m.edge_dilation) if m.edge_dilation > 0 else edges)
+    holes = holes | (rng.random(d.shape) < m.dropout) | ~np.isfinite(d)
+    out = np.round(out / m.step) * m.step  # 0.1 mm steps by default, far below the noise: compresses 4x
     out[holes] = -1.0
     return out.astype(np.float32)
 
@@ -126,7 +145,7 @@ class JacquardWriter:
         return f"{view}_{name}"
 
     def write(self, scene: Scene, annotations: list[ObjectAnnotation], view: int,
-              rng: np.random.Generator) -> list[dict[str, Any]]:
+              rng: np.random.Generator, depth_model: StereoDepthModel | None = None) -> list[dict[str, Any]]:
         """Write one single-object scene; returns the dataset samples written (key, split, files)."""
         if len(scene.objects) != 1:
             raise ValueError(f"the Jacquard layout holds single-object scenes, got {len(scene.objects)}")
@@ -140,7 +159,7 @@ class JacquardWriter:
             "mask.png": _png(scene.mask(0).astype(np.uint8) * 255),
             "grasps.txt": jacquard_lines(ann.positives).encode(),
             "perfect_depth.tiff": _tiff(scene.depth),
-            "stereo_depth.tiff": _tiff(stereo_depth(scene.depth, rng)),
+            "stereo_depth.tiff": _tiff(stereo_depth(scene.depth, rng, depth_model)),
             "camera.json": json.dumps({**scene.to_dict(), "annotation": ann.summary()}, indent=1).encode(),
         }
         paths = []
@@ -158,8 +177,10 @@ class GraspAnythingWriter:
         self.root = Path(root)
 
     def write(self, scene: Scene, annotations: list[ObjectAnnotation], sha: str,
-              rng: np.random.Generator) -> list[dict[str, Any]]:
-        """Write one scene under the id ``sha``; returns the samples (one per annotated object)."""
+              rng: np.random.Generator, depth_model: StereoDepthModel | None = None) -> list[dict[str, Any]]:
+        """Write one scene under the id ``sha``; returns the samples (one per annotated object).
+
+        With a ``depth_model`` a stereo-like depth is written too (``stereo_depth/<sha>.tiff``)."""
         import torch
 
         texts = [o.text for o in scene.objects]
@@ -172,6 +193,9 @@ class GraspAnythingWriter:
              json.dumps({**scene.to_dict(), "annotation": [a.summary() for a in annotations]},
                         indent=1).encode()),
         ]
+        if depth_model is not None:
+            written.append((self.root / "stereo_depth" / f"{sha}.tiff",
+                            _tiff(stereo_depth(scene.depth, rng, depth_model))))
         samples = []
         for k, (obj, ann) in enumerate(zip(scene.objects, annotations)):
             if not len(ann.positives):

@@ -2,6 +2,8 @@
 evaluation of a grasp detector in Bullet).
 
     graspsam sim generate OUT --kind single|clutter --scenes N --seed S [--workers W] [--shard i/N]
+    graspsam sim annotate MANIFEST --kind single|clutter --scenes N --seed S   (physics only)
+    graspsam sim render MANIFEST OUT [--image-size N] [--appearance CONFIG] [--seed S]
     graspsam sim-eval --predictor NAME|CHECKPOINT --scenes N --seed S --json OUT
 """
 
@@ -20,30 +22,57 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     gen = sim_sub.add_parser(
         "generate", help="generate a Jacquard- or Grasp-Anything-layout dataset by grasp trials",
         description="Generate scenes, annotate them by simulated grasp trials and write them in the "
-        "Jacquard layout (--kind single) or the Grasp-Anything layout (--kind clutter). Resumable: "
-        "rerun the same command to finish an interrupted run.",
+        "Jacquard layout (--kind single) or the Grasp-Anything layout (--kind clutter), with the "
+        "scenes' manifest (OUT/manifest.jsonl.gz). Resumable: rerun the same command to finish an "
+        "interrupted run. The same as 'sim annotate' followed by 'sim render'.",
     )
     gen.add_argument("out", metavar="OUT", help="output folder (the dataset root)")
-    gen.add_argument("--kind", choices=("single", "clutter"), default="single")
-    gen.add_argument("--scenes", type=int, default=10, help="number of scenes (default 10)")
-    gen.add_argument("--seed", type=int, default=0)
-    gen.add_argument("--workers", type=int, default=1, help="parallel processes on this machine")
+    _add_scene_args(gen)
     gen.add_argument("--shard", default="0/1", metavar="i/N",
                      help="take scenes with index %% N == i (0-based), for job arrays (default 0/1)")
-    gen.add_argument("--image-size", type=int, default=None,
-                     help="square image size in pixels (default 1024 single, 416 clutter)")
-    gen.add_argument("--objects", choices=("random_urdfs", "everyday", "all"), default="random_urdfs",
-                     help="object set (default random_urdfs)")
-    gen.add_argument("--split", choices=("base", "new", "all"), default="base",
-                     help="Base (training) objects, New (held-out) objects, or both (default base)")
-    gen.add_argument("--candidates", type=int, default=None,
-                     help="grasp candidates tried per object (default 32 single, 12 clutter)")
-    gen.add_argument("--no-randomize", action="store_true",
-                     help="fixed top-down camera, light and table instead of randomised ones")
     gen.add_argument("--quiet", action="store_true", help="no progress lines")
     gen.add_argument("--json", metavar="OUT", default=None,
                      help="write the run summary as JSON ('-' = stdout)")
     gen.set_defaults(func=run_generate)
+
+    ann = sim_sub.add_parser(
+        "annotate", help="run the physics of a dataset (scenes and grasp trials) into a manifest",
+        description="Drop and settle the objects of every scene and try every candidate grasp with the "
+        "simulated gripper; write the result, with no image, to MANIFEST (gzip JSON Lines, see "
+        "graspsam.sim.manifest). Resumable and extendable: scenes already in MANIFEST are kept, and "
+        "a larger --scenes adds the scenes beyond. 'sim render' draws the dataset from it.",
+    )
+    ann.add_argument("manifest", metavar="MANIFEST", help="the manifest file to write (.jsonl.gz)")
+    _add_scene_args(ann)
+    ann.add_argument("--shard", default="0/1", metavar="i/N",
+                     help="take scenes with index %% N == i (0-based), for job arrays (default 0/1)")
+    ann.add_argument("--quiet", action="store_true", help="no progress lines")
+    ann.add_argument("--json", metavar="OUT", default=None,
+                     help="write the run summary as JSON ('-' = stdout)")
+    ann.set_defaults(func=run_annotate)
+
+    ren = sim_sub.add_parser(
+        "render", help="draw a dataset from a manifest, with no physics",
+        description="Rebuild every scene of MANIFEST at its settled poses and write RGB, depth, masks, "
+        "camera files and the trials' grasps in the Jacquard or Grasp-Anything layout. The files "
+        "depend only on the manifest and the options: rendering twice gives the same bytes.",
+    )
+    ren.add_argument("manifest", metavar="MANIFEST",
+                     help="a manifest written by 'sim annotate' or 'sim generate'")
+    ren.add_argument("out", metavar="OUT", help="output folder (the dataset root)")
+    ren.add_argument("--image-size", type=int, default=None,
+                     help="square image size in pixels (default: the annotated size)")
+    ren.add_argument("--appearance", metavar="CONFIG", default=None,
+                     help="appearance randomisation: a YAML file or a preset name "
+                     "(plain, randomized); default plain (the annotated look)")
+    ren.add_argument("--seed", type=int, default=0, help="seed of the appearance randomisation (default 0)")
+    ren.add_argument("--scenes", type=int, default=None, metavar="N",
+                     help="render only the first N scenes (indices 0..N-1; default all)")
+    ren.add_argument("--workers", type=int, default=1, help="parallel processes on this machine")
+    ren.add_argument("--quiet", action="store_true", help="no progress lines")
+    ren.add_argument("--json", metavar="OUT", default=None,
+                     help="write the run summary as JSON ('-' = stdout)")
+    ren.set_defaults(func=run_render)
     sim.set_defaults(func=lambda args: (sim.print_help(), 2)[1])
 
     ev = subparsers.add_parser(
@@ -78,18 +107,81 @@ def _usage_error(message: str) -> Exception:
     return UsageError(message)
 
 
-def run_generate(args: argparse.Namespace) -> int:
-    from graspsam.sim.generate import GenerateConfig, generate, parse_shard, print_progress
+def _add_scene_args(parser: argparse.ArgumentParser) -> None:
+    """The settings that decide the scenes and their trials (shared by generate and annotate)."""
+    parser.add_argument("--kind", choices=("single", "clutter"), default="single")
+    parser.add_argument("--scenes", type=int, default=10, help="number of scenes (default 10)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes on this machine")
+    parser.add_argument("--image-size", type=int, default=None,
+                        help="square image size in pixels (default 1024 single, 416 clutter)")
+    parser.add_argument("--objects", choices=("random_urdfs", "everyday", "all"), default="random_urdfs",
+                        help="object set (default random_urdfs)")
+    parser.add_argument("--split", choices=("base", "new", "all"), default="base",
+                        help="Base (training) objects, New (held-out) objects, or both (default base)")
+    parser.add_argument("--candidates", type=int, default=None,
+                        help="grasp candidates tried per object (default 32 single, 12 clutter)")
+    parser.add_argument("--no-randomize", action="store_true",
+                        help="fixed top-down camera, light and table instead of randomised ones")
+
+
+def _generate_config(args: argparse.Namespace) -> Any:
+    from graspsam.sim.generate import GenerateConfig, parse_shard
+
+    return GenerateConfig(
+        kind=args.kind, scenes=args.scenes, seed=args.seed, image_size=args.image_size,
+        objects=args.objects, split=args.split, candidates_per_object=args.candidates,
+        randomize_appearance=not args.no_randomize, workers=args.workers, shard=parse_shard(args.shard),
+    )
+
+
+def run_annotate(args: argparse.Namespace) -> int:
+    from graspsam.sim.generate import annotate, print_progress
     from graspsam.utils.io import write_json
 
     try:
-        config = GenerateConfig(
-            kind=args.kind, scenes=args.scenes, seed=args.seed, image_size=args.image_size,
-            objects=args.objects, split=args.split, candidates_per_object=args.candidates,
-            randomize_appearance=not args.no_randomize, workers=args.workers,
-            shard=parse_shard(args.shard),
-        )
-        summary = generate(args.out, config, progress=None if args.quiet else print_progress)
+        summary = annotate(args.manifest, _generate_config(args),
+                           progress=None if args.quiet else print_progress)
+    except (ValueError, FileNotFoundError) as exc:
+        raise _usage_error(str(exc)) from exc
+    if args.json is not None:
+        write_json(summary, args.json)
+    if args.json != "-":
+        state = "complete" if summary["complete"] else "incomplete"
+        print(f"{summary['scenes']} scenes ({state}) in {summary['manifest']}: {summary['positives']} "
+              f"positive grasps of {summary['trials']} trials, {summary['bytes']} bytes")
+    return 0
+
+
+def run_render(args: argparse.Namespace) -> int:
+    from graspsam.sim.appearance import load_appearance
+    from graspsam.sim.render import RenderConfig, render_dataset
+    from graspsam.utils.io import write_json
+
+    def progress(k: int, n: int) -> None:
+        if k == n or k % 50 == 0:
+            print(f"[{k}/{n}] scenes rendered", file=sys.stderr)
+
+    try:
+        config = RenderConfig(image_size=args.image_size, seed=args.seed, scenes=args.scenes,
+                              workers=args.workers, appearance=load_appearance(args.appearance))
+        summary = render_dataset(args.manifest, args.out, config, progress=None if args.quiet else progress)
+    except (ValueError, FileNotFoundError) as exc:
+        raise _usage_error(str(exc)) from exc
+    if args.json is not None:
+        write_json(summary, args.json)
+    if args.json != "-":
+        print(f"{summary['scenes']} scenes rendered into {summary['out']}: {summary['samples']} samples "
+              f"({summary['base']} base, {summary['new']} new) in {summary['seconds']:.1f} s")
+    return 0
+
+
+def run_generate(args: argparse.Namespace) -> int:
+    from graspsam.sim.generate import generate, print_progress
+    from graspsam.utils.io import write_json
+
+    try:
+        summary = generate(args.out, _generate_config(args), progress=None if args.quiet else print_progress)
     except ValueError as exc:
         raise _usage_error(str(exc)) from exc
     if args.json is not None:

@@ -1,0 +1,296 @@
+"""Physics once, pictures many: scene manifests, rendering from them, appearance randomisation."""
+
+from __future__ import annotations
+
+import dataclasses
+import gzip
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pybullet")
+
+from graspsam.apps.cli import main
+from graspsam.sim.annotate import AnnotationConfig, annotate_scene
+from graspsam.sim.appearance import AppearanceConfig, load_appearance, preset, sample_look
+from graspsam.sim.generate import GenerateConfig, annotate, generate
+from graspsam.sim.gripper import Gripper
+from graspsam.sim.manifest import VERSION, Manifest, ManifestError, read_manifest, write_manifest
+from graspsam.sim.objects import random_urdf
+from graspsam.sim.render import (
+    RenderConfig,
+    camera_from_record,
+    rebuild_scene,
+    render_dataset,
+    reproject_grasps,
+    scene_record,
+)
+from graspsam.sim.scenes import SceneConfig, build_scene
+from graspsam.sim.world import World
+from graspsam.structures.grasps import Grasps
+
+pytestmark = pytest.mark.sim
+
+SINGLE = dict(kind="single", seed=5, split="all", image_size=96, candidates_per_object=4)
+CLUTTER = dict(kind="clutter", seed=3, image_size=96, candidates_per_object=3, min_objects=3, max_objects=4)
+
+
+def _tree(root):
+    """{relative path: bytes} of every dataset file (the generator's bookkeeping folder excluded)."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and ".graspsam_sim" not in p.parts and p.name != "manifest.jsonl.gz"}
+
+
+@pytest.fixture(scope="module")
+def single_manifest(tmp_path_factory):
+    path = tmp_path_factory.mktemp("m") / "single.jsonl.gz"
+    annotate(path, GenerateConfig(scenes=3, **SINGLE))
+    return path
+
+
+@pytest.fixture(scope="module")
+def clutter_manifest(tmp_path_factory):
+    path = tmp_path_factory.mktemp("m") / "clutter.jsonl.gz"
+    annotate(path, GenerateConfig(scenes=2, **CLUTTER))
+    return path
+
+
+# ------------------------------------------------------------------------------------------------ manifest
+def test_manifest_round_trip_is_exact_and_reproducible(single_manifest, tmp_path):
+    m = read_manifest(single_manifest)
+    assert m.header["version"] == VERSION and m.layout == "jacquard" and m.complete
+    assert m.indices() == [0, 1, 2] and m.image_size == 96
+    stats = m.stats()
+    assert stats["trials"] + stats["skipped"] == stats["candidates"] == 4 * stats["objects"]
+    assert stats["positives"] + stats["negatives"] == stats["trials"]
+    again = tmp_path / "again.jsonl.gz"
+    write_manifest(again, Manifest(m.header, m.scenes))
+    assert again.read_bytes() == single_manifest.read_bytes()  # no timestamp, no file name, sorted
+    assert read_manifest(again).scenes == m.scenes  # floats come back bit for bit
+
+
+def test_a_second_annotation_gives_the_same_bytes(single_manifest, tmp_path):
+    other = tmp_path / "other.jsonl.gz"
+    annotate(other, GenerateConfig(scenes=3, workers=2, **SINGLE))
+    assert other.read_bytes() == single_manifest.read_bytes()
+
+
+def test_annotate_extends_and_refuses_other_settings(single_manifest, tmp_path):
+    path = tmp_path / "grow.jsonl.gz"
+    annotate(path, GenerateConfig(scenes=2, **SINGLE))
+    first = read_manifest(path)
+    assert first.indices() == [0, 1] and first.complete  # 2 of 2 requested
+    summary = annotate(path, GenerateConfig(scenes=3, **SINGLE))
+    assert summary["scenes_this_run"] == 1 and summary["complete"]
+    assert read_manifest(path).scenes == read_manifest(single_manifest).scenes
+    with pytest.raises(ManifestError, match="other settings"):
+        annotate(path, GenerateConfig(scenes=3, **{**SINGLE, "seed": 6}))
+
+
+def _rewrite(path, header_update=None, scenes=None, raw_lines=None):
+    m = read_manifest(path)
+    lines = raw_lines if raw_lines is not None else (
+        [json.dumps({**m.header, **(header_update or {})})] + [json.dumps(s) for s in (scenes or m.scenes)])
+    out = path.with_name("edited.jsonl.gz")
+    with gzip.open(out, "wt") as fh:
+        fh.write("\n".join(lines) + "\n")
+    return out
+
+
+@pytest.mark.parametrize("edit, message", [
+    ({"version": VERSION + 1}, "newer than this graspsam reads"),
+    ({"format": "someone.else"}, "not a graspsam scene manifest"),
+    ({"version": "1"}, "not a positive integer"),
+    ({"layout": "grasp_anything"}, "does not match kind"),
+    ({"scenes": 7}, "truncated"),
+])
+def test_foreign_newer_or_damaged_manifests_are_refused(single_manifest, edit, message):
+    with pytest.raises(ManifestError, match=message):
+        read_manifest(_rewrite(single_manifest, edit))
+
+
+def test_malformed_files_are_refused_with_the_reason(single_manifest, tmp_path, capsys):
+    plain = tmp_path / "plain.jsonl.gz"
+    plain.write_text('{"format": "graspsam.sim.manifest"}\n')
+    with pytest.raises(ManifestError, match="not a gzip"):
+        read_manifest(plain)
+    header = gzip.open(single_manifest, "rt").readline().strip()
+    with pytest.raises(ManifestError, match="line 2: not JSON"):
+        read_manifest(_rewrite(single_manifest,
+                               raw_lines=[header.replace('"scenes":3', '"scenes":1'), "{oops"]))
+    with pytest.raises(ManifestError, match="lacks"):
+        read_manifest(_rewrite(single_manifest, raw_lines=[header.replace('"scenes":3', '"scenes":1'),
+                                                           '{"index": 0}']))
+    with pytest.raises(FileNotFoundError):
+        read_manifest(tmp_path / "missing.jsonl.gz")
+    assert main(["sim", "render", str(plain), str(tmp_path / "out")]) == 2
+    assert "not a gzip-compressed manifest" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------------ render
+def test_a_rebuilt_scene_renders_what_the_physics_saw():
+    """Objects placed at their recorded settled poses (no physics) give the same pixels, depth and
+    masks as the scene the trials ran on, and the record is JSON-exact."""
+    cfg = SceneConfig(kind="clutter", image_size=96, min_objects=3, max_objects=3)
+    with World() as world:
+        scene = build_scene(world, [random_urdf(3), random_urdf(10), random_urdf(40)], cfg, 4)
+        ann = annotate_scene(scene, Gripper(world), np.random.default_rng(4),
+                             AnnotationConfig(candidates_per_object=2))
+        record = json.loads(json.dumps(scene_record(scene, ann, index=0, view=0)))
+        rgb, depth = scene.rgb.copy(), scene.depth.copy()
+        masks = [scene.mask(k).copy() for k in range(len(scene.objects))]
+    with World() as fresh:
+        from graspsam.sim.render import object_lookup
+
+        again = rebuild_scene(fresh, record, "clutter", object_lookup("random_urdfs"))
+        np.testing.assert_array_equal(again.rgb, rgb)
+        np.testing.assert_array_equal(again.depth, depth)
+        for k, mask in enumerate(masks):
+            np.testing.assert_array_equal(again.mask(k), mask)
+
+
+@pytest.mark.parametrize("kind", ["single", "clutter"])
+def test_generate_is_annotate_then_a_plain_render(kind, single_manifest, clutter_manifest, tmp_path):
+    manifest, settings, n = ((single_manifest, SINGLE, 3) if kind == "single"
+                             else (clutter_manifest, CLUTTER, 2))
+    gen = tmp_path / "generated"
+    generate(gen, GenerateConfig(scenes=n, **settings))
+    assert (gen / "manifest.jsonl.gz").read_bytes() == manifest.read_bytes()
+    rendered = tmp_path / "rendered"
+    render_dataset(manifest, rendered)
+    assert _tree(rendered) == _tree(gen)
+    # ...and an all-off appearance config is the plain render, file for file.
+    off = tmp_path / "off"
+    render_dataset(manifest, off, RenderConfig(appearance=AppearanceConfig(), seed=9))
+    assert _tree(off) == _tree(gen)
+
+
+def test_render_is_deterministic_and_the_seed_matters(clutter_manifest, tmp_path):
+    trees = []
+    for name, seed, workers in (("a", 1, 1), ("b", 1, 2), ("c", 2, 1)):
+        out = tmp_path / name
+        render_dataset(clutter_manifest, out, RenderConfig(appearance=preset("randomized"), seed=seed,
+                                                           workers=workers))
+        trees.append(_tree(out))
+    assert trees[0] == trees[1]  # same manifest and seed: the same bytes, however many workers
+    assert trees[0] != trees[2]
+    plain = tmp_path / "plain"
+    render_dataset(clutter_manifest, plain)
+    images = [k for k in trees[0] if k.startswith("image/")]
+    assert images and all(trees[0][k] != _tree(plain)[k] for k in images)
+    # The labels survive: the same samples (keys), the depth model's extra files only when asked for.
+    assert sorted(trees[0]["splits/seen.txt"].split()) == sorted(_tree(plain)["splits/seen.txt"].split())
+    assert any(k.startswith("stereo_depth/") for k in trees[0])
+    assert not any(k.startswith("stereo_depth/") for k in _tree(plain))
+
+
+SWITCHES = {
+    "object_colour": True, "object_texture_probability": 1.0, "table": True, "background_probability": 1.0,
+    "light": True, "camera": True, "exposure": True, "white_balance": 0.1, "blur_probability": 1.0,
+    "noise_sigma": 5.0, "jpeg_probability": 1.0,
+}
+
+
+@pytest.mark.parametrize("switch", sorted(SWITCHES))
+def test_each_randomisation_changes_the_picture_alone(switch, single_manifest, tmp_path):
+    plain = tmp_path / "plain"
+    render_dataset(single_manifest, plain, RenderConfig(scenes=1))
+    one = tmp_path / switch
+    look = AppearanceConfig(**{switch: SWITCHES[switch]})
+    render_dataset(single_manifest, one, RenderConfig(scenes=1, seed=3, appearance=look))
+    a, b = _tree(plain), _tree(one)
+    rgb = [k for k in a if k.endswith("_RGB.png")]
+    assert rgb and all(a[k] != b[k] for k in rgb), switch
+    grasps = [k for k in a if k.endswith("_grasps.txt")]
+    if switch != "camera":  # only a moved camera moves the rectangles
+        assert all(a[k] == b[k] for k in grasps)
+    else:
+        assert all(a[k] != b[k] for k in grasps)
+
+
+def test_depth_noise_switch_changes_only_the_stereo_depth(single_manifest, tmp_path):
+    plain, noisy = tmp_path / "plain", tmp_path / "noisy"
+    render_dataset(single_manifest, plain, RenderConfig(scenes=1))
+    render_dataset(single_manifest, noisy, RenderConfig(scenes=1, appearance=AppearanceConfig(depth=True)))
+    a, b = _tree(plain), _tree(noisy)
+    assert {k for k in a if a[k] != b[k]} == {k for k in a if k.endswith("_stereo_depth.tiff")} != set()
+
+
+def test_one_switch_off_leaves_the_other_draws_alone(single_manifest):
+    record = read_manifest(single_manifest).scenes[0]
+    camera = camera_from_record(record["camera"])
+    both = sample_look(AppearanceConfig(light=True, exposure=True, camera=True), record, camera,
+                       np.random.default_rng(0), "single")
+    light_only = sample_look(AppearanceConfig(light=True), record, camera, np.random.default_rng(0), "single")
+    assert both.lighting == light_only.lighting
+    assert light_only.camera is None and light_only.gain == 1.0 and both.gain != 1.0
+
+
+def test_a_moved_camera_keeps_each_grasp_on_its_world_anchor(single_manifest):
+    record = read_manifest(single_manifest).scenes[0]
+    old = camera_from_record(record["camera"])
+    rows = np.asarray(record["grasps"][0]["candidates"])
+    anchors = np.asarray(record["grasps"][0]["anchors"])
+    grasps = Grasps(rows[:, :2], rows[:, 2], rows[:, 3], rows[:, 4], 1.0)
+    same = reproject_grasps(grasps, anchors, old, old)
+    np.testing.assert_allclose(same.center, grasps.center, atol=0.05)
+    np.testing.assert_allclose(np.cos(2 * (same.angle - grasps.angle)), 1.0, atol=1e-5)
+    np.testing.assert_allclose(same.width, grasps.width, rtol=1e-3)
+    moved = sample_look(AppearanceConfig(camera=True), record, old, np.random.default_rng(1), "single").camera
+    assert moved is not None and not np.allclose(moved.pose, old.pose)
+    new = reproject_grasps(grasps, anchors, old, moved)
+    np.testing.assert_allclose(new.center, moved.project(anchors[:, :3]), atol=1e-9)
+
+
+def test_rendering_at_another_size_scales_the_rectangles(single_manifest, tmp_path):
+    small, large = tmp_path / "s", tmp_path / "l"
+    render_dataset(single_manifest, small, RenderConfig(scenes=1))
+    render_dataset(single_manifest, large, RenderConfig(scenes=1, image_size=192))
+    from graspsam.data.jacquard import JacquardDataset
+
+    a, b = JacquardDataset(small, split="all")[0], JacquardDataset(large, split="all")[0]
+    assert b["image"].shape[:2] == (192, 192) and a["image"].shape[:2] == (96, 96)
+    np.testing.assert_allclose(b["grasps"].center, 2 * a["grasps"].center, rtol=1e-4)
+
+
+def test_render_of_scenes_the_manifest_lacks_is_refused(single_manifest, tmp_path):
+    m = read_manifest(single_manifest)
+    partial = tmp_path / "partial.jsonl.gz"
+    write_manifest(partial, Manifest({**m.header, "scenes_requested": 5}, m.scenes[:2]))
+    with pytest.raises(ValueError, match="lacks scenes \\[2\\]"):
+        render_dataset(partial, tmp_path / "out", RenderConfig(scenes=3))
+    assert render_dataset(partial, tmp_path / "out", RenderConfig(scenes=2))["scenes"] == 2
+
+
+# ------------------------------------------------------------------------------------------------ configs
+def test_appearance_configs_load_and_bad_ones_are_named(tmp_path):
+    assert load_appearance(None) is None and not AppearanceConfig().enabled
+    assert preset("randomized").enabled
+    path = tmp_path / "look.yaml"
+    path.write_text("preset: randomized\nnoise_sigma: 2.0\nsaturation_range: [0.9, 1.0]\n")
+    cfg = load_appearance(path)
+    assert cfg.noise_sigma == 2.0 and cfg.saturation_range == (0.9, 1.0) and cfg.light
+    assert dataclasses.asdict(load_appearance(cfg.to_dict())) == dataclasses.asdict(cfg)
+    path.write_text("noise_sigmaa: 2.0\n")
+    with pytest.raises(ValueError, match="noise_sigmaa"):
+        load_appearance(path)
+    with pytest.raises(ValueError, match="probability"):
+        AppearanceConfig(blur_probability=2.0)
+    with pytest.raises(ValueError, match="unknown appearance preset"):
+        preset("fancy")
+    with pytest.raises(FileNotFoundError, match="preset"):
+        load_appearance(tmp_path / "missing.yaml")
+
+
+def test_cli_annotate_then_render(tmp_path, capsys):
+    manifest = tmp_path / "m.jsonl.gz"
+    assert main(["sim", "annotate", str(manifest), "--kind", "single", "--scenes", "2", "--seed", "5",
+                 "--split", "all", "--image-size", "64", "--candidates", "3", "--quiet"]) == 0
+    assert "2 scenes (complete)" in capsys.readouterr().out
+    out = tmp_path / "data"
+    assert main(["sim", "render", str(manifest), str(out), "--appearance", "randomized", "--seed", "1",
+                 "--quiet", "--json", str(tmp_path / "r.json")]) == 0
+    summary = json.loads((tmp_path / "r.json").read_text())
+    assert summary["scenes"] == 2 and summary["appearance"]["light"] is True
+    assert (out / "splits" / "seen.txt").is_file()
