@@ -294,3 +294,34 @@ def test_cli_annotate_then_render(tmp_path, capsys):
     summary = json.loads((tmp_path / "r.json").read_text())
     assert summary["scenes"] == 2 and summary["appearance"]["light"] is True
     assert (out / "splits" / "seen.txt").is_file()
+
+
+def test_an_interrupted_annotation_keeps_what_it_finished(tmp_path):
+    """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) with parallel workers: the
+    command ends promptly with 130 and the manifest holds every scene finished before it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    manifest = tmp_path / "m.jsonl.gz"
+    cmd = [sys.executable, "-m", "graspsam.apps.cli", "sim", "annotate", str(manifest), "--kind", "single",
+           "--scenes", "200", "--seed", "5", "--split", "all", "--image-size", "64", "--candidates", "2",
+           "--workers", "2"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
+                            start_new_session=True)
+    finished = 0
+    deadline = time.monotonic() + 120
+    while finished < 3 and time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        finished += line.startswith("[")
+    assert finished >= 3
+    os.killpg(proc.pid, signal.SIGINT)
+    try:
+        assert proc.wait(timeout=30) == 130
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    m = read_manifest(manifest)
+    assert len(m.scenes) >= 3 and not m.complete

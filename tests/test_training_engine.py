@@ -392,3 +392,28 @@ def test_cached_frozen_features_equal_encode_image_with_the_stage0_feature(tmp_p
         assert len(feats.interm) == 1 and torch.allclose(feats.interm[0], direct.interm[0])
         assert torch.allclose(feats.grasp_features, direct.grasp_features, atol=1e-6)
         assert torch.allclose(feats.mask_features, direct.mask_features, atol=1e-6)
+
+
+def test_init_weights_starts_from_every_weight_of_a_saved_model(tmp_path):
+    """model.init_weights: fine-tuning a released GraspSAM; another architecture is refused by key."""
+    from graspsam.modeling.serialization import CheckpointError, save_graspsam
+    from graspsam.training.module import build_model
+
+    torch.manual_seed(1)
+    source = build_model(_config(tmp_path / "a", "backbone=tiny", "adapter=rein").model)
+    with torch.no_grad():  # a "trained" model: every weight moved from the seeded initialisation
+        for p in source.parameters():
+            p.add_(torch.randn_like(p))
+    saved = save_graspsam(source, tmp_path / "saved", self_contained=True)
+    fresh = build_model(_config(tmp_path / "b", "backbone=tiny", "adapter=rein").model)
+    pairs = zip(fresh.state_dict().values(), source.state_dict().values())
+    assert any(not torch.equal(a, b) for a, b in pairs)
+    started = build_model(_config(tmp_path / "c", "backbone=tiny", "adapter=rein",
+                                  f"model.init_weights={saved}").model)
+    for (k, a), b in zip(started.state_dict().items(), source.state_dict().values()):
+        assert torch.equal(a, b), k
+    with pytest.raises(CheckpointError, match="not this architecture"):
+        build_model(_config(tmp_path / "d", "backbone=tiny", "adapter=none",
+                            f"model.init_weights={saved}").model)
+    with pytest.raises(CheckpointError, match="neither a bundled model"):
+        build_model(_config(tmp_path / "e", "backbone=tiny", "model.init_weights=nowhere").model)

@@ -9,8 +9,9 @@ Each randomisation has its own switch in :class:`AppearanceConfig`:
 
 * objects: a colour jittered around the recorded one, kept within the same colour name so the text
   prompt ("red object") stays true; a procedural texture (blotches or stripes) over the object;
-* table and background: a new table colour and texture (Bullet textures), and a board of that table
-  lying on a floor of another colour and texture, as in lab photographs;
+* table and background: a new table colour and a texture (blotches, wood-like grain or fine grain,
+  drawn over the table's pixels), and a board of that table lying on a floor of another colour and
+  texture, as in lab photographs;
 * light: direction, colour, ambient, diffuse and specular levels, shadows;
 * camera: distance, tilt and field of view redrawn within the annotated limits (the ranges the
   scene's camera was drawn from), looking at the same point of the table;
@@ -36,7 +37,6 @@ import numpy as np
 
 from graspsam.sim.scenes import CAMERA_DISTANCE, PALETTE, Scene
 from graspsam.sim.world import (
-    TEXTURE_VARIANTS,
     Camera,
     CameraRandomization,
     Lighting,
@@ -47,7 +47,7 @@ from graspsam.sim.world import (
 from graspsam.sim.writers import StereoDepthModel
 from graspsam.utils.config import check_keys
 
-TABLE_TEXTURES = ("none", "noise", "stripes", "checker", "wood", "speckle")
+TABLE_TEXTURES = ("plain", "blotches", "grain", "fine")  # drawn in the image, over a uniform table
 OBJECT_TEXTURES = ("blotches", "stripes")
 PRESETS = ("plain", "randomized")
 
@@ -189,6 +189,7 @@ class Look:
     camera: Camera | None = None
     lighting: Lighting | None = None
     table: TableAppearance | None = None
+    table_texture: ObjectTexture | None = None
     colours: list[tuple[float, float, float, float] | None] | None = None
     textures: list[ObjectTexture | None] = field(default_factory=list)
     background: dict[str, Any] | None = None
@@ -255,7 +256,7 @@ def sample_look(cfg: AppearanceConfig, record: dict[str, Any], camera: Camera, r
     # Each part draws the same numbers whether it is on or off (see the module docstring).
     colour_rng = np.random.default_rng(rng.integers(0, 2**63))
     texture_draws = rng.uniform(0, 1, (n, 6))
-    table_draws = rng.uniform(0, 1, 5)
+    table_draws = rng.uniform(0, 1, 9)
     background_draws = rng.uniform(0, 1, 8)
     light_rng = np.random.default_rng(rng.integers(0, 2**63))
     camera_draws = rng.uniform(0, 1, 4)
@@ -271,10 +272,19 @@ def sample_look(cfg: AppearanceConfig, record: dict[str, Any], camera: Camera, r
             cfg.object_texture_strength[0] + d[2] * np.ptp(cfg.object_texture_strength),
             int(d[3] * 2**31), 4 + 20 * d[4], math.pi * d[5]) if on else None)
     if cfg.table:
-        rgb = 0.25 + 0.7 * table_draws[:3]
-        look.table = TableAppearance((*map(float, rgb), 1.0),  # type: ignore[arg-type]
-                                     TABLE_TEXTURES[int(table_draws[3] * len(TABLE_TEXTURES))],
-                                     int(table_draws[4] * TEXTURE_VARIANTS))
+        # Half the tables are near-neutral and light (lab benches, white boards, as in Cornell and
+        # Jacquard photographs), half any colour.
+        t = table_draws
+        tint = np.array([1.0, 0.98 + 0.04 * t[1], 0.96 + 0.06 * t[2]])
+        rgb = np.clip((0.6 + 0.38 * t[0]) * tint if t[5] < 0.5 else 0.25 + 0.7 * t[:3], 0.0, 1.0)
+        # Bullet's texture on the table plane is one small image stretched over metres (blocks the
+        # size of an object); a texture drawn over the table's pixels is finer and smoother.
+        look.table = TableAppearance((*map(float, rgb), 1.0), "none", 0)  # type: ignore[arg-type]
+        pattern = TABLE_TEXTURES[int(t[3] * len(TABLE_TEXTURES))]
+        if pattern != "plain":
+            period = {"blotches": 30.0, "grain": 6.0, "fine": 2.0}[pattern] * (1 + t[7])
+            look.table_texture = ObjectTexture(pattern, 0.04 + 0.12 * t[6], int(t[4] * 2**31), period,
+                                               math.pi * t[8])
     if background_draws[0] < cfg.background_probability:
         b = background_draws
         side = cfg.board_size[0] + b[1] * np.ptp(cfg.board_size)
@@ -312,12 +322,23 @@ def sample_look(cfg: AppearanceConfig, record: dict[str, Any], camera: Camera, r
 # Image-space effects
 # ------------------------------------------------------------------------------------------------
 def _pattern(kind: str, shape: tuple[int, int], period: float, angle: float, seed: int) -> np.ndarray:
-    """A procedural pattern in [-1, 1] over an image."""
+    """A procedural pattern in [-1, 1] over an image: ``stripes``, ``grain`` (wood-like wavy lines),
+    ``fine`` (pixel noise) or ``blotches`` (smooth noise); ``period`` in pixels."""
     h, w = shape
     yy, xx = np.mgrid[:h, :w].astype(np.float64)
+    u = xx * math.cos(angle) + yy * math.sin(angle)
     if kind == "stripes":
-        u = xx * math.cos(angle) + yy * math.sin(angle)
         return np.sign(np.sin(2 * math.pi * u / max(period, 2.0)))
+    if kind == "grain":
+        v = -xx * math.sin(angle) + yy * math.cos(angle)
+        rng = np.random.default_rng(seed)
+        wobble = 3.0 * period * np.sin(2 * math.pi * v / (40 * period) + rng.uniform(0, 2 * math.pi))
+        return np.sin(2 * math.pi * (u + wobble) / max(period, 2.0)) * 0.7 + rng.uniform(-0.3, 0.3, (h, w))
+    if kind == "fine":
+        from scipy.ndimage import gaussian_filter
+
+        noise = gaussian_filter(np.random.default_rng(seed).normal(size=(h, w)), max(period / 4, 0.3))
+        return np.clip(noise / (3 * noise.std() + 1e-9), -1, 1)
     from scipy.ndimage import gaussian_filter, zoom
 
     rng = np.random.default_rng(seed)
@@ -333,6 +354,11 @@ def apply_sensor(rgb: np.ndarray, scene: Scene, look: Look, rng: np.random.Gener
     exposure, white balance, blur, noise and JPEG artefacts, in that order (a camera's)."""
     img = rgb.astype(np.float64) / 255.0
     seg = scene.rendering.segmentation
+    if look.table_texture is not None:
+        t = look.table_texture
+        table = seg < 0
+        pattern = _pattern(t.kind, seg.shape, t.period * seg.shape[1] / 256, t.angle, t.seed)
+        img[table] *= (1.0 + t.strength * pattern[table])[:, None]
     if look.background is not None:
         img = _floor(img, scene, look.background)
     for k, texture in enumerate(look.textures):

@@ -113,9 +113,15 @@ def generator_settings(config: GenerateConfig) -> dict[str, Any]:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(config: GenerateConfig, out: str | None) -> None:
+def _worker_init(config: GenerateConfig, out: str | None, pool_worker: bool = False) -> None:
+    import signal
+
     from graspsam.sim.world import World
 
+    if pool_worker:
+        # Ctrl-C reaches every process of the group: the parent alone handles it (saves what is
+        # finished and terminates the pool); a worker interrupted mid-task would leave it waiting.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     _WORKER["world"] = World()
     _WORKER["config"] = config
     _WORKER["out"] = Path(out) if out is not None else None
@@ -328,7 +334,7 @@ def _run(out: Path | None, config: GenerateConfig, todo: list[int],
     # spawn: a forked child would inherit the parent's Bullet state and thread locks.
     ctx = mp.get_context("spawn")
     with ctx.Pool(min(config.workers, len(todo)), initializer=_worker_init,
-                  initargs=(config, str(out) if out is not None else None)) as pool:
+                  initargs=(config, str(out) if out is not None else None, True)) as pool:
         yield from pool.imap_unordered(task, todo, chunksize=1)
 
 

@@ -321,6 +321,9 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_init(out: str, generator: dict[str, Any], config: RenderConfig) -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C (see sim.generate)
     _WORKER["renderer"] = SceneRenderer(out, generator, config)
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 from typing import Any
 
 import lightning as L
@@ -94,6 +95,9 @@ def build_model(config: ModelConfig, zoom: float = 0.0, zoom_min_side: int = 64)
             extra["mask_shape"] = True
         if config.angle_quality:
             extra["angle_quality"] = True
+        if config.init_weights:
+            model = build_graspsam_at(config.graspsam_name, config.img_size, None, **extra)
+            return init_from_saved(model, config.init_weights)
         return build_graspsam_at(config.graspsam_name, config.img_size, config.sam_checkpoint, **extra)
     from graspsam.training.baselines.detectors import BASELINE_INPUT_SIZE, modality_channels
 
@@ -105,6 +109,27 @@ def build_model(config: ModelConfig, zoom: float = 0.0, zoom_min_side: int = 64)
         config.baseline_channels,
         config.baseline_dropout,
     )
+
+
+def init_from_saved(model: nn.Module, source: str) -> nn.Module:
+    """Copy every weight of the saved GraspSAM ``source`` (a bundled name, a model folder or file) into
+    ``model``; a saved model of another architecture is refused with the keys that differ."""
+    from graspsam.modeling.pretrained import bundled_path, list_pretrained
+    from graspsam.modeling.serialization import load_graspsam
+
+    path = bundled_path(source) if source in list_pretrained() else Path(source)
+    if not path.exists():
+        raise CheckpointError(f"model.init_weights: {source} is neither a bundled model "
+                              f"({', '.join(list_pretrained())}) nor an existing path")
+    saved = load_graspsam(path).state_dict()
+    own = model.state_dict()
+    missing, unexpected = sorted(set(own) - set(saved)), sorted(set(saved) - set(own))
+    shapes = sorted(k for k in set(own) & set(saved) if own[k].shape != saved[k].shape)
+    if missing or unexpected or shapes:
+        raise CheckpointError(f"model.init_weights: {source} is not this architecture: missing "
+                              f"{missing[:5]}, unexpected {unexpected[:5]}, other shapes {shapes[:5]}")
+    model.load_state_dict(saved)
+    return model
 
 
 def resolve_sam_checkpoint(backbone: str, checkpoint: str | None) -> str | None:
