@@ -146,11 +146,18 @@ def test_predict_bad_image_files(tmp_path: Path, capsys) -> None:
         main(["predict", str(tmp_path / "rgba.png"), "--point", "1,1", "--model", "graspsam_tiny_rein"]) == 2
     )
     assert "transparency" in capsys.readouterr().err
-    Image.fromarray(np.zeros((8, 8), np.uint8)).save(tmp_path / "grey.png")
-    assert (
-        main(["predict", str(tmp_path / "grey.png"), "--point", "1,1", "--model", "graspsam_tiny_rein"]) == 2
-    )
-    assert "mode 'L' (1 channel)" in capsys.readouterr().err
+    Image.fromarray(np.zeros((8, 8), np.uint16)).save(tmp_path / "depth16.png")
+    tiny = ["--point", "1,1", "--model", "graspsam_tiny_rein"]
+    assert main(["predict", str(tmp_path / "depth16.png"), *tiny]) == 2
+    assert "mode 'I;16' (1 channel)" in capsys.readouterr().err
+    # A decompression bomb: a small PNG declaring 100 M pixels is refused before it is decoded.
+    Image.new("1", (10000, 10000)).save(tmp_path / "bomb.png")
+    assert main(["predict", str(tmp_path / "bomb.png"), *tiny]) == 2
+    err = capsys.readouterr().err
+    assert "bomb.png is 10000x10000 pixels; the limit is" in err and "Traceback" not in err
+    Image.new("1", (20000, 20000)).save(tmp_path / "bomb2.png")  # over PIL's own limit too
+    assert main(["predict", str(tmp_path / "bomb2.png"), *tiny]) == 2
+    assert "bomb2.png declares too many pixels" in capsys.readouterr().err
     assert main(["predict", str(tmp_path / "missing.png"), "--point", "1,1"]) == 2
     assert "does not exist" in capsys.readouterr().err
 
@@ -343,3 +350,15 @@ def test_image_file_to_rgb_modes() -> None:
         image_file_to_rgb(palette, "x")
     with pytest.raises(ValueError, match=r"mode 'I;16' \(1 channel\)"):
         image_file_to_rgb(Image.fromarray(np.zeros((4, 4), np.uint16)), "x")
+    grey = rgb[..., 0]  # 8-bit grey: the channel replicated
+    np.testing.assert_array_equal(image_file_to_rgb(Image.fromarray(grey), "x"), np.dstack([grey] * 3))
+
+
+def test_predict_grey_photo(scene: tuple[Path, Path], tmp_path: Path, capsys) -> None:
+    image, _ = scene
+    Image.open(image).convert("L").save(tmp_path / "grey.png")
+    args = ["predict", str(tmp_path / "grey.png"), "--model", "graspsam_tiny_rein", "--point", "30,20",
+            "--out", str(tmp_path), "--json", "-"]
+    assert main(args) == 0, capsys.readouterr().err
+    text = capsys.readouterr().out
+    assert len(json.loads(text[text.index("{") : text.rindex("}") + 1])["results"]) == 1

@@ -92,7 +92,21 @@ def test_no_box_is_a_failure(gdino_dir: Path) -> None:
         category_agnostic_boxes(_image(), strict)
 
 
-def test_offline_hub_id_fails_clearly(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+@pytest.fixture
+def hub_state(monkeypatch: pytest.MonkeyPatch):
+    """The process-wide offline switches and memo, restored after the test."""
+    import huggingface_hub.constants as hub_constants
+
+    from graspsam.inference import language
+
+    monkeypatch.setattr(language, "_UNREACHABLE", {})
+    monkeypatch.setattr(hub_constants, "HF_HUB_OFFLINE", False)
+    monkeypatch.setenv("HF_HUB_OFFLINE", "0")
+    monkeypatch.setenv("GRASPSAM_OFFLINE", "0")
+    return hub_constants
+
+
+def test_offline_hub_id_fails_clearly(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, hub_state) -> None:
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     monkeypatch.setenv("HF_HOME", str(tmp_path))
     with pytest.raises(LanguageModelUnavailable, match=r"not in the local HuggingFace cache.*HF_HUB_OFFLINE"):
@@ -116,3 +130,59 @@ def test_bad_arguments(grounder: GroundingDINO) -> None:
         grounder(_image(), "  ")
     with pytest.raises(ValueError, match="HWC uint8"):
         grounder(np.zeros((4, 4), np.uint8), "mug")
+
+
+def _failing_hub(monkeypatch: pytest.MonkeyPatch) -> list[bool]:
+    """Every from_pretrained fails as an unreachable hub does; returns the local_files_only of each call."""
+    import transformers
+
+    calls: list[bool] = []
+
+    def fail(path: str, local_files_only: bool = False, **kwargs: object) -> None:
+        calls.append(local_files_only)
+        raise OSError(f"cannot reach the hub for {path}")
+
+    monkeypatch.setattr(transformers.GroundingDinoForObjectDetection, "from_pretrained", fail)
+    return calls
+
+
+def test_unreachable_hub_is_tried_once_then_offline(monkeypatch: pytest.MonkeyPatch, hub_state) -> None:
+    import os
+
+    calls = _failing_hub(monkeypatch)
+    with pytest.raises(LanguageModelUnavailable, match="hub could not be reached"):
+        GroundingDINO("some-org/some-model")
+    assert calls == [True, False]  # the local cache, then the hub once
+    assert os.environ["HF_HUB_OFFLINE"] == "1" and hub_state.HF_HUB_OFFLINE is True
+    for _ in range(3):
+        with pytest.raises(LanguageModelUnavailable, match="hub could not be reached"):
+            GroundingDINO("some-org/some-model")
+    assert calls == [True, False]  # remembered: the hub is not asked again
+
+
+def test_graspsam_offline_never_asks_the_hub(monkeypatch: pytest.MonkeyPatch, hub_state) -> None:
+    calls = _failing_hub(monkeypatch)
+    monkeypatch.setenv("GRASPSAM_OFFLINE", "1")
+    with pytest.raises(LanguageModelUnavailable, match="GRASPSAM_OFFLINE"):
+        GroundingDINO("some-org/some-model")
+    assert calls == [True] and hub_state.HF_HUB_OFFLINE is True
+
+
+def test_pickle_only_folder_is_refused_without_unpickling(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import pickle
+
+    from graspsam.inference.language import PickleWeightsRefused
+
+    calls = _failing_hub(monkeypatch)  # from_pretrained must not even be reached
+
+    class Boom:
+        def __reduce__(self):
+            return (exec, ("raise SystemExit('unpickled')",))
+
+    (tmp_path / "config.json").write_text("{}")
+    (tmp_path / "pytorch_model.bin").write_bytes(pickle.dumps(Boom()))
+    with pytest.raises(PickleWeightsRefused, match=r"pytorch_model\.bin.*only safetensors") as info:
+        GroundingDINO(tmp_path)
+    assert "weights_only" not in str(info.value) and calls == []

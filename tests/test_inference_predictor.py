@@ -160,7 +160,7 @@ def test_bfloat16_precision_runs(tiny_model: torch.nn.Module) -> None:
 @pytest.mark.parametrize(
     ("image", "message"),
     [
-        (np.zeros((10, 10), np.uint8), "single-channel"),
+        (np.zeros((10, 10), np.uint16), "single-channel"),
         (np.zeros((10, 10, 4), np.uint8), "4 channels"),
         (np.zeros((10, 10, 3), np.float32), "dtype is float32"),
         ([[1, 2, 3]], "numpy array"),
@@ -193,8 +193,27 @@ def test_image_from_a_path_or_pil(tmp_path) -> None:
         ref.set_image(tmp_path / "notes.png")
     with pytest.raises(ValueError, match="applies to arrays"):
         ref.set_image(tmp_path / "x.png", image_format="BGR")
-    with pytest.raises(ValueError, match=r"PIL image has mode 'L' \(1 channel\)"):
-        ref.set_image(Image.fromarray(rgb[..., 0]))
+    with pytest.raises(ValueError, match=r"PIL image has mode 'I;16' \(1 channel\)"):
+        ref.set_image(Image.fromarray(rgb[..., 0].astype(np.uint16)))
+
+
+def test_grey_images_are_replicated_into_rgb(tmp_path) -> None:
+    from PIL import Image
+
+    grey = _image()[..., 1].copy()
+    ref = GraspPredictor(StandInGraspSAM())
+    ref.set_image(np.repeat(grey[..., None], 3, axis=2))
+    want = ref.predict(point_coords=[[120, 40]])
+    Image.fromarray(grey).save(tmp_path / "grey.png")
+    Image.fromarray(np.dstack([grey, np.full(grey.shape, 255, np.uint8)]), "LA").save(tmp_path / "grey_a.png")
+    files = (tmp_path / "grey.png", tmp_path / "grey_a.png")
+    for image in (grey, grey[..., None], Image.fromarray(grey), *files):
+        pred = GraspPredictor(StandInGraspSAM())
+        pred.set_image(image)
+        assert pred.image_state.image.shape == (*grey.shape, 3)
+        got = pred.predict(point_coords=[[120, 40]])
+        np.testing.assert_array_equal(got.mask, want.mask)
+        np.testing.assert_allclose(got.grasps.center, want.grasps.center)
 
 
 def test_bad_image_format_and_depth() -> None:

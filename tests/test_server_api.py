@@ -139,7 +139,7 @@ def test_poses_with_depth(client: TestClient) -> None:
             422,
             "4 channels",
         ),
-        ({"image": ("x.png", _png(np.zeros((H, W), np.uint8)), "image/png")}, 422, "1 channel"),
+        ({"image": ("x.png", _png(np.zeros((H, W), np.uint16)), "image/png")}, 422, "16-bit"),
         (
             {"image": ("x.npy", _npy(np.zeros((50, 60, 3), np.float32)), "application/octet-stream")},
             422,

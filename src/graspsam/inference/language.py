@@ -8,8 +8,12 @@ and grasps every detected box; when the detector finds nothing that is a failure
 Grounding DINO runs through HuggingFace ``transformers`` (the ``[language]`` extra):
 ``GroundingDinoForObjectDetection`` + ``GroundingDinoProcessor``. Weights come from a local folder
 (``save_pretrained`` layout) or a hub id such as ``IDEA-Research/grounding-dino-tiny``; a local folder
-never touches the network, and with ``HF_HUB_OFFLINE=1`` (or ``local_files_only=True``) a hub id is
-only looked up in the local HF cache. When neither works the error says so and how to fix it.
+never touches the network, and with ``HF_HUB_OFFLINE=1`` or ``GRASPSAM_OFFLINE=1`` (or
+``local_files_only=True``) a hub id is only looked up in the local HF cache. When neither works the
+error says so and how to fix it; a hub id that could not be fetched is remembered for the process
+and the HuggingFace libraries are switched offline, so a second attempt fails at once instead of
+retrying the network. Only safetensors weights are loaded: a folder whose weights are a pickle
+(``pytorch_model.bin``) is refused, since unpickling can run code.
 """
 
 from __future__ import annotations
@@ -34,6 +38,14 @@ class NoObjectDetected(PromptError):
 
 class LanguageModelUnavailable(RuntimeError):
     """Grounding DINO weights could not be found or loaded (offline, missing extra, bad folder)."""
+
+
+class PickleWeightsRefused(LanguageModelUnavailable):
+    """A Grounding DINO folder whose weights are a pickle (``pytorch_model.bin``), not safetensors."""
+
+
+# Hub ids that could not be fetched in this process -> the error given; never retried.
+_UNREACHABLE: dict[str, str] = {}
 
 
 @dataclass
@@ -64,7 +76,25 @@ def normalize_caption(text: str) -> str:
 
 
 def _offline() -> bool:
-    return os.environ.get("HF_HUB_OFFLINE", "").strip().lower() in ("1", "true", "yes", "on")
+    return any(
+        os.environ.get(name, "").strip().lower() in ("1", "true", "yes", "on")
+        for name in ("HF_HUB_OFFLINE", "GRASPSAM_OFFLINE")
+    )
+
+
+def go_offline() -> None:
+    """Switch huggingface_hub and transformers to offline mode for the rest of the process.
+
+    After the hub was found unreachable once, every further lookup would wait for the same timeouts
+    and retries again (about half a minute each). The switch is read from the environment at import
+    and kept in ``huggingface_hub.constants``, so both are set.
+    """
+    os.environ["HF_HUB_OFFLINE"] = "1"
+    try:
+        import huggingface_hub.constants as hub_constants
+    except ImportError:
+        return
+    hub_constants.HF_HUB_OFFLINE = True
 
 
 class GroundingDINO:
@@ -184,11 +214,26 @@ def _load(source: str, local_files_only: bool | None) -> tuple[Any, Any]:
     is_local = Path(source).expanduser().is_dir()
     if not is_local and (Path(source).suffix or source.startswith((".", "/", "~"))):
         raise LanguageModelUnavailable(f"Grounding DINO folder {source!r} does not exist")
-    offline = bool(local_files_only) if local_files_only is not None else (is_local or _offline())
     path = str(Path(source).expanduser()) if is_local else source
+    if is_local:
+        folder = Path(path)
+        pickles = sorted(p.name for p in folder.glob("*.bin")) + sorted(p.name for p in folder.glob("*.pt*"))
+        if pickles and not any(folder.glob("*.safetensors")):
+            raise PickleWeightsRefused(
+                f"the Grounding DINO folder {path} holds its weights as {', '.join(pickles)} (a pickle, "
+                "which can run code when loaded); only safetensors weights (model.safetensors) are "
+                f"loaded. Use a copy saved as safetensors, such as the hub's {DEFAULT_GROUNDING_MODEL}."
+            )
+    elif source in _UNREACHABLE:
+        raise LanguageModelUnavailable(_UNREACHABLE[source])
+    if _offline():
+        go_offline()
+    offline = bool(local_files_only) if local_files_only is not None else (is_local or _offline())
 
     def load(local_only: bool) -> tuple[Any, Any]:
-        model = GroundingDinoForObjectDetection.from_pretrained(path, local_files_only=local_only)
+        model = GroundingDinoForObjectDetection.from_pretrained(
+            path, local_files_only=local_only, use_safetensors=True
+        )
         return model, GroundingDinoProcessor.from_pretrained(path, local_files_only=local_only)
 
     try:
@@ -200,17 +245,21 @@ def _load(source: str, local_files_only: bool | None) -> tuple[Any, Any]:
             return load(False)
     except (OSError, ValueError) as exc:
         where = (
-            f"the folder {path!r} is not a Grounding DINO save_pretrained folder (config.json, weights, "
-            "tokenizer and preprocessor files)"
+            f"the folder {path!r} is not a Grounding DINO save_pretrained folder (config.json, "
+            "model.safetensors, tokenizer and preprocessor files)"
             if is_local
             else f"{source!r} is not in the local HuggingFace cache and the hub could not be reached"
-            + (" (HF_HUB_OFFLINE is set)" if _offline() else "")
+            + (" (HF_HUB_OFFLINE or GRASPSAM_OFFLINE is set)" if _offline() else "")
         )
-        raise LanguageModelUnavailable(
+        message = (
             f"cannot load Grounding DINO: {where}. Download it once on a machine with internet "
             f"(huggingface-cli download {DEFAULT_GROUNDING_MODEL}) or pass a local folder "
             f"(--grounding-model DIR). Original error: {exc}"
-        ) from exc
+        )
+        if not is_local:
+            _UNREACHABLE[source] = message
+            go_offline()  # later lookups of any hub id go straight to the local cache
+        raise LanguageModelUnavailable(message) from exc
 
 
 def category_agnostic_boxes(

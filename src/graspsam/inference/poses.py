@@ -58,6 +58,13 @@ class CameraIntrinsics:
         """From a 3x3 K, a flat 9-list (``CameraInfo.k``), ``(fx, fy, cx, cy)`` or a dict with those keys."""
         if isinstance(value, CameraIntrinsics):
             return value
+        try:
+            return cls._from_numbers(value)
+        except (OverflowError, TypeError) as exc:  # e.g. a 400-digit integer, or strings
+            raise ValueError(f"intrinsics must be finite numbers: {exc}") from None
+
+    @classmethod
+    def _from_numbers(cls, value: Any) -> CameraIntrinsics:
         if isinstance(value, dict):
             if "K" in value or "k" in value:
                 return cls.from_any(value.get("K", value.get("k")))

@@ -122,8 +122,12 @@ def _as_rgb_uint8(image: Any, image_format: str) -> np.ndarray:
     if not isinstance(image, np.ndarray):
         raise TypeError(f"image must be a numpy array (HWC uint8 RGB), a PIL image or an image file path, "
                         f"got {type(image).__name__}")
+    from graspsam.utils.images import grey_to_rgb
+
+    image = grey_to_rgb(image)  # 8-bit grey (H, W) or (H, W, 1): its channels replicated
     if image.ndim == 2:
-        raise ValueError(f"image has shape {image.shape}: a single-channel image; expected (H, W, 3) RGB")
+        raise ValueError(f"image has shape {image.shape} and dtype {image.dtype}: a single-channel image "
+                         "that is not 8-bit grey; expected (H, W, 3) RGB")
     if image.ndim != 3:
         raise ValueError(f"image must be (H, W, 3), got shape {image.shape}")
     if image.shape[2] != 3:
@@ -281,8 +285,9 @@ class GraspPredictor:
     def set_image(self, image: Any, image_format: str = "RGB", depth: np.ndarray | None = None) -> None:
         """Validate, preprocess and encode ``image``; the embedding is kept for ``predict``.
 
-        ``image``: an HWC uint8 array (RGB, or BGR with ``image_format="BGR"``), a PIL image or an
-        image file's path (``graspsam.utils.images``: palette expanded, opaque alpha dropped).
+        ``image``: an HWC uint8 array (RGB, or BGR with ``image_format="BGR"``; an (H, W) uint8 grey
+        array has its channel replicated), a PIL image or an image file's path
+        (``graspsam.utils.images``: palette expanded, grey replicated, opaque alpha dropped).
 
         ``depth`` (optional, (H, W) like the image) is kept for :meth:`GraspResult.to_poses`.
         """

@@ -24,6 +24,15 @@ class PromptError(ValueError):
     """A prompt that cannot be used: wrong shape, outside the image, empty."""
 
 
+def _numbers(value: Any, dtype: type, name: str) -> np.ndarray:
+    """``value`` as an array of ``dtype``; a value that is not numbers, or too large for the dtype (a
+    400-digit integer), is a :class:`PromptError` naming ``name``."""
+    try:
+        return np.asarray(value, dtype=dtype)
+    except (OverflowError, TypeError, ValueError) as exc:
+        raise PromptError(f"{name} must be numbers within range: {exc}") from None
+
+
 @dataclass
 class Prompt:
     point_coords: np.ndarray | None = None
@@ -34,7 +43,7 @@ class Prompt:
 
     def __post_init__(self) -> None:
         if self.point_coords is not None:
-            pts = np.asarray(self.point_coords, dtype=np.float32)
+            pts = _numbers(self.point_coords, np.float32, "point_coords")
             if pts.ndim == 1 and pts.shape[0] == 2:
                 pts = pts[None]
             if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0:
@@ -44,7 +53,7 @@ class Prompt:
             labels = (
                 np.ones(len(pts), dtype=np.int64)
                 if self.point_labels is None
-                else np.asarray(self.point_labels, dtype=np.int64).reshape(-1)
+                else _numbers(self.point_labels, np.int64, "point_labels").reshape(-1)
             )
             if labels.shape[0] != pts.shape[0]:
                 raise PromptError(f"{pts.shape[0]} points but {labels.shape[0]} point_labels")
@@ -54,7 +63,7 @@ class Prompt:
         elif self.point_labels is not None:
             raise PromptError("point_labels given without point_coords")
         if self.box is not None:
-            box = np.asarray(self.box, dtype=np.float32).reshape(-1)
+            box = _numbers(self.box, np.float32, "box").reshape(-1)
             if box.shape[0] != 4 or not np.isfinite(box).all():
                 raise PromptError(f"box must be 4 finite numbers XYXY, got {self.box!r}")
             if box[2] < box[0] or box[3] < box[1]:

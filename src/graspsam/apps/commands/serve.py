@@ -29,7 +29,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--box-threshold", type=float, default=0.35)
     p.add_argument("--max-upload-mb", type=float, default=20.0, help="largest accepted request body")
-    p.add_argument("--cache-size", type=int, default=8, help="encoded images kept per model")
+    p.add_argument("--cache-mb", type=float, default=512.0,
+                   help="memory for encoded images per model (originals + embeddings), least recent dropped")
     p.add_argument("--precision", choices=("float32", "bfloat16"), default="float32")
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=run)
@@ -47,25 +48,25 @@ def run(args: argparse.Namespace) -> int:
     from graspsam.inference.predictor import GraspPredictor
 
     specs = args.model or ["graspsam_default"]
-    if args.max_upload_mb <= 0 or args.cache_size < 1:
-        raise UsageError("--max-upload-mb must be > 0 and --cache-size >= 1")
+    if args.max_upload_mb <= 0 or args.cache_mb < 0:
+        raise UsageError("--max-upload-mb must be > 0 and --cache-mb >= 0")
     # Load every model now, so a bad name fails here with a message rather than on the first request.
     models = {}
     for spec in specs:
         model = load_model_for_command(spec, device=args.device)
         models[str(spec)] = GraspPredictor(model, device=args.device, precision=args.precision)
 
-    factory = None
-    if args.grounding_model:
-        from graspsam.inference.language import GroundingDINO
+    from graspsam.inference.language import DEFAULT_GROUNDING_MODEL, GroundingDINO
 
-        def factory():
-            return GroundingDINO(args.grounding_model, box_threshold=args.box_threshold, device=args.device)
+    def factory() -> GroundingDINO:
+        # Called on the first text prompt, outside any model's lock; a failure is remembered.
+        return GroundingDINO(args.grounding_model or DEFAULT_GROUNDING_MODEL,
+                             box_threshold=args.box_threshold, device=args.device)
 
     app = create_app(
         models,
         max_upload_bytes=int(args.max_upload_mb * 1024 * 1024),
-        cache_size=args.cache_size,
+        cache_bytes=int(args.cache_mb * 1024 * 1024),
         text_detector_factory=factory,
     )
     print(f"graspsam serve: http://{args.host}:{args.port}/ (API docs at /docs), models: {', '.join(models)}")
