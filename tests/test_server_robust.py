@@ -174,6 +174,11 @@ def test_openapi_declares_the_error_model_and_what_is_required(client: TestClien
     assert '{"required": ["image"]}, {"required": ["image_id"]}' in rules
     assert '{"required": ["prompts"]}' in rules
     assert components["Body_upload_image_api_images_post"]["required"] == ["image"]
+    assert body["dependentRequired"] == {"depth": ["intrinsics"], "intrinsics": ["depth"]}
+    assert body["properties"]["model"] == {**body["properties"]["model"], "type": "string", "enum": ["s"]}
+    assert "anyOf" not in body["properties"]["image_id"]  # a form field is sent or not, never null
+    form = schema["paths"]["/api/predict"]["post"]["requestBody"]["content"]["multipart/form-data"]
+    assert "image/png" in form["encoding"]["image"]["contentType"]
 
 
 def test_grey_images_are_accepted_with_channels_replicated(client: TestClient) -> None:
