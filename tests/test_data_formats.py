@@ -249,3 +249,31 @@ def test_data_check_json_to_stdout_and_exit_codes(tmp_path, capsys):
     assert report["summary"]["errors"] == 1 and report["summary"]["split_counts"]["unlisted"] == 2
     assert f"ERROR {SHA}_1" in out.err
     assert main(["data", "check", str(tmp_path / "missing"), "--format", "cornell"]) == 2
+
+
+def test_absurd_grasps_are_counted_invalid_without_huge_allocations(tmp_path):
+    import tracemalloc
+
+    d = tmp_path / "cornell" / "01"
+    _png(d / "pcd0100r.png", np.zeros((48, 64, 3), np.uint8))
+    rect = ["10 20", "30 20", "30 28", "10 28"]
+    far = ["-1e10 20", "30 20", "30 28", "-1e10 28"]  # rasterised, a 1e10-pixel-wide rectangle
+    wide = ["-1e6 -1e6", "1e6 -1e6", "1e6 1e6", "-1e6 1e6"]  # centred in the image, 2e6 px wide
+    (d / "pcd0100cpos.txt").write_text("\n".join(rect + far + wide) + "\n")
+    write_jacquard(tmp_path / "jacquard", lines=["32;30;0;20;6", "-1e10;30;0;20;6", "32;30;0;1e9;6",
+                                                 "32;30;0;20;1e9", "32;1e300;0;20;6"])
+    tracemalloc.start()
+    try:
+        cornell = check_dataset("cornell", tmp_path / "cornell")
+        jacquard = check_dataset("jacquard", tmp_path / "jacquard")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 50e6  # a few small images, not gigabytes of mask
+    (c,) = cornell["samples"]
+    assert c["ok"] and c["grasps"] == 1 and c["mask_area"] == 21 * 9
+    assert c["skip_reasons"] == {"centre outside the image": 1, "opening or jaw larger than the image": 1}
+    (j,) = jacquard["samples"]
+    assert j["ok"] and j["grasps"] == 1
+    assert j["skip_reasons"] == {"centre outside the image": 2, "opening or jaw larger than the image": 2}
+    assert jacquard["summary"]["skipped"] == 4

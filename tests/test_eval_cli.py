@@ -186,3 +186,31 @@ def test_eval_rerank_needs_camera_intrinsics_in_the_data(tmp_path, capsys):
     assert main([*base, "--rerank"]) == 2
     err = capsys.readouterr().err
     assert "--rerank on --data" in err and "intrinsics=None" in err
+
+
+def test_eval_splits_all_prints_the_rates(jacquard, tmp_path, capsys):
+    out = tmp_path / "all.json"
+    rc = main(["eval", "--model", "oracle", "--data", f"jacquard:{jacquard}", "--splits", "all",
+               "--prompt", "box", "--json", str(out), "--no-progress"])
+    assert rc == 0
+    table = capsys.readouterr().out
+    rate = json.loads(out.read_text())["results"][0]["rates"]["all"]
+    header, row = table.splitlines()[2], table.splitlines()[4]
+    assert "all" in header and "Base" not in header
+    assert row.split()[0] == "oracle" and " - " not in row
+    assert f"{float(next(iter(rate.values()))):.2f}" in row
+
+
+def test_eval_cornell_without_splits_names_the_flag(tmp_path, capsys):
+    d = tmp_path / "cornell" / "01"
+    d.mkdir(parents=True)
+    Image.fromarray(np.zeros((48, 64, 3), np.uint8)).save(d / "pcd0100r.png")
+    (d / "pcd0100cpos.txt").write_text("10 20\n30 20\n30 28\n10 28\n")
+    rc = main(["eval", "--model", "oracle", "--data", f"cornell:{tmp_path / 'cornell'}", "--no-progress"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "no Base/New lists: use its 'all' split (graspsam eval --splits all)" in err
+    assert "split='all'" not in err
+    rc = main(["eval", "--model", "oracle", "--data", f"cornell:{tmp_path / 'cornell'}", "--splits", "all",
+               "--prompt", "box", "--no-progress"])
+    assert rc == 0 and "1.00" in capsys.readouterr().out

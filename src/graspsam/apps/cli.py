@@ -43,7 +43,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        # argparse gives the key=value overrides of ``train CONFIG --data X key=value`` no place once
+        # an option came between them and the config: they are overrides all the same.
+        if getattr(args, "takes_overrides", False) and all("=" in e and not e.startswith("-") for e in extra):
+            args.overrides = [*args.overrides, *extra]
+        else:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
@@ -58,4 +65,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Under ``python -m graspsam.apps.cli`` this file is ``__main__``, and the commands' own
+    # ``from graspsam.apps.cli import UsageError`` is another class: run the imported module's main so
+    # that their errors are caught as usage errors.
+    from graspsam.apps.cli import main as _main
+
+    sys.exit(_main())

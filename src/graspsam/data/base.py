@@ -82,8 +82,8 @@ class GraspDataset(Dataset):
         else:
             if self.splits is None:
                 raise DatasetError(
-                    f"{self.format} has no Base/New lists: use split='all', or put seen.txt and unseen.txt "
-                    f"in {self.root / 'splits'} (or pass split_dir)",
+                    f"{self.format} has no Base/New lists: use its 'all' split (graspsam eval --splits "
+                    f"all), or put seen.txt and unseen.txt in {self.root / 'splits'}",
                     self.root,
                 )
             order = self.splits.order(split)
@@ -175,3 +175,22 @@ def read_depth_tiff(path: Path, scale: float = 1.0) -> np.ndarray:
 
 def count_reason(reasons: dict[str, int], reason: str) -> None:
     reasons[reason] = reasons.get(reason, 0) + 1
+
+
+def drop_implausible(grasps: Any, reasons: dict[str, int], shape: tuple[int, ...]) -> Any:
+    """The grasps that can belong to an ``(H, W)`` image; the others counted in ``reasons``.
+
+    A label file can hold a grasp centred far outside its image, or an opening larger than the image
+    (a typo, a unit mix-up, a damaged file): such a grasp is no ground truth, and rasterising it
+    (Cornell's mask is the union of the rectangles) could ask for gigabytes.
+    """
+    h, w = shape[:2]
+    diagonal = float(np.hypot(h, w))
+    x, y = grasps.center[:, 0], grasps.center[:, 1]
+    outside = ~((x >= 0) & (x <= w) & (y >= 0) & (y <= h))
+    too_wide = ~outside & ((grasps.width > diagonal) | (grasps.jaw > diagonal))
+    for name, flags in (("centre outside the image", outside),
+                        ("opening or jaw larger than the image", too_wide)):
+        if flags.any():
+            reasons[name] = reasons.get(name, 0) + int(flags.sum())
+    return grasps[~(outside | too_wide)]

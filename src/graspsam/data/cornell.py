@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from graspsam.data.base import GraspDataset, SampleRecord, read_depth_tiff
+from graspsam.data.base import GraspDataset, SampleRecord, drop_implausible, read_depth_tiff
 from graspsam.data.errors import DatasetError
 from graspsam.data.io import read_rgb, read_text
 from graspsam.evaluation.iou import rasterize_polygon
@@ -91,6 +91,7 @@ class CornellDataset(GraspDataset):
         f = record.files
         grasps, reasons = parse_cornell_rectangles(read_text(f["grasps"]), f["grasps"])
         image = read_rgb(f["rgb"])
+        grasps = drop_implausible(grasps, reasons, image.shape)
         d = read_depth_tiff(f["depth"]) if depth is not None else None
         return {
             "image": image,

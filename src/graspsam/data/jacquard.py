@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from graspsam.data.base import GraspDataset, SampleRecord, count_reason, read_depth_tiff
+from graspsam.data.base import GraspDataset, SampleRecord, count_reason, drop_implausible, read_depth_tiff
 from graspsam.data.errors import DatasetError
 from graspsam.data.io import read_gray, read_rgb, read_text
 from graspsam.data.splits import jacquard_sort_key
@@ -102,6 +102,7 @@ class JacquardDataset(GraspDataset):
         f = record.files
         grasps, reasons = parse_jacquard_grasps(read_text(f["grasps"]), f["grasps"])
         image = read_rgb(f["rgb"])
+        grasps = drop_implausible(grasps, reasons, image.shape)
         mask = read_gray(f["mask"]) > 127
         d = None
         if depth is not None:

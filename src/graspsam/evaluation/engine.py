@@ -252,16 +252,29 @@ def _fmt(x: float | None) -> str:
 
 
 def format_table(results: list[EvalResult], k: int | None = None) -> str:
-    """The paper's layout: one row per model (and prompt), Base / New / H under each dataset."""
+    """The paper's layout: one row per model (and prompt), Base / New / H under each dataset.
+
+    Results on other splits (``--splits all``, or user split lists) get a column per split instead,
+    with H only when both Base and New are among them.
+    """
     datasets = list(dict.fromkeys(r.dataset for r in results))
     rows = list(dict.fromkeys((r.model, r.prompt) for r in results))
     by = {(r.model, r.prompt, r.dataset): r for r in results}
+    splits = list(dict.fromkeys(s for r in results for s in r.rates))
+    if set(splits) <= {"base", "new"}:
+        columns = ["base", "new", "h"]
+    else:
+        columns = splits + (["h"] if {"base", "new"} <= set(splits) else [])
+    paper = columns == ["base", "new", "h"]
+    titles = [{"base": "Base", "new": "New", "h": "H"}.get(c, c) for c in columns]
     multi_prompt = len({p for _, p in rows}) > 1
     names = [f"{m} ({PROMPT_TITLES.get(p, p)})" if multi_prompt else m for m, p in rows]
     w0 = max([len("Methods"), *map(len, names)]) + 2
-    cell = 20
+    width = 0 if paper else max(5, *map(len, titles))
+    cell = max(20, len(columns) * (width + 1) + 3)
     line1 = "Methods".ljust(w0) + "".join(f"| {d[: cell - 2]:^{cell - 2}} " for d in datasets)
-    line2 = "".ljust(w0) + "".join("| " + "Base  New   H   ".center(cell - 2) + " " for _ in datasets)
+    heading = "Base  New   H   " if paper else " ".join(t.center(width) for t in titles)
+    line2 = "".ljust(w0) + "".join("| " + heading.center(cell - 2) + " " for _ in datasets)
     sep = "-" * len(line1)
     out = [sep, line1, line2, sep]
     for (m, p), name in zip(rows, names):
@@ -272,8 +285,8 @@ def format_table(results: list[EvalResult], k: int | None = None) -> str:
                 s += "| " + "".center(cell - 2) + " "
                 continue
             kk = r.top_k[0] if k is None else k
-            vals = [r.rates.get("base", {}).get(kk), r.rates.get("new", {}).get(kk), r.h(kk)]
-            s += "| " + " ".join(_fmt(v) for v in vals).center(cell - 2) + " "
+            vals = [r.h(kk) if c == "h" else r.rates.get(c, {}).get(kk) for c in columns]
+            s += "| " + " ".join(_fmt(v).center(width) for v in vals).center(cell - 2) + " "
         out.append(s)
     out.append(sep)
     return "\n".join(out)

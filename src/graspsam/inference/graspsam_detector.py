@@ -63,14 +63,18 @@ def is_graspsam_checkpoint(path: str | Path) -> bool:
             return True
         if path.is_dir():
             config = path / "config.json"
-            return config.is_file() and json.loads(config.read_text()).get("format") == "graspsam"
-        if path.suffix == ".safetensors" and path.is_file():
-            from safetensors import safe_open
-
-            with safe_open(str(path), framework="pt") as f:
-                return "graspsam" in (f.metadata() or {})
+            if not config.is_file():
+                return False
+            header = json.loads(config.read_text())
+            return isinstance(header, dict) and header.get("format") == "graspsam"
     except (OSError, ValueError):
         return False
+    if path.suffix == ".safetensors" and path.is_file():
+        from graspsam.modeling.weights import read_safetensors_metadata
+
+        # A damaged or truncated file is an error that says so (a CheckpointError, a ValueError),
+        # not "no detector can load it".
+        return "graspsam" in read_safetensors_metadata(path)
     return False
 
 

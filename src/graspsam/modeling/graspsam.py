@@ -54,6 +54,11 @@ __all__ = [
 OUTPUT_FIELDS = ("mask", "quality", "angle_cos", "angle_sin", "width")
 
 
+# The largest sizes a configuration may ask for (the paper: 100 Rein tokens of rank 16, a 128-wide
+# fusion); far above any useful model, far below what would exhaust memory.
+_SIZE_LIMITS = {"rein_rank": 1024, "rein_tokens": 4096, "lora_rank": 1024, "fusion_dim": 4096}
+
+
 @dataclass
 class GraspSAMConfig:
     """Everything needed to rebuild a GraspSAM model (stored as ``config.json`` beside its weights).
@@ -106,10 +111,29 @@ class GraspSAMConfig:
         if not isinstance(self.mask_shape, bool):
             raise ValueError(f"mask_shape must be true or false, got {self.mask_shape!r}")
         check_angle_quality(self.angle_quality, self.angle_bins)
-        for key in ("rein_rank", "rein_tokens", "lora_rank", "fusion_dim"):
+        for key, most in _SIZE_LIMITS.items():
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{key} must be a positive integer, got {value!r}")
+            # Checked before anything is built: a mistyped size would otherwise allocate (or try to)
+            # gigabytes before failing.
+            if value > most:
+                raise ValueError(f"{key} is {value}; at most {most} is supported")
+        if self.img_size is not None and not (isinstance(self.img_size, int) and 16 <= self.img_size <= 4096):
+            raise ValueError(f"img_size must be an integer in [16, 4096], got {self.img_size!r}")
+        if not 1 <= self.zoom_min_side <= 100_000:
+            raise ValueError(f"zoom_min_side must be in [1, 100000], got {self.zoom_min_side}")
+        if not isinstance(self.sam_overrides, dict):
+            raise ValueError(f"sam_overrides must be a mapping, got {type(self.sam_overrides).__name__}")
+        stack: list[Any] = [self.sam_overrides]
+        while stack:
+            item = stack.pop()
+            if isinstance(item, dict):
+                stack.extend(item.values())
+            elif isinstance(item, (list, tuple)):
+                stack.extend(item)
+            elif isinstance(item, (int, float)) and not isinstance(item, bool) and abs(item) > 100_000:
+                raise ValueError(f"sam_overrides holds the size {item}; sizes above 100000 are refused")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

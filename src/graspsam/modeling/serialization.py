@@ -84,6 +84,20 @@ def save_graspsam(
     return out
 
 
+def _parse_header(text: str, where: str) -> dict[str, Any]:
+    try:
+        header = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as e:
+        raise CheckpointError(f"{where} is not valid JSON: {e}") from None
+    if not isinstance(header, dict):
+        raise CheckpointError(f"{where} must be a JSON object (format, config, ...), got a "
+                              f"{type(header).__name__}")
+    if not isinstance(header.get("config", {}), dict):
+        raise CheckpointError(f"{where}: 'config' must be a JSON object, got a "
+                              f"{type(header['config']).__name__}")
+    return header
+
+
 def _read_header(path: Path) -> tuple[dict[str, Any], Path]:
     if path.is_dir():
         weights, config_file = path / WEIGHTS_NAME, path / CONFIG_NAME
@@ -91,19 +105,15 @@ def _read_header(path: Path) -> tuple[dict[str, Any], Path]:
             raise CheckpointError(f"{path} holds no {WEIGHTS_NAME}")
         if not config_file.is_file():
             raise CheckpointError(f"{path} holds no {CONFIG_NAME}")
-        try:
-            header = json.loads(config_file.read_text())
-        except json.JSONDecodeError as e:
-            raise CheckpointError(f"{config_file} is not valid JSON: {e}") from None
-        return header, weights
+        return _parse_header(config_file.read_text(errors="replace"), str(config_file)), weights
     if not path.is_file():
         raise CheckpointError(f"GraspSAM checkpoint not found: {path}")
     meta = read_safetensors_metadata(path)
     if "graspsam" in meta:
-        return json.loads(meta["graspsam"]), path
+        return _parse_header(meta["graspsam"], f"the 'graspsam' header of {path}"), path
     sibling = path.parent / CONFIG_NAME
     if sibling.is_file():
-        return json.loads(sibling.read_text()), path
+        return _parse_header(sibling.read_text(errors="replace"), str(sibling)), path
     raise CheckpointError(f"{path} has no GraspSAM config (no 'graspsam' header, no {CONFIG_NAME} beside it)")
 
 

@@ -159,6 +159,12 @@ def _torch_load(source: str | Path | io.BytesIO, label: str) -> object:
         ) from exc
     except (RuntimeError, EOFError, OSError) as exc:
         raise CheckpointError(f"could not read {label} as a torch checkpoint: {exc}") from exc
+    except (IndexError, KeyError, ValueError, TypeError, AttributeError, MemoryError) as exc:
+        # What the unpickler raises on bytes that are not a pickle at all (random or damaged data).
+        raise CheckpointError(
+            f"could not read {label} as a torch checkpoint: it is not one, or it is damaged "
+            f"({type(exc).__name__}: {exc})"
+        ) from exc
 
 
 def _read_outer_zip(path: Path) -> object | None:

@@ -226,6 +226,10 @@ class TrainConfig:
             raise ValueError("data.zoom_min_side must be >= 1 and data.zoom_prob in [0, 1]")
         if m.fusion_dim is not None and (m.arch != "graspsam" or m.fusion_dim < 1):
             raise ValueError(f"model.fusion_dim is a GraspSAM option and must be >= 1, got {m.fusion_dim}")
+        if m.fusion_dim is not None and m.fusion_dim > 4096:  # checked here, before any data is read
+            raise ValueError(f"model.fusion_dim is {m.fusion_dim}; at most 4096 is supported")
+        if m.img_size is not None and not 16 <= m.img_size <= 4096:
+            raise ValueError(f"model.img_size must be in [16, 4096], got {m.img_size}")
         from graspsam.modeling.grasp_decoder import check_angle_bins, check_angle_quality, check_early_strides
 
         if m.early_strides is not None:

@@ -30,7 +30,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--devices")
     p.add_argument("--strategy")
     p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, takes_overrides=True)
 
 
 def _flag_overrides(args: argparse.Namespace) -> list[str]:

@@ -277,11 +277,14 @@ def _baseline_checkpoint_loader(path: Path, **kwargs: Any) -> TwoStageDetector |
             header = json.loads(cfg.read_text())
         except ValueError:
             return None
-        return load_baseline(path, **kwargs) if header.get("format") == "graspsam-baseline" else None
+        is_baseline = isinstance(header, dict) and header.get("format") == "graspsam-baseline"
+        return load_baseline(path, **kwargs) if is_baseline else None
     state = path / "state.json"
     if state.is_file() and (path / "config.yaml").is_file():
         import yaml
 
-        arch = (yaml.safe_load((path / "config.yaml").read_text()) or {}).get("model", {}).get("arch")
+        config = yaml.safe_load((path / "config.yaml").read_text()) or {}
+        model = config.get("model", {}) if isinstance(config, dict) else {}
+        arch = model.get("arch") if isinstance(model, dict) else None
         return load_baseline(path, **kwargs) if arch in BASELINE_INPUT_SIZE else None
     return None
