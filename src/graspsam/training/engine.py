@@ -313,6 +313,27 @@ def _runs_on_cpu(accelerator: str) -> bool:
                                     and not torch.backends.mps.is_available())
 
 
+class _LastCheckpoint(ModelCheckpoint):
+    """``last.ckpt`` every ``every_n_train_steps`` and at each training epoch's end.
+
+    Lightning's own callback does not write at the epoch's end once ``every_n_train_steps`` is set;
+    and a checkpoint written on an epoch's last batch, before that epoch's validation and end-of-epoch
+    hooks, does not resume exactly: Lightning marks that epoch finished without running them (and its
+    data loader then serves the next epoch one batch too many). So the last batch's checkpoint is
+    the epoch-end one, written after validation.
+    """
+
+    def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, *args: Any,
+                           **kwargs: Any) -> None:
+        if trainer.fit_loop.epoch_loop.batch_progress.is_last_batch:
+            return
+        super().on_train_batch_end(trainer, pl_module, *args, **kwargs)
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if not self._should_skip_saving_checkpoint(trainer):
+            self._save_last_checkpoint(trainer, self._monitor_candidates(trainer))
+
+
 @dataclass
 class Checkpoints:
     """The run's two checkpoint callbacks. ``best`` keeps the best checkpoint by ``trainer.monitor``,
@@ -346,8 +367,11 @@ def build_trainer(
         save_top_k=1,
         save_last=False,
         save_on_train_epoch_end=monitor is None,
+        # A run killed after writing best-E-S.ckpt but before its next last.ckpt trains step S again
+        # and writes the same checkpoint: it replaces the file rather than adding best-E-S-v1.ckpt.
+        enable_version_counter=False,
     )
-    last = ModelCheckpoint(
+    last = _LastCheckpoint(
         dirpath=ckpt_dir,
         monitor=None,
         save_top_k=0,
