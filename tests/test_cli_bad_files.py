@@ -142,3 +142,14 @@ def test_python_dash_m_reports_usage_errors_without_a_traceback(tmp_path: Path) 
                           "--point", "1,1"], capture_output=True, text=True, env=env, timeout=120)
     assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr
     assert "none.png does not exist" in run.stderr
+
+
+def test_predict_with_a_pickle_only_grounding_folder(image: Path, tmp_path: Path, capsys) -> None:
+    pytest.importorskip("transformers")
+    folder = tmp_path / "gdino"
+    folder.mkdir()
+    (folder / "config.json").write_text("{}")
+    torch.save({"w": torch.zeros(1)}, folder / "pytorch_model.bin")
+    err = _fails(capsys, ["predict", str(image), "--text", "mug", "--model", "graspsam_tiny_rein",
+                          "--grounding-model", str(folder)], "only safetensors weights", "pytorch_model.bin")
+    assert "weights_only" not in err
