@@ -7,6 +7,7 @@
     python scripts/default_model.py baselines   # two-stage GG-CNN and GR-ConvNet, same data and budget
     python scripts/default_model.py outcome     # the grasp-outcome model that reranks grasps (trials)
     python scripts/default_model.py eval        # grasp success (Base/New/H) + physical sim-eval, one table
+    python scripts/default_model.py real        # grasp success on the real validation photographs
     python scripts/default_model.py bundle      # copy the trained model into src/graspsam/weights/
     python scripts/default_model.py card        # write weights/MODEL_CARD.md from the recorded results
 
@@ -277,6 +278,60 @@ def _pct(x: Any) -> str:
     if isinstance(x, dict):
         x = x.get("success_rate")
     return "-" if x is None else f"{100 * float(x):.1f}"
+
+
+def stage_real(args: argparse.Namespace) -> None:
+    """``graspsam eval`` of each model of ``real_models`` on the real validation photographs
+    (``real_validation``), every prompt kind, top-1 and top-5; one JSON per model, then a table."""
+    cfg = _eval_config()
+    out = RUNS / "eval"
+    missing = [spec.partition(":")[2] for spec in cfg["real_validation"].values()
+               if not (REPO / spec.partition(":")[2]).exists() and not Path(spec.partition(":")[2]).exists()]
+    if missing and not args.dry_run:
+        raise SystemExit(f"real: validation folders not found: {missing}")
+    selected = args.models.split(",") if args.models else list(cfg["real_models"])
+    unknown = sorted(set(selected) - set(cfg["real_models"]))
+    if unknown:
+        raise SystemExit(f"--models: unknown {unknown}; choose from {sorted(cfg['real_models'])}")
+    for key in selected:
+        report = out / f"real_{key}.json"
+        if args.reuse and report.is_file():
+            continue
+        cmd = [*_graspsam_cli(), "eval", *map(str, cfg["real_models"][key])]
+        for spec in cfg["real_validation"].values():
+            cmd += ["--data", spec]
+        cmd += ["--splits", "all", "--prompt", ",".join(cfg["real_prompts"]),
+                "--top-k", ",".join(map(str, cfg["real_top_k"])), "--seed", str(cfg["seed"]),
+                "--no-progress", "--json", str(report)]
+        if not args.dry_run:
+            out.mkdir(parents=True, exist_ok=True)
+        _run(cmd, args.dry_run)
+    if not args.dry_run:
+        print(real_table(cfg, selected))
+
+
+def real_table(cfg: dict[str, Any], keys: list[str]) -> str:
+    """Markdown: per model and set, the grasp success of each prompt kind, top-1 (top-5)."""
+    # graspsam eval labels a FORMAT:ROOT set by its format
+    names = {spec.partition(":")[0]: name for name, spec in cfg["real_validation"].items()}
+    prompts = cfg["real_prompts"]
+    lines = ["| model | set | n | " + " | ".join(f"{p} top-1 (top-5)" for p in prompts) + " |",
+             "|---|---|---|" + "---|" * len(prompts)]
+    for key in keys:
+        path = RUNS / "eval" / f"real_{key}.json"
+        if not path.is_file():
+            continue
+        rows: dict[str, dict[str, Any]] = {}
+        for r in json.loads(path.read_text())["results"]:
+            rows.setdefault(r["dataset"], {})[r["prompt"]] = r
+        for dataset, by_prompt in rows.items():
+            n = next(iter(by_prompt.values()))["samples"]["all"]
+            cells = []
+            for p in prompts:
+                rate = by_prompt[p]["rates"]["all"] if p in by_prompt else {}
+                cells.append(f"{100 * rate['1']:.1f} ({100 * rate['5']:.1f})" if rate else "-")
+            lines.append(f"| {key} | {names.get(dataset, dataset)} | {n} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def _sim_runs(cfg: dict[str, Any], key: str) -> list[tuple[int, float, Path]]:
@@ -692,6 +747,7 @@ STAGES = {
     "outcome": stage_outcome,
     "baselines": stage_baselines,
     "eval": stage_eval,
+    "real": stage_real,
     "bundle": stage_bundle,
     "card": stage_card,
 }

@@ -255,3 +255,24 @@ def test_recipe_pairs_graspsam_with_each_baseline_on_the_same_items(tmp_path, mo
     table = recipe._paired_markdown(paired, cfg).splitlines()
     assert table[2].startswith("| GraspSAM (ours, bundled) | GR-ConvNet (two-stage) | 6 / 0 (p = 0.031) "
                                "| - |")
+
+
+def test_recipe_real_stage_scores_each_model_on_every_real_set(tmp_path, monkeypatch, capsys):
+    """The real-photograph validation: one ``graspsam eval`` per model over all the real sets, every
+    prompt kind and top-k of eval.yaml; the table reads the reports back."""
+    recipe = _recipe_script()
+    monkeypatch.setattr(recipe, "RUNS", tmp_path)
+    cfg = recipe._eval_config()
+    recipe.stage_real(argparse.Namespace(dry_run=True, models=None, reuse=False))
+    lines = [line for line in capsys.readouterr().out.splitlines() if " eval " in line]
+    assert len(lines) == len(cfg["real_models"])
+    for line in lines:
+        assert all(f"--data {spec}" in line for spec in cfg["real_validation"].values())
+        assert f"--prompt {','.join(cfg['real_prompts'])}" in line and "--splits all" in line
+    assert not (tmp_path / "eval").exists()
+    (tmp_path / "eval").mkdir()
+    result = {"dataset": "cornell", "prompt": "box", "samples": {"all": 49},
+              "rates": {"all": {"1": 0.5, "5": 0.75}}}
+    (tmp_path / "eval" / "real_graspsam.json").write_text(json.dumps({"results": [result]}))
+    table = recipe.real_table(cfg, ["graspsam"])
+    assert "| graspsam | cornell_val | 49 | - | - | 50.0 (75.0) |" in table

@@ -29,3 +29,16 @@ sim_image_size: 256
 # pre-grasp clearance, `graspsam sim-eval --opening-margin`); the first run executes the openings as
 # predicted.
 sim_clearance: 0.02
+# Real photographs, to measure and choose on (never trained on): `python scripts/default_model.py real`
+# scores each model of `real_models` with `graspsam eval` on every set, per prompt kind, top-1 and top-5.
+# Cornell has no object masks: its mask (and so the click and the box) is the union of the labelled
+# rectangles, so judge Cornell by grasp success, not mask IoU.
+real_validation:
+  cornell_val: cornell:../shared/reference/real_samples/cornell_val
+  jacquard_samples: jacquard:../shared/reference/real_samples/jacquard
+real_prompts: [1point, 10points, box]
+real_top_k: [1, 5]
+# key -> `graspsam eval` options; the bundled model as shipped, and with object zoom at inference.
+real_models:
+  graspsam: [--model, graspsam]
+  graspsam_zoom: [--model, graspsam, --zoom, "3.3"]
