@@ -214,3 +214,30 @@ def test_eval_cornell_without_splits_names_the_flag(tmp_path, capsys):
     rc = main(["eval", "--model", "oracle", "--data", f"cornell:{tmp_path / 'cornell'}", "--splits", "all",
                "--prompt", "box", "--no-progress"])
     assert rc == 0 and "1.00" in capsys.readouterr().out
+
+
+def test_eval_zoom_reaches_the_predictor(jacquard, tmp_path, monkeypatch, capsys):
+    """``--zoom K`` reaches the GraspSAM detector's predictor (which refines each prompt on the object
+    crop), the report names the setting, and a K below 1 is a usage error."""
+    from graspsam.inference import detector as detector_module
+    from graspsam.inference import graspsam_detector
+
+    built = []
+
+    def spy(*args, **kwargs):
+        det = graspsam_detector.build_graspsam_detector(*args, **kwargs)
+        built.append(det.predictor.zoom)
+        return det
+
+    monkeypatch.setitem(detector_module._DETECTORS, "graspsam", spy)
+    reports = []
+    for extra in ([], ["--zoom", "2.5"]):
+        out = tmp_path / f"r{len(reports)}.json"
+        assert main(["eval", "--model", "graspsam", "--data", f"jacquard:{jacquard}", "--prompt", "box",
+                     "--splits", "all", "--json", str(out), "--no-progress", *extra]) == 0
+        reports.append(json.loads(out.read_text()))
+    assert built == [0.0, 2.5]
+    assert reports[1]["results"][0]["model"] == "graspsam (zoom 2.5)"
+    assert main(["eval", "--model", "graspsam", "--data", f"jacquard:{jacquard}", "--splits", "all",
+                 "--zoom", "0.5", "--no-progress"]) == 2
+    assert "zoom" in capsys.readouterr().err

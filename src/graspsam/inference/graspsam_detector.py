@@ -87,6 +87,7 @@ def build_graspsam_detector(
     precision: str = "float32",
     mask_gate: bool = False,
     tta: bool = False,
+    zoom: float | None = None,
     postprocess: PostprocessConfig | Mapping[str, Any] | None = None,
     grounding_model: str | Path | None = None,
     box_threshold: float = 0.35,
@@ -109,6 +110,7 @@ def build_graspsam_detector(
         precision=precision,
         mask_gate=mask_gate,
         tta=tta,
+        zoom=zoom,
         postprocess=postprocess,
         text_detector=text_detector,
     )

@@ -49,6 +49,10 @@ def register(subparsers: Any) -> None:
                    help="rerank each model's grasps by a grasp-outcome model (default: the bundled "
                    "grasp_outcome_default); needs --depth and datasets with camera intrinsics (the "
                    "simulator's camera files)")
+    p.add_argument("--zoom", type=float, default=None, metavar="K",
+                   help="object zoom: answer each prompt again on a square crop K times the longer side of "
+                   "the first answer's mask (K >= 1; 0 off; default: the model's own, off for the bundled "
+                   "model); for objects that are small in the image (docs/inference.md)")
     p.add_argument("--tta", action="store_true",
                    help="test-time augmentation: every model's grasp maps averaged over the 8 flips / "
                    "quarter turns of its input (GraspSAM and the two-stage baselines alike)")
@@ -130,6 +134,8 @@ def run(args: argparse.Namespace) -> int:
             kwargs["sam_backbone"] = args.sam_backbone
         if args.tta:
             kwargs["tta"] = True
+        if args.zoom is not None:
+            kwargs["zoom"] = args.zoom
         try:
             det = build_detector(spec, rerank=args.rerank, **kwargs)
         except (ValueError, FileNotFoundError) as exc:
@@ -178,7 +184,8 @@ def run(args: argparse.Namespace) -> int:
                     if args.rerank is None:
                         raise
                     raise UsageError(f"--rerank on --data {spec}: {exc}") from None
-                r.model = f"{model_spec} (TTA)" if args.tta else model_spec
+                r.model = model_spec + (" (TTA)" if args.tta else "") + (
+                    f" (zoom {args.zoom:g})" if args.zoom is not None else "")
                 results.append(r)
     print(format_table(results))
     if len(top_k) > 1:

@@ -75,6 +75,10 @@ def add_model_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--tta", action="store_true",
                    help="test-time augmentation: average the predictions of the 8 flips / quarter turns of "
                    "the input (8x the encoder and decoder time)")
+    g.add_argument("--zoom", type=float, default=None, metavar="K",
+                   help="object zoom: answer each prompt again on a square crop K times the longer side of "
+                   "the first answer's mask (K >= 1; 0 off; default: the model's own, off for the bundled "
+                   "model); for objects that are small in the image (docs/inference.md)")
 
 
 def add_depth_arguments(p: argparse.ArgumentParser) -> None:
@@ -219,6 +223,7 @@ def make_predictor(args: argparse.Namespace) -> Any:
         precision=args.precision,
         mask_gate=args.mask_gate,
         tta=args.tta,
+        zoom=args.zoom,
     )
 
 
