@@ -237,6 +237,40 @@ def test_benchmark_tiny(tmp_path: Path) -> None:
     assert same["max_abs_diff_quality"] < 1e-4 and same["mask_iou"] > 0.99
     assert t["decode_ms_per_prompt"]["1"] > 0 and t["postprocess_ms_per_prompt"]["3"] > 0
     assert report["threads"] == 2 and report["image_size"] == 96
+    # Only this machine's figures: no ratio to numbers measured elsewhere.
+    assert not any("official" in key for key in report["results"]["tiny_rein"])
+
+
+def test_benchmark_refuses_emulated_bfloat16(tmp_path: Path, capsys, monkeypatch) -> None:
+    from graspsam.modeling import fused_ops
+
+    monkeypatch.setattr(fused_ops, "cpu_bf16_supported", lambda: False)
+    small = ["benchmark", "--backbone", "tiny", "--image-size", "64", "--prompts", "2", "--points", "1",
+             "--repeats", "1", "--warmup", "0"]
+    assert main([*small, "--precision", "bfloat16"]) == 2
+    assert "no bfloat16 units" in capsys.readouterr().err
+    # Without --precision: float32 only, and it says why bfloat16 is left out.
+    out = tmp_path / "bench.json"
+    assert main([*small, "--json", str(out)]) == 0
+    assert "bfloat16 not timed" in capsys.readouterr().out
+    entry = json.loads(out.read_text())["results"]["tiny_rein"]
+    assert "float32" in entry and "bfloat16" not in entry
+
+
+def test_predict_falls_back_from_emulated_bfloat16(scene: tuple[Path, Path], tmp_path: Path,
+                                                   monkeypatch) -> None:
+    from graspsam.modeling import fused_ops
+
+    monkeypatch.setattr(fused_ops, "cpu_bf16_supported", lambda: False)
+    image, _ = scene
+    args = ["predict", str(image), "--model", "graspsam_tiny_rein", "--point", "30,20", "--out",
+            str(tmp_path / "out"), "--json", str(tmp_path / "r.json")]
+    with pytest.warns(RuntimeWarning, match="no bfloat16 units.*running in float32"):
+        assert main([*args, "--precision", "bfloat16"]) == 0
+    bf = json.loads((tmp_path / "r.json").read_text())
+    assert main(args) == 0
+    # The fallback is float32 itself: the same grasps as a float32 run.
+    assert bf["results"][0]["grasps"] == json.loads((tmp_path / "r.json").read_text())["results"][0]["grasps"]
 
 
 def test_compare_outputs_bfloat16() -> None:

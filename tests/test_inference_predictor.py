@@ -157,6 +157,24 @@ def test_bfloat16_precision_runs(tiny_model: torch.nn.Module) -> None:
     assert np.abs(a.maps["quality"] - b.maps["quality"]).max() < 0.25  # close, not bit-equal
 
 
+def test_bfloat16_falls_back_to_float32_where_it_would_be_emulated(
+    tiny_model: torch.nn.Module, monkeypatch
+) -> None:
+    from graspsam.inference.detector import build_detector
+    from graspsam.modeling import fused_ops
+
+    monkeypatch.setattr(fused_ops, "cpu_bf16_supported", lambda: False)
+    with pytest.warns(RuntimeWarning, match="no bfloat16 units"):
+        pred = GraspPredictor(tiny_model, precision="bfloat16")
+    assert pred.precision == "float32"
+    # graspsam eval / the server build their predictors the same way.
+    with pytest.warns(RuntimeWarning, match="running in float32"):
+        det = build_detector("graspsam", model="graspsam_tiny_rein", precision="bfloat16")
+    assert det.predictor.precision == "float32"
+    monkeypatch.setattr(fused_ops, "cpu_bf16_supported", lambda: True)
+    assert GraspPredictor(tiny_model, precision="bfloat16").precision == "bfloat16"
+
+
 @pytest.mark.parametrize(
     ("image", "message"),
     [

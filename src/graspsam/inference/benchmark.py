@@ -12,8 +12,13 @@ What is timed (wall clock, ``time.perf_counter``, median over ``repeats`` after 
 * ``cpu_ms``: process CPU time of encode and end to end (a load-independent cross-check on a shared
   machine; with one thread it approximates the wall time on an idle one).
 
-The official code's figures quoted in issue 7 (2 threads, float32, 1024 px, 10-point prompt) are in
-:data:`OFFICIAL_MS` for the ratios; they were measured by whoever filed the issue, not here.
+Only this machine's figures are reported: a ratio to the official code is meaningful only when both
+are measured side by side on the same CPU, which ``benchmarks/official_side_by_side.py --official DIR``
+does with a checkout of the official code.
+
+bfloat16 is timed only where the CPU has bfloat16 units (:func:`graspsam.modeling.fused_ops.
+cpu_bf16_supported`); elsewhere autocast emulates it many times slower than float32, and asking for it
+is an error that says so.
 """
 
 from __future__ import annotations
@@ -29,19 +34,6 @@ import torch
 
 from graspsam.inference.predictor import GraspPredictor
 from graspsam.structures.prompts import Prompt
-
-# Quoted from issue 7 (official GraspSAM code, 2 CPU threads, float32, 1024 px, 10-point prompt).
-OFFICIAL_MS: dict[str, dict[str, float]] = {
-    "mobile_sam": {
-        "end_to_end_1": 1430.0,
-        "encode": 1160.0,
-        "decode": 230.0,
-        "postprocess": 100.0,
-        "end_to_end_10": 15500.0,
-    },
-    "efficient_sam_vitt": {"end_to_end_1": 3690.0, "encode": 3240.0, "decode": 280.0},
-}
-
 
 _CPU_MS: list[float] = []  # process CPU time of the last _median call (see benchmark_predictor)
 
@@ -164,7 +156,7 @@ def run_benchmark(
     backbones: list[str],
     *,
     adapter: str = "rein",
-    precisions: tuple[str, ...] = ("float32", "bfloat16"),
+    precisions: tuple[str, ...] | None = None,
     threads: int | None = 2,
     image_size: int = 1024,
     many: int = 10,
@@ -174,9 +166,21 @@ def run_benchmark(
     device: str = "cpu",
     log: Callable[[str], None] | None = print,
 ) -> dict[str, Any]:
-    """Benchmark ``graspsam_<backbone>_<adapter>`` (random weights) for each backbone and precision."""
+    """Benchmark ``graspsam_<backbone>_<adapter>`` (random weights) for each backbone and precision.
+
+    ``precisions=None``: float32, and bfloat16 where the device runs it natively. Asking for bfloat16
+    on a CPU that would emulate it is a ``ValueError`` that says so.
+    """
+    from graspsam.modeling import fused_ops
     from graspsam.modeling.graspsam import build_graspsam
 
+    emulated = fused_ops.bf16_emulated_reason(device)
+    if precisions is None:
+        precisions = ("float32",) if emulated else ("float32", "bfloat16")
+        if emulated and log:
+            log(f"bfloat16 not timed: {emulated}")
+    elif "bfloat16" in precisions and emulated:
+        raise ValueError(f"cannot time bfloat16: {emulated}; time float32 only (--precision float32)")
     if threads:
         torch.set_num_threads(threads)
     report: dict[str, Any] = {
@@ -187,7 +191,7 @@ def run_benchmark(
         "prompts": many,
         "repeats": repeats,
         "torch": torch.__version__,
-        "cpu_bf16": _cpu_bf16(),
+        "cpu_bf16": fused_ops.cpu_bf16_supported(),
         "results": {},
     }
     for backbone in backbones:
@@ -239,29 +243,8 @@ def run_benchmark(
                 image_size=image_size,
                 points_per_prompt=points_per_prompt,
             )
-        official = OFFICIAL_MS.get(backbone)
-        if official and image_size == 1024 and many == 10:
-            entry["speedup_vs_official"] = {
-                p: {
-                    "end_to_end_1": official["end_to_end_1"] / entry[p]["end_to_end_ms"]["1"],
-                    **(
-                        {"end_to_end_10": official["end_to_end_10"] / entry[p]["end_to_end_ms"]["10"]}
-                        if "end_to_end_10" in official
-                        else {}
-                    ),
-                }
-                for p in precisions
-            }
         report["results"][f"{backbone}_{adapter}"] = entry
     return report
-
-
-def _cpu_bf16() -> bool:
-    try:
-        text = open("/proc/cpuinfo").read()
-    except OSError:
-        return False
-    return "avx512_bf16" in text or "amx_bf16" in text
 
 
 def server_load_test(

@@ -29,6 +29,7 @@ from __future__ import annotations
 import contextlib
 import os
 import time
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -166,6 +167,8 @@ class GraspPredictor:
         mask_threshold: mask logit threshold (SAM: 0.0).
         mask_gate: keep only grasp peaks inside the predicted mask.
         precision: ``"float32"`` or ``"bfloat16"`` (autocast; on CPUs with AVX512-BF16/AMX and GPUs).
+            On a CPU without bfloat16 units bfloat16 would be emulated many times slower, so the
+            predictor warns and runs in float32 (:attr:`precision` says which one runs).
         channels_last: store the model's conv weights and the input NHWC. Same numbers (within a
             few ulps), faster oneDNN convolutions on CPU (measured here: encoder 1.2x in float32,
             2x under bfloat16 autocast). Converts the given model in place.
@@ -215,6 +218,14 @@ class GraspPredictor:
         self.postprocess_config = postprocess or PostprocessConfig()
         self.mask_threshold = float(mask_threshold)
         self.mask_gate = mask_gate
+        if precision == "bfloat16":
+            from graspsam.modeling import fused_ops
+
+            reason = fused_ops.bf16_emulated_reason(self.device)
+            if reason:
+                warnings.warn(f"precision 'bfloat16' ignored: {reason}; running in float32",
+                              RuntimeWarning, stacklevel=2)
+                precision = "float32"
         self.precision = precision
         self.channels_last = channels_last
         if decoder_batch_size == "auto":

@@ -20,7 +20,7 @@ from torch import nn
 
 from graspsam.modeling.fast_paths import fast_paths_enabled
 
-__all__ = ["conv2d_gelu", "fusable", "linear_gelu"]
+__all__ = ["bf16_emulated_reason", "conv2d_gelu", "cpu_bf16_supported", "fusable", "linear_gelu"]
 
 
 def _kernels_available() -> bool:
@@ -42,6 +42,14 @@ def cpu_bf16_supported() -> bool:
         return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
     except (AttributeError, RuntimeError):
         return False
+
+
+def bf16_emulated_reason(device: str | torch.device) -> str | None:
+    """Why bfloat16 autocast on ``device`` would be emulated (a CPU without bfloat16 units), else None."""
+    if torch.device(device).type != "cpu" or cpu_bf16_supported():
+        return None
+    return ("this CPU has no bfloat16 units (AVX512-BF16 / AMX): bfloat16 would be emulated, many times "
+            "slower than float32")
 
 
 _AVAILABLE = _kernels_available()

@@ -1,8 +1,9 @@
 """``graspsam benchmark``: encoder / decoder-per-prompt / post-processing / end-to-end milliseconds.
 
 Random weights (timing does not depend on them), a 1024 x 1024 image, 10-point prompts, 1 and 10
-prompts on one image, float32 and bfloat16 autocast; the official code's figures from issue 7 are
-printed beside ours for the ratios.
+prompts on one image, float32 and (where the CPU has bfloat16 units) bfloat16 autocast. Only this
+machine's figures are printed; for ratios to the official code, measured side by side on the same
+machine, run ``python benchmarks/official_side_by_side.py --official DIR``.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="append",
         choices=("float32", "bfloat16"),
         default=None,
-        help="repeatable; default both",
+        help="repeatable; default float32, and bfloat16 where the CPU has bfloat16 units",
     )
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     p.add_argument("--image-size", type=int, default=1024, help="side of the square test image")
@@ -57,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         report = run_benchmark(
             backbones,
             adapter=args.adapter,
-            precisions=tuple(args.precision or ("float32", "bfloat16")),
+            precisions=tuple(args.precision) if args.precision else None,
             threads=args.threads,
             image_size=args.image_size,
             many=args.prompts,
@@ -70,12 +71,6 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     for name, entry in report["results"].items():
-        for precision, ratio in entry.get("speedup_vs_official", {}).items():
-            log(
-                f"{name} {precision}: official / ours end to end = {ratio['end_to_end_1']:.2f} "
-                "(> 1: faster than the official figure quoted in issue 7)"
-                + (f", 10 prompts: {ratio['end_to_end_10']:.2f}" if "end_to_end_10" in ratio else "")
-            )
         if "bfloat16_vs_float32" in entry:
             log(f"{name} bfloat16 vs float32: {entry['bfloat16_vs_float32']}")
     write_json(report, args.json)
