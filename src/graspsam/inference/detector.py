@@ -60,7 +60,8 @@ _DETECTORS: dict[str, DetectorFactory] = {}
 
 # Options `graspsam eval` hands to every model it builds; a factory may have no use for some of them
 # (GraspSAM brings its own SAM, the oracle needs none), but any other name is a mistake.
-SHARED_OPTIONS = frozenset({"device", "sam_checkpoint", "sam_backbone"})
+# ``postprocess`` names a decoding recipe ("default" or "paper"); detectors without grasp maps ignore it.
+SHARED_OPTIONS = frozenset({"device", "sam_checkpoint", "sam_backbone", "postprocess"})
 
 
 def check_shared_options(detector: str, options: dict[str, Any]) -> None:

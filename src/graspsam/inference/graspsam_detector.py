@@ -83,7 +83,7 @@ def build_graspsam_detector(
     precision: str = "float32",
     mask_gate: bool = False,
     tta: bool = False,
-    postprocess: PostprocessConfig | Mapping[str, Any] | None = None,
+    postprocess: PostprocessConfig | Mapping[str, Any] | str | None = None,
     grounding_model: str | Path | None = None,
     box_threshold: float = 0.35,
     **shared: Any,

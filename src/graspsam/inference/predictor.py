@@ -13,13 +13,14 @@ coordinate mapping stay inside. The image embedding and the prompt-independent h
 (``ImageFeatures``) are computed once in :meth:`GraspPredictor.set_image`; each prompt then costs only
 the prompt encoder, the two-way transformer and the heads, and several prompts share one batched call.
 
-Post-processing (maps -> ranked grasps) follows the official recipe, expressed at the map
-resolution instead of after a nearest x4 upsampling (the same filter, 4x fewer pixels per side):
+Post-processing (maps -> ranked grasps) follows the official recipe; by default it is expressed at
+the map resolution instead of after a nearest x4 upsampling (the same filter, 4x fewer pixels per side):
 Gaussian smoothing with sigma 2 / 2 / 1 input pixels on quality / angle / width, local maxima at least
 20 input pixels apart with quality >= 0.2 away from the border, jaw = opening / 2. One fix: the angle
 is smoothed through (cos 2θ, sin 2θ) rather than as an angle, so smoothing never averages across the
-±pi/2 wrap. Set ``mask_gate=True`` to only keep grasps inside the predicted mask (the official code
-ignores the mask).
+±pi/2 wrap. ``postprocess="paper"`` decodes exactly as the official eval.py does (upsampled maps,
+the angle map smoothed), and gives its grasps. Set ``mask_gate=True`` to only keep grasps inside the
+predicted mask (the official code ignores the mask).
 
 Not thread-safe: one predictor holds one image; the server serialises calls with a lock.
 """
@@ -68,12 +69,17 @@ class PostprocessConfig:
     # 'map': search peaks on the S/4 output maps with the distances scaled down (fast, the default);
     # 'input': nearest-upsample to the model input first, as the official eval does (slower).
     resolution: str = "map"
+    # 'vector': smooth (cos 2θ, sin 2θ) and convert (never averages across the ±90° wrap);
+    # 'angle': smooth the angle map itself, as the official eval does.
+    angle_smoothing: str = "vector"
 
     def __post_init__(self) -> None:
         if min(self.sigma_quality, self.sigma_angle, self.sigma_width, self.min_distance) < 0:
             raise ValueError("post-processing sigmas and min_distance must be >= 0")
         if self.resolution not in ("map", "input"):
             raise ValueError(f"resolution must be 'map' or 'input', got {self.resolution!r}")
+        if self.angle_smoothing not in ("vector", "angle"):
+            raise ValueError(f"angle_smoothing must be 'vector' or 'angle', got {self.angle_smoothing!r}")
         if self.jaw_ratio <= 0:
             raise ValueError(f"jaw_ratio must be > 0, got {self.jaw_ratio}")
 
@@ -86,6 +92,23 @@ class PostprocessConfig:
         if unknown:
             raise ValueError(f"unknown post-processing setting(s) {unknown}; choose from {sorted(names)}")
         return cls(**values)
+
+    @classmethod
+    def preset(cls, name: str) -> PostprocessConfig:
+        """A named recipe from :data:`POSTPROCESS_PRESETS`; an unknown name is an error naming them."""
+        if name not in POSTPROCESS_PRESETS:
+            known = ", ".join(POSTPROCESS_PRESETS)
+            raise ValueError(f"unknown post-processing {name!r}; choose from {known}")
+        return POSTPROCESS_PRESETS[name]
+
+
+# "default": the recipe at the S/4 map resolution with the angle smoothed as a vector (fast).
+# "paper": the official eval.py decoding step for step: nearest x4 upsampling to the model input,
+# Gaussian sigma 2 / 2 / 1 px there, the angle map itself smoothed; the same grasps as that code.
+POSTPROCESS_PRESETS: dict[str, PostprocessConfig] = {
+    "default": PostprocessConfig(),
+    "paper": PostprocessConfig(resolution="input", angle_smoothing="angle"),
+}
 
 
 @dataclass
@@ -162,8 +185,9 @@ class GraspPredictor:
         device: where to run; default: the model's device.
         text_detector: a text -> boxes grounder (e.g. :class:`graspsam.inference.language.GroundingDINO`)
             for ``text=`` prompts; built lazily with default weights on the first text prompt if None.
-        postprocess: :class:`PostprocessConfig`, or a mapping of its fields (for configs and the CLI's
-            ``--predictor-arg 'postprocess={"threshold": 0.1}'``).
+        postprocess: :class:`PostprocessConfig`, a mapping of its fields (for configs and the CLI's
+            ``--predictor-arg 'postprocess={"threshold": 0.1}'``), or a preset name:
+            ``"default"`` or ``"paper"`` (the official eval.py decoding, :data:`POSTPROCESS_PRESETS`).
         mask_threshold: mask logit threshold (SAM: 0.0).
         mask_gate: keep only grasp peaks inside the predicted mask.
         precision: ``"float32"`` or ``"bfloat16"`` (autocast; on CPUs with AVX512-BF16/AMX and GPUs).
@@ -191,7 +215,7 @@ class GraspPredictor:
         *,
         device: str | torch.device | None = None,
         text_detector: Any | None = None,
-        postprocess: PostprocessConfig | Mapping[str, Any] | None = None,
+        postprocess: PostprocessConfig | Mapping[str, Any] | str | None = None,
         mask_threshold: float = 0.0,
         mask_gate: bool = False,
         precision: str = "float32",
@@ -213,7 +237,9 @@ class GraspPredictor:
         if device is not None:
             self.model.to(device)
         self.text_detector = text_detector
-        if isinstance(postprocess, Mapping):
+        if isinstance(postprocess, str):
+            postprocess = PostprocessConfig.preset(postprocess)
+        elif isinstance(postprocess, Mapping):
             postprocess = PostprocessConfig.from_mapping(postprocess)
         self.postprocess_config = postprocess or PostprocessConfig()
         self.mask_threshold = float(mask_threshold)
@@ -625,6 +651,7 @@ class GraspPredictor:
             min_distance=max(1, round(cfg.min_distance * unit)),
             threshold=cfg.threshold,
             exclude_border=cfg.exclude_border,
+            angle_smoothing=cfg.angle_smoothing,
         )
         angle = (0.5 * torch.atan2(maps["angle_sin"], maps["angle_cos"])).cpu().numpy()
         quality = maps["quality"].cpu().numpy()

@@ -52,6 +52,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--tta", action="store_true",
                    help="test-time augmentation: every model's grasp maps averaged over the 8 flips / "
                    "quarter turns of its input (GraspSAM and the two-stage baselines alike)")
+    p.add_argument("--postprocess", choices=("default", "paper"), default="default",
+                   help="GraspSAM maps -> grasps: 'default' (at the map resolution, angle smoothed as a "
+                   "vector) or 'paper' (the official eval.py decoding: x4 nearest upsampling, the angle "
+                   "map smoothed; the two-stage baselines then also smooth the angle map)")
     p.add_argument(
         "--mask-iou-threshold",
         type=float,
@@ -130,6 +134,8 @@ def run(args: argparse.Namespace) -> int:
             kwargs["sam_backbone"] = args.sam_backbone
         if args.tta:
             kwargs["tta"] = True
+        if args.postprocess != "default":
+            kwargs["postprocess"] = args.postprocess
         try:
             det = build_detector(spec, rerank=args.rerank, **kwargs)
         except (ValueError, FileNotFoundError) as exc:

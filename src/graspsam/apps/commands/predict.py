@@ -72,6 +72,9 @@ def add_model_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--precision", choices=("float32", "bfloat16"), default="float32")
     g.add_argument("--device", default="cpu")
     g.add_argument("--mask-gate", action="store_true", help="only keep grasps inside the predicted mask")
+    g.add_argument("--postprocess", choices=("default", "paper"), default="default",
+                   help="maps -> grasps: 'default' (at the map resolution, angle smoothed as a vector) or "
+                   "'paper' (the official eval.py decoding: x4 nearest upsampling, the angle map smoothed)")
     g.add_argument("--tta", action="store_true",
                    help="test-time augmentation: average the predictions of the 8 flips / quarter turns of "
                    "the input (8x the encoder and decoder time)")
@@ -219,6 +222,7 @@ def make_predictor(args: argparse.Namespace) -> Any:
         precision=args.precision,
         mask_gate=args.mask_gate,
         tta=args.tta,
+        postprocess=getattr(args, "postprocess", "default"),
     )
 
 

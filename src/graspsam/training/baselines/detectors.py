@@ -209,15 +209,21 @@ def load_baseline(
     sam: Any = None,
     device: str = "cpu",
     tta: bool = False,
+    postprocess: str = "default",
     **shared: Any,
 ) -> TwoStageDetector:
     """A trained baseline (an ``export/`` folder or a training checkpoint folder) as a detector;
-    ``tta`` averages its grasp maps over the 8 symmetries (:meth:`TwoStageDetector.grasp_maps`)."""
+    ``tta`` averages its grasp maps over the 8 symmetries (:meth:`TwoStageDetector.grasp_maps`).
+
+    The maps are decoded at the network's own resolution; ``postprocess="paper"`` smooths the angle
+    map itself, as GG-CNN's post-processing (the official evaluation's) does."""
     from safetensors.torch import load_file
 
     from graspsam.inference.detector import check_shared_options
 
     check_shared_options("two-stage baseline", shared)
+    if postprocess not in ("default", "paper"):
+        raise ValueError(f"unknown post-processing {postprocess!r}; choose from default, paper")
 
     from graspsam.training.config import ModelConfig
     from graspsam.training.module import BaselineGraspModel, CheckpointError
@@ -246,6 +252,7 @@ def load_baseline(
     return TwoStageDetector(
         net, cfg.arch, size, cfg.baseline_modality, _load_sam(sam_backbone, sam_checkpoint, sam), device,
         tta=tta,
+        decode_kwargs={"angle_smoothing": "angle"} if postprocess == "paper" else None,
     )
 
 
