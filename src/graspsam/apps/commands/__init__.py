@@ -17,5 +17,6 @@ COMMAND_MODULES = [
     "serve",
     "benchmark",
     "export",
+    "convert",
     "weights",
 ]
