@@ -117,8 +117,9 @@ def _peak_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # KiB on Linux
 
 
-def _median_time(fn, repeats: int = 1) -> float:
-    fn()  # warm-up
+def _median_time(fn, repeats: int = 1, warmup: bool = True) -> float:
+    if warmup:
+        fn()
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -328,7 +329,8 @@ def official_child(args: dict[str, Any]) -> dict[str, Any]:
         with torch.no_grad():
             res["encoder_s"] = _median_time(lambda: model.image_encoder(x))
             res["e2e_1_s"] = _median_time(lambda: e2e(points))
-            res["e2e_10_s"] = _median_time(lambda: [e2e(p) for p in many])
+            # 10 separate calls (warmed up by the 1-prompt timing): the official code has no encode-once path.
+            res["e2e_10_s"] = _median_time(lambda: [e2e(p) for p in many], warmup=False)
     elif task == "train":
         model.train()  # the official adapter encoders make only Rein trainable here (train.py's order)
         params = [p for p in model.parameters() if p.requires_grad]
@@ -452,10 +454,12 @@ def ours_child(args: dict[str, Any]) -> dict[str, Any]:
         many = [{"point_coords": p, "point_labels": np.ones(POINTS)} for p in _prompts(10, 0)]
         one = [{"point_coords": points, "point_labels": np.ones(POINTS)}]
         x, _ = model.preprocess(image)
+        x = x.contiguous(memory_format=torch.channels_last)  # as the predictor feeds its model
         with torch.inference_mode():
             res["encoder_s"] = _median_time(lambda: model.encode_backbone(x))
         res["e2e_1_s"] = _median_time(lambda: (pred.set_image(image), pred.predict_batch(one)))
-        res["e2e_10_s"] = _median_time(lambda: (pred.set_image(image), pred.predict_batch(many)))
+        res["e2e_10_s"] = _median_time(lambda: (pred.set_image(image), pred.predict_batch(many)),
+                                       warmup=False)
     elif task == "train":
         from graspsam.training.config import LossConfig
         from graspsam.training.losses import GraspLoss

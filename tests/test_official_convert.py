@@ -142,3 +142,16 @@ def test_files_that_need_code_are_refused(tmp_path: Path, capsys) -> None:
     assert main(["convert", str(path), str(tmp_path / "out")]) == 2
     assert "not a plain tensor checkpoint" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_side_by_side_without_the_official_code_says_how_to_get_it(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "official_side_by_side.py"
+    for extra in ([], ["--official", str(tmp_path)]):
+        proc = subprocess.run([sys.executable, str(script), *extra], capture_output=True, text=True,
+                              timeout=60)
+        assert proc.returncode == 2
+        assert "git clone https://github.com/gist-ailab/GraspSAM" in proc.stdout
+    assert "is not a checkout of the official GraspSAM code" in proc.stdout
