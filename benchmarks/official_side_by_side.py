@@ -117,14 +117,21 @@ def _peak_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # KiB on Linux
 
 
-def _median_time(fn, repeats: int = 1, warmup: bool = True) -> float:
+_CPU: dict[str, float] = {}  # process CPU seconds of the last _median_time, per result key
+
+
+def _median_time(fn, repeats: int = 1, warmup: bool = True, key: str = "") -> float:
+    """Median wall seconds of ``fn``; its process CPU seconds (all threads) go to ``_CPU[key]``: on a
+    shared machine the wall time includes waiting for a core, the CPU time much less so."""
     if warmup:
         fn()
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    _CPU[key] = statistics.median(cpu)
     return statistics.median(times)
 
 
@@ -327,10 +334,10 @@ def official_child(args: dict[str, Any]) -> dict[str, Any]:
             return _official_top1(post, detect_grasps, grasps)
 
         with torch.no_grad():
-            res["encoder_s"] = _median_time(lambda: model.image_encoder(x))
-            res["e2e_1_s"] = _median_time(lambda: e2e(points))
+            res["encoder_s"] = _median_time(key="encoder_s", fn=lambda: model.image_encoder(x))
+            res["e2e_1_s"] = _median_time(key="e2e_1_s", fn=lambda: e2e(points))
             # 10 separate calls (warmed up by the 1-prompt timing): the official code has no encode-once path.
-            res["e2e_10_s"] = _median_time(lambda: [e2e(p) for p in many], warmup=False)
+            res["e2e_10_s"] = _median_time(key="e2e_10_s", fn=lambda: [e2e(p) for p in many], warmup=False)
     elif task == "train":
         model.train()  # the official adapter encoders make only Rein trainable here (train.py's order)
         params = [p for p in model.parameters() if p.requires_grad]
@@ -345,8 +352,9 @@ def official_child(args: dict[str, Any]) -> dict[str, Any]:
             loss["loss"].backward()
             opt.step()
 
-        res["train_s"] = _median_time(step)
+        res["train_s"] = _median_time(key="train_s", fn=step)
         res["trainable_params"] = sum(p.numel() for p in params)
+    res["cpu_s"] = dict(_CPU)
     res["peak_gb"] = _peak_gb()
     return res
 
@@ -456,10 +464,14 @@ def ours_child(args: dict[str, Any]) -> dict[str, Any]:
         x, _ = model.preprocess(image)
         x = x.contiguous(memory_format=torch.channels_last)  # as the predictor feeds its model
         with torch.inference_mode():
-            res["encoder_s"] = _median_time(lambda: model.encode_backbone(x))
-        res["e2e_1_s"] = _median_time(lambda: (pred.set_image(image), pred.predict_batch(one)))
-        res["e2e_10_s"] = _median_time(lambda: (pred.set_image(image), pred.predict_batch(many)),
-                                       warmup=False)
+            res["encoder_s"] = _median_time(key="encoder_s", fn=lambda: model.encode_backbone(x))
+
+        def e2e(prompts):
+            pred.set_image(image)
+            return pred.predict_batch(prompts)
+
+        res["e2e_1_s"] = _median_time(key="e2e_1_s", fn=lambda: e2e(one))
+        res["e2e_10_s"] = _median_time(key="e2e_10_s", fn=lambda: e2e(many), warmup=False)
     elif task == "train":
         from graspsam.training.config import LossConfig
         from graspsam.training.losses import GraspLoss
@@ -483,8 +495,9 @@ def ours_child(args: dict[str, Any]) -> dict[str, Any]:
             crit(out, target).total.backward()
             opt.step()
 
-        res["train_s"] = _median_time(step)
+        res["train_s"] = _median_time(key="train_s", fn=step)
         res["trainable_params"] = sum(p.numel() for p in params)
+    res["cpu_s"] = dict(_CPU)
     res["peak_gb"] = _peak_gb()
     return res
 
@@ -550,12 +563,14 @@ def time_backbone(official: Path, backbone: str, folder: Path, threads: int, pai
                 r = _run_child(side, {**base, "task": task}, folder)
                 runs[side].append(r)
                 log(f"  pair {i + 1}/{pairs} {side:<8} {task}: "
-                    + ", ".join(f"{k} {v:.3g}" for k, v in r.items() if isinstance(v, float)))
+                    + ", ".join(f"{k} {v:.3g}" for k, v in r.items() if isinstance(v, float))
+                    + " | CPU s " + ", ".join(f"{k} {v:.3g}" for k, v in r["cpu_s"].items()))
     med = {}
     for side, rs in runs.items():
         med[side] = {}
         for key in ("e2e_1_s", "e2e_10_s", "encoder_s", "train_s"):
             med[side][key] = statistics.median(r[key] for r in rs if key in r)
+            med[side][f"cpu_{key}"] = statistics.median(r["cpu_s"][key] for r in rs if key in r)
         med[side]["train_peak_gb"] = statistics.median(r["peak_gb"] for r in rs if r["task"] == "train")
     return {"median": med, "runs": runs}
 
@@ -565,14 +580,15 @@ ROWS = (("end to end, 1 prompt", "e2e_1_s"), ("10 prompts on one image", "e2e_10
 
 
 def format_table(name: str, med: dict[str, dict[str, float]]) -> str:
-    lines = [f"| {name} | official | ours | ratio |", "|---|---|---|---|"]
+    lines = [f"| {name} | official | ours | ratio | ratio of CPU s |", "|---|---|---|---|---|"]
     for label, key in ROWS:
         o, u = med["official"][key], med["ours"][key]
         extra_o = extra_u = ""
         if key == "train_s":
             extra_o = f", {med['official']['train_peak_gb']:.2f} GB"
             extra_u = f", {med['ours']['train_peak_gb']:.2f} GB"
-        lines.append(f"| {label} | {o:.2f} s{extra_o} | {u:.2f} s{extra_u} | {o / u:.2f}x |")
+        cpu = med["official"][f"cpu_{key}"] / med["ours"][f"cpu_{key}"]
+        lines.append(f"| {label} | {o:.2f} s{extra_o} | {u:.2f} s{extra_u} | {o / u:.2f}x | {cpu:.2f}x |")
     return "\n".join(lines)
 
 
