@@ -1,7 +1,7 @@
 """CPU speed of the GraspSAM model code, fast paths off (reference code) vs on.
 
 Per backbone (with the Rein adapter, random weights: speed does not depend on the values), at
-``--img-size`` (1024 = the issues' reference), float32 unless ``--bf16``:
+``--img-size`` (default 1024), float32 unless ``--bf16``:
 
 * ``encode``: ``GraspSAM.encode_image`` (SAM image encoder + Rein + prompt-independent decoder half),
 * ``decode``: ``GraspSAM.decode`` for one 10-point prompt,
@@ -26,17 +26,6 @@ import resource
 import subprocess
 import sys
 import time
-
-REFERENCE_WALL_S = {  # the issues' official-code figures: 1024 px, 2 threads, float32
-    ("mobile_sam", "encode"): 1.16,
-    ("mobile_sam", "decode"): 0.23,
-    ("mobile_sam", "e2e"): 1.43,
-    ("mobile_sam", "train"): 2.12,
-    ("efficient_sam_vitt", "encode"): 3.24,
-    ("efficient_sam_vitt", "decode"): 0.28,
-    ("efficient_sam_vitt", "e2e"): 3.69,
-    ("efficient_sam_vitt", "train"): 10.9,
-}
 
 
 def _timed(fn, reps: int) -> tuple[float, float]:
@@ -163,7 +152,7 @@ def main() -> None:
         print("RESULT " + json.dumps(r))
         return
     rows = []
-    print(f"{'backbone':<20}{'part':<8}{'fast':<6}{'cpu s':>8}{'wall s':>8}{'peak GB':>9}{'ref wall s':>11}")
+    print(f"{'backbone':<20}{'part':<8}{'fast':<6}{'cpu s':>8}{'wall s':>8}{'peak GB':>9}")
     for backbone in a.backbones.split(","):
         for task in a.tasks.split(","):
             for mode in ["ab"] if task == "ab" else a.modes.split(","):
@@ -191,11 +180,7 @@ def main() -> None:
                         if part not in res:
                             continue
                         cpu, wall = res[part]
-                        ref = REFERENCE_WALL_S.get((backbone, part)) if a.img_size == 1024 else None
-                        print(
-                            f"{backbone:<20}{part:<8}{m:<6}{cpu:>8.3f}{wall:>8.3f}{r['peak_gb']:>9.2f}"
-                            f"{ref if ref is not None else '-':>11}"
-                        )
+                        print(f"{backbone:<20}{part:<8}{m:<6}{cpu:>8.3f}{wall:>8.3f}{r['peak_gb']:>9.2f}")
                 if "bf16_max_abs_diff" in r:
                     print(
                         "  bf16 vs float32, max |diff| (max |float32|): "

@@ -6,6 +6,13 @@ Each configuration runs in its own process so its peak resident memory (ru_maxrs
 ``none+cache`` is the no-adapter model once the frozen encoder's outputs are cached (epochs >= 2).
 Random SAM weights (no download): speed and memory do not depend on the values.
 
+Per-step figures are the **median** over ``--steps`` timed steps after ``--warmup`` steps (default 2):
+the second step still pays for one-off work (the first optimiser step's state, allocator growth;
+measured here at 1 thread: 2.36 CPU s against 2.27-2.30 for the later ones), and a mean over three
+steps is pulled up by any step a shared machine disturbs. Every step's wall and CPU seconds are in
+the JSON. Only this machine's figures are printed: ratios to the official code come from
+``benchmarks/official_side_by_side.py --official DIR``, which measures both here.
+
     python benchmarks/train_throughput.py --img-size 1024 --batch 1 --steps 3
     python benchmarks/train_throughput.py --img-size 512 --backbones mobile_sam --json out.json
 """
@@ -15,16 +22,10 @@ from __future__ import annotations
 import argparse
 import json
 import resource
+import statistics
 import subprocess
 import sys
 import time
-
-REFERENCE = {  # the issue's official-code figures (1024 px, batch 1, 2 threads, float32)
-    ("mobile_sam", "rein"): (2.12, 2.6),
-    ("efficient_sam_vitt", "rein"): (10.9, 4.6),
-    ("mobile_sam", "none"): (1.49, None),
-    ("efficient_sam_vitt", "none"): (3.61, None),
-}
 
 
 def _one(
@@ -38,6 +39,7 @@ def _one(
     cache: bool,
     eval_images: int,
     reuse_memory: bool,
+    warmup: int = 2,
 ) -> dict:
     if reuse_memory:  # what `graspsam train` does on a CPU run (trainer.reuse_cpu_memory)
         from graspsam.utils.cpu_memory import reuse_freed_memory
@@ -93,14 +95,18 @@ def _one(
         loss.backward()
         opt.step()
 
-    step()  # warm-up (allocations, first-call overheads)
-    t0, c0 = time.perf_counter(), time.process_time()
-    for _ in range(steps):
+    for _ in range(warmup):  # allocations, the optimiser's state, first-call overheads
         step()
-    dt = (time.perf_counter() - t0) / steps
+    walls, cpus = [], []
+    for _ in range(steps):
+        t0, c0 = time.perf_counter(), time.process_time()
+        step()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    dt = statistics.median(walls)
     # CPU seconds per step over all threads: on a busy shared machine wall time overstates the cost;
     # cpu_s / threads is what the step would take with the threads to itself.
-    cpu = (time.process_time() - c0) / steps
+    cpu = statistics.median(cpus)
     result = {
         "backbone": backbone,
         "adapter": adapter + ("+cache" if cache else ""),
@@ -109,8 +115,11 @@ def _one(
         "threads": threads,
         "precision": precision,
         "reuse_cpu_memory": reuse_memory,
+        "warmup_steps": warmup,
         "train_s_per_step": dt,
         "train_cpu_s_per_step": cpu,
+        "train_s_each_step": walls,
+        "train_cpu_s_each_step": cpus,
         "train_samples_per_s": batch / dt,
         "trainable_params": sum(p.numel() for p in params),
     }
@@ -142,7 +151,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--img-size", type=int, default=1024)
     ap.add_argument("--batch", type=int, default=1)
-    ap.add_argument("--steps", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=3, help="timed steps (the median is reported)")
+    ap.add_argument("--warmup", type=int, default=2, help="untimed steps first (default 2)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--precision", choices=("fp32", "bf16"), default="fp32")
     ap.add_argument("--backbones", default="mobile_sam,efficient_sam_vitt")
@@ -167,13 +177,14 @@ def main() -> None:
             cache,
             a.eval_images,
             a.reuse_cpu_memory,
+            a.warmup,
         )
         print("RESULT " + json.dumps(r))
         return
     rows = []
     print(
         f"{'backbone':<20}{'adapter':<12}{'size':>5}{'batch':>6}{'s/step':>9}{'cpu s/step':>11}"
-        f"{'samples/s':>11}{'peak GB':>9}{'eval/s':>8}{'ref s/sample':>14}{'speed-up':>10}"
+        f"{'samples/s':>11}{'peak GB':>9}{'eval/s':>8}"
     )
     for backbone in a.backbones.split(","):
         for adapter in a.adapters.split(","):
@@ -188,6 +199,8 @@ def main() -> None:
                 str(a.batch),
                 "--steps",
                 str(a.steps),
+                "--warmup",
+                str(a.warmup),
                 "--threads",
                 str(a.threads),
                 "--precision",
@@ -202,20 +215,11 @@ def main() -> None:
                 print(f"{backbone:<20}{adapter:<12} failed: {proc.stderr.strip().splitlines()[-1:]}")
                 continue
             r = json.loads(line[0][7:])
-            ref = (
-                REFERENCE.get((backbone, adapter.removesuffix("+cache")))
-                if a.img_size == 1024 and a.batch == 1 and a.threads == 2 and a.precision == "fp32"
-                else None
-            )
-            r["reference_s_per_sample"] = ref[0] if ref else None
-            r["speedup_vs_reference"] = ref[0] * r["train_samples_per_s"] if ref else None
             rows.append(r)
             print(
                 f"{backbone:<20}{r['adapter']:<12}{r['img_size']:>5}{r['batch']:>6}{r['train_s_per_step']:>9.2f}"
                 f"{r['train_cpu_s_per_step']:>11.2f}{r['train_samples_per_s']:>11.3f}{r['peak_rss_gb']:>9.2f}"
                 f"{r.get('eval_samples_per_s', 0):>8.2f}"
-                f"{(ref[0] if ref else float('nan')):>14.2f}"
-                f"{(r['speedup_vs_reference'] or float('nan')):>10.2f}"
             )
     if a.json:
         from graspsam.utils.io import write_json
