@@ -113,6 +113,12 @@ def test_baseline_trains_and_runs_two_stage(arch, precision, tmp_path):
     assert det2.arch == arch
     det_tta = build_detector(str(tmp_path / "run" / "export"), sam=sam, tta=True)
     assert det_tta.tta and len(det_tta.predict(s["image"], [Prompt(box=np.array([10, 10, 60, 60]))])) == 1
+    # `graspsam eval --postprocess paper`: the baselines smooth the angle map itself, as GG-CNN's code.
+    paper = build_detector(str(tmp_path / "run" / "export"), sam=sam, postprocess="paper")
+    assert paper.decode_kwargs == {"angle_smoothing": "angle"} and det2.decode_kwargs == {}
+    assert len(paper.predict(s["image"], [Prompt(box=np.array([10, 10, 60, 60]))], top_k=3)[0].grasps) <= 3
+    with pytest.raises(ValueError, match="unknown post-processing 'fast'"):
+        build_detector(str(tmp_path / "run" / "export"), sam=sam, postprocess="fast")
 
 
 @pytest.mark.parametrize("arch, size", [("ggcnn", 60), ("grconvnet", 48)])
