@@ -81,8 +81,10 @@ def stage_data(args: argparse.Namespace) -> None:
     cfg = _data_config()
     appearance = args.appearance or cfg["train_appearance"]
     for name, spec in cfg["sets"].items():
+        # --overwrite: data_sim/ belongs to the recipe, and a set rendered with another appearance
+        # must be replaced, not mixed with (render refuses any other folder).
         cmd = [*_graspsam_cli(), "sim", "render", str(_manifest_path(cfg, name)), spec["out"],
-               "--workers", str(args.workers or cfg["workers"]), "--quiet",
+               "--workers", str(args.workers or cfg["workers"]), "--quiet", "--overwrite",
                "--json", str(RUNS / "data" / f"{name}.json")]
         if "scenes" in spec and "manifest" in spec:
             cmd += ["--scenes", str(spec["scenes"])]

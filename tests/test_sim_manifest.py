@@ -17,9 +17,9 @@ from graspsam.sim.appearance import AppearanceConfig, load_appearance, preset, s
 from graspsam.sim.generate import GenerateConfig, annotate, generate
 from graspsam.sim.gripper import Gripper
 from graspsam.sim.manifest import VERSION, Manifest, ManifestError, read_manifest, write_manifest
-from graspsam.sim.objects import random_urdf
 from graspsam.sim.render import (
     RenderConfig,
+    RenderError,
     camera_from_record,
     rebuild_scene,
     render_dataset,
@@ -37,9 +37,10 @@ CLUTTER = dict(kind="clutter", seed=3, image_size=96, candidates_per_object=3, m
 
 
 def _tree(root):
-    """{relative path: bytes} of every dataset file (the generator's bookkeeping folder excluded)."""
+    """{relative path: bytes} of every dataset file (the generator's and renderer's bookkeeping excluded)."""
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
-            if p.is_file() and ".graspsam_sim" not in p.parts and p.name != "manifest.jsonl.gz"}
+            if p.is_file() and ".graspsam_sim" not in p.parts
+            and p.name not in ("manifest.jsonl.gz", ".graspsam_render.json")}
 
 
 @pytest.fixture(scope="module")
@@ -129,21 +130,24 @@ def test_malformed_files_are_refused_with_the_reason(single_manifest, tmp_path, 
 
 
 # ------------------------------------------------------------------------------------------------ render
-def test_a_rebuilt_scene_renders_what_the_physics_saw():
+@pytest.mark.parametrize("names", [("ru003", "ru010", "ru040"), ("duck", "teddy", "mug")])
+def test_a_rebuilt_scene_renders_what_the_physics_saw(names):
     """Objects placed at their recorded settled poses (no physics) give the same pixels, depth and
-    masks as the scene the trials ran on, and the record is JSON-exact."""
+    masks as the scene the trials ran on, and the record is JSON-exact. The everyday URDFs have their
+    centre of mass off the link frame (the recorded pose is the former)."""
+    from graspsam.sim.render import object_lookup
+
+    specs = object_lookup("all")
     cfg = SceneConfig(kind="clutter", image_size=96, min_objects=3, max_objects=3)
     with World() as world:
-        scene = build_scene(world, [random_urdf(3), random_urdf(10), random_urdf(40)], cfg, 4)
+        scene = build_scene(world, [specs[n] for n in names], cfg, 4)
         ann = annotate_scene(scene, Gripper(world), np.random.default_rng(4),
                              AnnotationConfig(candidates_per_object=2))
         record = json.loads(json.dumps(scene_record(scene, ann, index=0, view=0)))
         rgb, depth = scene.rgb.copy(), scene.depth.copy()
         masks = [scene.mask(k).copy() for k in range(len(scene.objects))]
     with World() as fresh:
-        from graspsam.sim.render import object_lookup
-
-        again = rebuild_scene(fresh, record, "clutter", object_lookup("random_urdfs"))
+        again = rebuild_scene(fresh, record, "clutter", specs)
         np.testing.assert_array_equal(again.rgb, rgb)
         np.testing.assert_array_equal(again.depth, depth)
         for k, mask in enumerate(masks):
@@ -217,14 +221,28 @@ def test_depth_noise_switch_changes_only_the_stereo_depth(single_manifest, tmp_p
     assert {k for k in a if a[k] != b[k]} == {k for k in a if k.endswith("_stereo_depth.tiff")} != set()
 
 
-def test_one_switch_off_leaves_the_other_draws_alone(single_manifest):
-    record = read_manifest(single_manifest).scenes[0]
+@pytest.mark.parametrize("switch", sorted(SWITCHES))
+def test_one_switch_off_leaves_the_other_draws_alone(switch, clutter_manifest):
+    """Every part of a look is the same with one switch off as with all on, except that part."""
+    record = read_manifest(clutter_manifest).scenes[0]
     camera = camera_from_record(record["camera"])
-    both = sample_look(AppearanceConfig(light=True, exposure=True, camera=True), record, camera,
-                       np.random.default_rng(0), "single")
-    light_only = sample_look(AppearanceConfig(light=True), record, camera, np.random.default_rng(0), "single")
-    assert both.lighting == light_only.lighting
-    assert light_only.camera is None and light_only.gain == 1.0 and both.gain != 1.0
+    everything = AppearanceConfig(depth=True, **SWITCHES)
+    off = dataclasses.replace(everything, **{switch: getattr(AppearanceConfig(), switch)})
+    a = sample_look(everything, record, camera, np.random.default_rng(7), "clutter")
+    b = sample_look(off, record, camera, np.random.default_rng(7), "clutter")
+    changed = {f.name for f in dataclasses.fields(a) if _differs(getattr(a, f.name), getattr(b, f.name))}
+    expected = {"object_colour": {"colours"}, "object_texture_probability": {"textures"},
+                "table": {"table", "table_texture"}, "background_probability": {"background"},
+                "light": {"lighting"}, "camera": {"camera"}, "exposure": {"gain", "gamma"},
+                "white_balance": {"white_balance"}, "blur_probability": {"blur_sigma"},
+                "noise_sigma": {"noise_sigma"}, "jpeg_probability": {"jpeg_quality"}}[switch]
+    assert changed and changed <= expected, (switch, changed)
+
+
+def _differs(x, y) -> bool:
+    if hasattr(x, "pose") and hasattr(y, "pose"):
+        return not np.array_equal(x.pose, y.pose) or x.fov_deg != y.fov_deg
+    return x != y
 
 
 def test_a_moved_camera_keeps_each_grasp_on_its_world_anchor(single_manifest):
@@ -234,13 +252,25 @@ def test_a_moved_camera_keeps_each_grasp_on_its_world_anchor(single_manifest):
     anchors = np.asarray(record["grasps"][0]["anchors"])
     grasps = Grasps(rows[:, :2], rows[:, 2], rows[:, 3], rows[:, 4], 1.0)
     same = reproject_grasps(grasps, anchors, old, old)
-    np.testing.assert_allclose(same.center, grasps.center, atol=0.05)
+    # The anchor is the surface point under the centre pixel; the jaws' midpoint is the centre under
+    # perspective only to within a fraction of a pixel.
+    np.testing.assert_allclose(same.center, grasps.center, atol=0.5)
     np.testing.assert_allclose(np.cos(2 * (same.angle - grasps.angle)), 1.0, atol=1e-5)
     np.testing.assert_allclose(same.width, grasps.width, rtol=1e-3)
     moved = sample_look(AppearanceConfig(camera=True), record, old, np.random.default_rng(1), "single").camera
     assert moved is not None and not np.allclose(moved.pose, old.pose)
     new = reproject_grasps(grasps, anchors, old, moved)
-    np.testing.assert_allclose(new.center, moved.project(anchors[:, :3]), atol=1e-9)
+    assert not np.allclose(new.center, grasps.center, atol=1.0)  # the camera really moved
+    # Back from the new image: the jaw ends meet the anchor's plane where the anchor's ends are.
+    for g, a in zip(new, anchors):
+        (cx, cy), axis = g.center[0], g.axis[0]
+        ends = moved.intersect_plane(np.array([[cx, cy] - axis * g.width[0] / 2,
+                                               [cx, cy] + axis * g.width[0] / 2]), a[2])
+        direction = np.array([np.cos(a[3]), np.sin(a[3])]) * a[4] / 2
+        expect = np.stack([a[:2] - direction, a[:2] + direction])
+        if np.linalg.norm(ends[0, :2] - expect[0]) > np.linalg.norm(ends[0, :2] - expect[1]):
+            expect = expect[::-1]  # a grasp's two jaws are interchangeable
+        np.testing.assert_allclose(ends[:, :2], expect, atol=1e-6)
 
 
 def test_rendering_at_another_size_scales_the_rectangles(single_manifest, tmp_path):
@@ -258,9 +288,65 @@ def test_render_of_scenes_the_manifest_lacks_is_refused(single_manifest, tmp_pat
     m = read_manifest(single_manifest)
     partial = tmp_path / "partial.jsonl.gz"
     write_manifest(partial, Manifest({**m.header, "scenes_requested": 5}, m.scenes[:2]))
-    with pytest.raises(ValueError, match="lacks scenes \\[2\\]"):
+    with pytest.raises(RenderError, match="lacks scenes \\[2\\]"):
         render_dataset(partial, tmp_path / "out", RenderConfig(scenes=3))
-    assert render_dataset(partial, tmp_path / "out", RenderConfig(scenes=2))["scenes"] == 2
+    with pytest.raises(RenderError, match="lacks scenes \\[2, 3, 4\\]"):  # a whole render of it, too
+        render_dataset(partial, tmp_path / "out")
+    summary = render_dataset(partial, tmp_path / "out", RenderConfig(scenes=2))
+    assert summary["scenes"] == 2 and not summary["complete"]
+
+
+def test_render_refuses_to_mix_with_other_files(single_manifest, tmp_path):
+    """The loaders read every file they find: a render goes to an empty folder, the same render again,
+    or replaces an earlier render with overwrite; any other folder is refused."""
+    out = tmp_path / "out"
+    render_dataset(single_manifest, out, RenderConfig(scenes=2))
+    first = _tree(out)
+    render_dataset(single_manifest, out, RenderConfig(scenes=2))  # the same render: the same files
+    assert _tree(out) == first
+    with pytest.raises(RenderError, match="another render"):
+        render_dataset(single_manifest, out, RenderConfig(scenes=2, appearance=preset("randomized")))
+    stale = out / "stale.txt"
+    stale.write_text("left over")
+    render_dataset(single_manifest, out, RenderConfig(scenes=1, appearance=preset("randomized")),
+                   overwrite=True)
+    assert not stale.exists() and len(read_split(out)) == 1
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep")
+    for overwrite in (False, True):
+        with pytest.raises(RenderError, match="holds no render"):
+            render_dataset(single_manifest, other, overwrite=overwrite)
+    assert (other / "notes.txt").read_text() == "keep"
+
+
+def read_split(root):
+    files = [root / "splits" / name for name in ("seen.txt", "unseen.txt")]
+    return [key for path in files for key in path.read_text().split()]
+
+
+def test_shards_annotating_one_manifest_at_once_lose_nothing(single_manifest, tmp_path):
+    """Two shards of one run writing the same manifest at the same time (a job array): every scene of
+    both is in the file, the same records as one run's."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "shared.jsonl.gz"
+    cmd = [sys.executable, "-m", "graspsam.apps.cli", "sim", "annotate", str(path), "--kind", "single",
+           "--scenes", "3", "--seed", "5", "--split", "all", "--image-size", "96", "--candidates", "4",
+           "--quiet"]
+    procs = [subprocess.Popen([*cmd, "--shard", f"{i}/2"], stdout=subprocess.DEVNULL) for i in range(2)]
+    assert [p.wait(timeout=300) for p in procs] == [0, 0]
+    assert read_manifest(path).scenes == read_manifest(single_manifest).scenes
+
+
+def test_extending_with_another_physics_version_is_refused(single_manifest, tmp_path):
+    m = read_manifest(single_manifest)
+    old = tmp_path / "old.jsonl.gz"
+    write_manifest(old, Manifest({**m.header, "written_by": {"graspsam": "0.0.1", "bullet_api": "1"}},
+                                 m.scenes[:2]))
+    with pytest.raises(ManifestError, match="two physics versions"):
+        annotate(old, GenerateConfig(scenes=3, **SINGLE))
 
 
 # ------------------------------------------------------------------------------------------------ configs
@@ -281,6 +367,15 @@ def test_appearance_configs_load_and_bad_ones_are_named(tmp_path):
         preset("fancy")
     with pytest.raises(FileNotFoundError, match="preset"):
         load_appearance(tmp_path / "missing.yaml")
+    bad_configs = [(dict(gamma_range=(0.0, 1.0)), "gamma_range"), (dict(white_balance=1.0), "white_balance"),
+                   (dict(fov_jitter_deg=50.0), "fov_jitter_deg"), (dict(noise_sigma=float("nan")), "finite"),
+                   (dict(camera="no"), "true or false"), (dict(gain_range=(1, 2, 3)), "gain_range"),
+                   (dict(depth_model={"step": 0}), "step"), (dict(depth_model={"noize": 1}), "noize")]
+    for bad, message in bad_configs:
+        with pytest.raises((ValueError, TypeError), match=message):
+            AppearanceConfig(**bad)
+    path.write_text("preset: randomized\ndepth_model: {noise: 0.003}\n")  # one key, the rest kept
+    assert load_appearance(path).depth_model == {**preset("randomized").depth_model, "noise": 0.003}
 
 
 def test_cli_annotate_then_render(tmp_path, capsys):

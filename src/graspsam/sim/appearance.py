@@ -13,8 +13,9 @@ Each randomisation has its own switch in :class:`AppearanceConfig`:
   drawn over the table's pixels), and a board of that table lying on a floor of another colour and
   texture, as in lab photographs;
 * light: direction, colour, ambient, diffuse and specular levels, shadows;
-* camera: distance, tilt and field of view redrawn within the annotated limits (the ranges the
-  scene's camera was drawn from), looking at the same point of the table;
+* camera: distance and tilt redrawn within the annotated limits (the ranges the scene's camera was
+  drawn from), the field of view jittered around the annotated 45 deg, looking at the same point of
+  the table;
 * sensor: exposure (gain and gamma), white balance, blur, noise and JPEG artefacts;
 * depth: the stereo-like noise model of the written stereo depth (holes at depth edges, dropouts,
   quantisation; :class:`graspsam.sim.writers.StereoDepthModel`).
@@ -92,6 +93,13 @@ class AppearanceConfig:
                                                                    "edge_dilation": 3})
 
     def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.type == "bool" and not isinstance(value, bool):
+                raise ValueError(f"appearance {f.name} must be true or false, got {value!r}")
+            if f.type == "float" and (isinstance(value, bool) or not isinstance(value, (int, float))
+                                      or not math.isfinite(value)):
+                raise ValueError(f"appearance {f.name} must be a finite number, got {value!r}")
         for name in ("object_texture_probability", "background_probability", "blur_probability",
                      "jpeg_probability"):
             p = getattr(self, name)
@@ -99,17 +107,28 @@ class AppearanceConfig:
                 raise ValueError(f"appearance {name} must be a probability in [0, 1], got {p}")
         for name in ("saturation_range", "value_range", "object_texture_strength", "board_size",
                      "gain_range", "gamma_range", "blur_sigma", "jpeg_quality"):
-            lo, hi = getattr(self, name)
-            if not 0 <= lo <= hi:
+            value = getattr(self, name)
+            if (not isinstance(value, (list, tuple)) or len(value) != 2
+                    or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in value)
+                    or not 0 <= value[0] <= value[1]):
                 raise ValueError(f"appearance {name} must be a range [lo, hi] with 0 <= lo <= hi, "
-                                 f"got {[lo, hi]}")
-            setattr(self, name, (lo, hi))
+                                 f"got {value!r}")
+            setattr(self, name, (value[0], value[1]))
         if not 1 <= self.jpeg_quality[0] <= self.jpeg_quality[1] <= 100:
             raise ValueError(f"appearance jpeg_quality must lie in [1, 100], got {list(self.jpeg_quality)}")
-        if self.hue_jitter < 0 or self.white_balance < 0 or self.noise_sigma < 0 or self.fov_jitter_deg < 0:
-            raise ValueError("appearance hue_jitter, white_balance, noise_sigma and fov_jitter_deg "
-                             "must be >= 0")
-        StereoDepthModel(**self.depth_model)  # names the unknown key, if any
+        if self.gamma_range[0] <= 0:
+            raise ValueError(f"appearance gamma_range must be above 0, got {list(self.gamma_range)}")
+        if min(self.hue_jitter, self.noise_sigma, self.fov_jitter_deg) < 0:
+            raise ValueError("appearance hue_jitter, noise_sigma and fov_jitter_deg must be >= 0")
+        if not 0 <= self.white_balance < 1:
+            raise ValueError(f"appearance white_balance must be in [0, 1) (a channel gain 1 ± it), "
+                             f"got {self.white_balance}")
+        if self.fov_jitter_deg >= 40:
+            raise ValueError(f"appearance fov_jitter_deg must be below 40 (the 45 deg field of view ± it), "
+                             f"got {self.fov_jitter_deg}")
+        if not isinstance(self.depth_model, dict):
+            raise ValueError(f"appearance depth_model must be a mapping, got {self.depth_model!r}")
+        StereoDepthModel(**self.depth_model)  # names an unknown key or a bad value
 
     @property
     def enabled(self) -> bool:
@@ -167,7 +186,10 @@ def load_appearance(spec: str | Path | dict[str, Any] | AppearanceConfig | None)
         if not isinstance(data, dict):
             raise ValueError(f"{path}: an appearance config must be a mapping, got {type(data).__name__}")
     base = preset(str(data.pop("preset"))) if "preset" in data else AppearanceConfig()
-    return AppearanceConfig.from_dict({**base.to_dict(), **data})
+    merged = {**base.to_dict(), **data}
+    if isinstance(data.get("depth_model"), dict):  # key by key: a YAML sets one parameter, keeps the rest
+        merged["depth_model"] = {**base.depth_model, **data["depth_model"]}
+    return AppearanceConfig.from_dict(merged)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -26,6 +26,7 @@ import multiprocessing as mp
 import sys
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -279,25 +280,36 @@ def annotate(manifest: str | Path, config: GenerateConfig,
 
     path = Path(manifest)
     settings = generator_settings(config)
-    scenes: list[dict[str, Any]] = []
-    requested = config.scenes
-    if path.exists():
+    header = make_header(settings, config.scenes)
+
+    def merged_with_disk(fresh: list[dict[str, Any]]) -> Manifest:
+        """What the file holds now (other shards may have written it since) plus ``fresh``."""
+        if not path.exists():
+            return Manifest(header, list(fresh))
         old = read_manifest(path)
         diff = {k: (old.header["generator"].get(k), v) for k, v in settings.items()
                 if old.header["generator"].get(k) != v}
         if diff:
             raise ManifestError(f"{path} holds scenes made with other settings ({diff}: stored, requested); "
                                 "use another manifest path or the same settings")
-        scenes, requested = old.scenes, max(old.scenes_requested, config.scenes)
-    have = {int(s["index"]) for s in scenes}
+        ours, theirs = header["written_by"].get("bullet_api"), old.header["written_by"].get("bullet_api")
+        if ours != theirs:
+            raise ManifestError(f"{path} was annotated with Bullet API {theirs}, this machine has {ours}: "
+                                "scenes of two physics versions are not mixed; use another manifest path")
+        requested = max(old.scenes_requested, config.scenes)
+        return Manifest({**old.header, "scenes_requested": requested}, merge_scenes(old.scenes, fresh))
+
+    with _manifest_lock(path):
+        have = set(merged_with_disk([]).indices())
     shard_i, shard_n = config.shard
     todo = [i for i in range(config.scenes) if i % shard_n == shard_i and i not in have]
-    header = make_header(settings, requested)
     fresh: list[dict[str, Any]] = []
     t0 = last_save = time.perf_counter()
 
     def save() -> None:
-        write_manifest(path, Manifest(header, merge_scenes(scenes, fresh)))
+        # Under the lock, merged with what is on disk: shards of one run (--shard i/N) may share the file.
+        with _manifest_lock(path):
+            write_manifest(path, merged_with_disk(fresh))
 
     try:
         for k, done in enumerate(_run(None, config, todo, _timed_record), 1):
@@ -312,11 +324,25 @@ def annotate(manifest: str | Path, config: GenerateConfig,
         save()
     elapsed = time.perf_counter() - t0
     result = read_manifest(path)
-    return {"manifest": str(path), "kind": config.kind, "scenes_requested": requested,
+    return {"manifest": str(path), "kind": config.kind, "scenes_requested": result.scenes_requested,
             "scenes_this_run": len(todo), "scenes": len(result.scenes), "complete": result.complete,
             "scenes_failed": sum(1 for s in result.scenes if "error" in s), **result.stats(),
             "bytes": path.stat().st_size, "seconds": round(elapsed, 2),
             "scenes_per_minute": round(60 * len(todo) / elapsed, 2) if todo and elapsed > 0 else None}
+
+
+@contextmanager
+def _manifest_lock(path: Path) -> Iterator[None]:
+    """An exclusive lock on ``<manifest>.lock`` (POSIX advisory; shards on one file system)."""
+    import fcntl
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def _run(out: Path | None, config: GenerateConfig, todo: list[int],

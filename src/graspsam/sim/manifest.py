@@ -21,7 +21,8 @@ camera, the package's convention: radians counter-clockwise on screen), the same
 (the surface point under its centre, the closing direction and the opening, metres; what lets a
 render from another camera place the rectangle again) and the outcome of its trial. A candidate
 succeeded if and only if its outcome is ``"lifted"``; ``"skipped:<why>"`` marks one the geometric
-pre-check ruled out (neither positive nor negative). Floats are written with Python's shortest exact
+pre-check ruled out, ``"untried"`` one an annotation that stops after enough positives never tried
+(neither is positive or negative). Floats are written with Python's shortest exact
 representation, so a manifest read back gives the same float64 values bit for bit.
 
 The gzip stream is written with no file name and a zero timestamp, so the same scenes always give the
@@ -98,6 +99,8 @@ class Manifest:
             for grasps in scene["grasps"]:
                 for outcome in grasps["outcomes"]:
                     out["candidates"] += 1
+                    if outcome == "untried":  # an annotation told to stop after enough positives
+                        continue
                     if outcome.startswith(SKIPPED_PREFIX):
                         out["skipped"] += 1
                         continue
@@ -184,11 +187,16 @@ def read_manifest(path: str | Path) -> Manifest:
         if len(scene["grasps"]) != len(scene["objects"]):
             raise ManifestError(f"{path}, line {number}: {len(scene['objects'])} objects but "
                                 f"{len(scene['grasps'])} grasp lists")
-        for grasps in scene["grasps"]:
-            n = len(grasps["candidates"])
-            if len(grasps["outcomes"]) != n or len(grasps["anchors"]) != n:
-                raise ManifestError(f"{path}, line {number}: candidates, anchors and outcomes differ "
-                                    "in length")
+        try:
+            for grasps in scene["grasps"]:
+                n = len(grasps["candidates"])
+                if len(grasps["outcomes"]) != n or len(grasps["anchors"]) != n:
+                    raise ManifestError(f"{path}, line {number}: candidates, anchors and outcomes differ "
+                                        "in length")
+                if not all(isinstance(o, str) for o in grasps["outcomes"]):
+                    raise ManifestError(f"{path}, line {number}: an outcome is not a string")
+        except (KeyError, TypeError) as exc:
+            raise ManifestError(f"{path}, line {number}: malformed grasp entry ({exc!r})") from exc
         scenes.append(scene)
     if "scenes" in header and header["scenes"] != len(scenes):
         raise ManifestError(f"{path}: the header announces {header['scenes']} scenes but the file holds "

@@ -94,15 +94,20 @@ def scene_record(scene: Scene, annotations: list[ObjectAnnotation], index: int, 
     }
 
 
+# Labels that make a candidate neither positive nor negative: never tried (an annotation that stopped
+# early), or hidden from a moved camera (render time only, never in a manifest).
+UNLABELLED = ("untried", "hidden")
+
+
 def _annotation(cands: Grasps, labels: list[str]) -> ObjectAnnotation:
     """Positives (``lifted``) and negatives (failed trials) of candidates with their outcome labels."""
     pos = [k for k, o in enumerate(labels) if o == SUCCESS]
     neg = [k for k, o in enumerate(labels)
-           if o != SUCCESS and o != "untried" and not o.startswith(SKIPPED_PREFIX)]
+           if o != SUCCESS and o not in UNLABELLED and not o.startswith(SKIPPED_PREFIX)]
     skipped = sum(1 for o in labels if o.startswith(SKIPPED_PREFIX))
     outcomes = [({"candidate": k, "skipped": o[len(SKIPPED_PREFIX):]} if o.startswith(SKIPPED_PREFIX)
                  else {"candidate": k, "success": o == SUCCESS, "reason": o})
-                for k, o in enumerate(labels) if o != "untried"]
+                for k, o in enumerate(labels) if o not in UNLABELLED]
     return ObjectAnnotation(cands[pos] if pos else Grasps.empty(), cands[neg] if neg else Grasps.empty(),
                             len(pos) + len(neg), skipped, outcomes, cands)
 
@@ -143,6 +148,9 @@ def rebuild_scene(world: World, record: dict[str, Any], kind: str, specs: dict[s
         position = np.asarray(obj["position"], dtype=np.float64)
         orientation = np.asarray(obj["orientation_xyzw"], dtype=np.float64)
         body = world.add_object(spec, position, orientation)
+        # The record holds Bullet's base pose, the centre-of-mass frame; loadURDF places the link frame
+        # there, which differs for URDFs with an inertial offset (duck: 2 cm, teddy: 9 cm).
+        world.client.resetBasePositionAndOrientation(body, position.tolist(), orientation.tolist())
         rgba = colours[k] if colours is not None and colours[k] is not None else obj["rgba"]
         if rgba is not None:
             world.client.changeVisualShape(body, -1, rgbaColor=list(rgba))
@@ -158,8 +166,9 @@ def rebuild_scene(world: World, record: dict[str, Any], kind: str, specs: dict[s
 def reproject_grasps(grasps: Grasps, anchors: np.ndarray, old: Camera, new: Camera) -> Grasps:
     """The rectangles of ``grasps`` (pixels of camera ``old``) as seen by camera ``new``.
 
-    Each rectangle's centre and jaw ends are its world anchor (surface point, closing axis, opening)
-    projected into the new image; the jaw (finger width) scales with the focal length over depth.
+    Each rectangle's jaw ends are its world anchor's (surface point, closing axis, opening) projected
+    into the new image, its centre their midpoint; the jaw (finger width) scales with the focal length
+    over depth.
     Unchanged rectangles when ``new`` equals ``old`` up to the image size (a pure scaling).
     """
     if not len(grasps):
@@ -167,8 +176,10 @@ def reproject_grasps(grasps: Grasps, anchors: np.ndarray, old: Camera, new: Came
     a = np.asarray(anchors, dtype=np.float64).reshape(-1, 5)
     centre = a[:, :3]
     axis = np.stack([np.cos(a[:, 3]), np.sin(a[:, 3]), np.zeros(len(a))], axis=1) * (a[:, 4:5] / 2)
-    uv = new.project(centre)
     ends = new.project(np.concatenate([centre - axis, centre + axis]))
+    # The rectangle's centre is its jaws' midpoint in the image: under perspective that is not quite
+    # where the anchor point projects (well under a pixel apart), and the jaws are what a grasp is.
+    uv = (ends[len(a):] + ends[: len(a)]) / 2
     d = ends[len(a):] - ends[: len(a)]
     width = np.hypot(d[:, 0], d[:, 1])
     # Screen angles are counter-clockwise with y down: angle = atan2(-dy, dx).
@@ -198,18 +209,41 @@ def scaled_camera(camera: Camera, size: int) -> Camera:
 
 
 def _transform_annotations(annotations: list[ObjectAnnotation], record: dict[str, Any], old: Camera,
-                           new: Camera, factor: float) -> list[ObjectAnnotation]:
+                           new: Camera, factor: float, depth: np.ndarray | None = None
+                           ) -> list[ObjectAnnotation]:
     """The annotations in the pixels of the camera that drew the images: ``new`` if it moved, else the
-    recorded camera at ``factor`` times the size."""
+    recorded camera at ``factor`` times the size.
+
+    Under a moved camera a rectangle whose centre left the image, or whose surface point is hidden
+    behind something nearer (``depth``, the new render's), is neither positive nor negative."""
     out = []
     for ann, grasps in zip(annotations, record["grasps"]):
         cands = ann.candidates if ann.candidates is not None else Grasps.empty()
+        labels = list(grasps["outcomes"])
         if new is not old:
-            cands = reproject_grasps(cands, np.asarray(grasps["anchors"]), old, new)
+            anchors = np.asarray(grasps["anchors"], dtype=np.float64).reshape(-1, 5)
+            cands = reproject_grasps(cands, anchors, old, new)
+            if depth is not None and len(cands):
+                for k in np.flatnonzero(~_seen(cands.center, anchors[:, :3], new, depth)):
+                    labels[k] = "hidden"
         else:
             cands = scale_grasps(cands, factor)
-        out.append(_annotation(cands, grasps["outcomes"]))
+        out.append(_annotation(cands, labels))
     return out
+
+
+def _seen(centres: np.ndarray, points: np.ndarray, camera: Camera, depth: np.ndarray,
+          tolerance: float = 0.005) -> np.ndarray:
+    """Whether each world point (drawn at pixel ``centres``) is inside the image and not behind a
+    surface more than ``tolerance`` metres nearer in the rendered ``depth``."""
+    h, w = depth.shape
+    col, row = np.floor(centres[:, 0]).astype(int), np.floor(centres[:, 1]).astype(int)
+    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    z = (np.linalg.inv(camera.pose) @ np.c_[points, np.ones(len(points))].T).T[:, 2]
+    seen = inside.copy()
+    d = depth[row[inside], col[inside]]
+    seen[inside] = ~(np.isfinite(d) & (d < z[inside] - tolerance))
+    return seen
 
 
 # ------------------------------------------------------------------------------------------------
@@ -284,7 +318,7 @@ class SceneRenderer:
         annotations = annotations_from_record(record)
         moved = camera is not base
         annotations = _transform_annotations(annotations, record, recorded, camera if moved else recorded,
-                                             size / recorded.width)
+                                             size / recorded.width, depth=scene.depth if moved else None)
         if moved:
             annotations = [_visible_only(a, scene, k) for k, a in enumerate(annotations)]
         if look is not None:
@@ -302,19 +336,13 @@ class SceneRenderer:
 
 
 def _visible_only(ann: ObjectAnnotation, scene: Scene, k: int, min_pixels: int = 30) -> ObjectAnnotation:
-    """Under a moved camera: no sample for an object it barely sees, and no rectangle whose centre left
-    the image (the annotation camera saw every kept object, this one may not)."""
+    """Under a moved camera, no sample for an object it barely sees (the annotation camera saw every
+    kept object, this one may not); ``min_pixels`` at 256 px, scaled with the image area."""
     h, w = scene.rendering.segmentation.shape
-    if int(scene.mask(k).sum()) < min_pixels:
+    if int(scene.mask(k).sum()) < min_pixels * h * w / 256**2:
         return ObjectAnnotation(Grasps.empty(), Grasps.empty(), ann.trials, ann.skipped, ann.outcomes,
                                 ann.candidates)
-
-    def inside(g: Grasps) -> Grasps:
-        ok = (g.center[:, 0] >= 0) & (g.center[:, 0] < w) & (g.center[:, 1] >= 0) & (g.center[:, 1] < h)
-        return g[ok] if len(g) else g
-
-    return ObjectAnnotation(inside(ann.positives), inside(ann.negatives), ann.trials, ann.skipped,
-                            ann.outcomes, ann.candidates)
+    return ann
 
 
 _WORKER: dict[str, Any] = {}
@@ -331,24 +359,54 @@ def _worker_render(record: dict[str, Any]) -> tuple[int, list[dict[str, Any]]]:
     return int(record["index"]), _WORKER["renderer"].render(record)
 
 
+class RenderError(ValueError):
+    """A render that cannot be made as asked (scenes the manifest lacks, an occupied output folder)."""
+
+
+RENDER_MARKER = ".graspsam_render.json"
+
+
 def render_dataset(manifest: str | Path | Manifest, out: str | Path, config: RenderConfig | None = None,
-                   progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+                   progress: Callable[[int, int], None] | None = None,
+                   overwrite: bool = False) -> dict[str, Any]:
     """Render every scene of ``manifest`` (or the first ``config.scenes``) into ``out``; returns a summary.
 
-    The output depends only on the manifest and ``config``: rendering twice gives the same files.
+    The output depends only on the manifest and ``config``: rendering twice gives the same files. A
+    manifest that lacks any of the scenes asked for is refused (annotate them first), and so is an
+    ``out`` that holds anything but a render of the same manifest with the same options (the loaders
+    read every file they find, so stale files would mix with new ones); ``overwrite`` replaces an
+    earlier render (a folder with the render marker, never another folder).
     """
+    import hashlib
+    import json
+    import shutil
+
     from graspsam.sim.writers import write_split_files
 
     config = config or RenderConfig()
     m = manifest if isinstance(manifest, Manifest) else read_manifest(manifest)
-    records = [s for s in m.scenes if config.scenes is None or int(s["index"]) < config.scenes]
-    if config.scenes is not None and len(records) < min(config.scenes, m.scenes_requested):
-        wanted = set(range(min(config.scenes, m.scenes_requested)))
-        missing = sorted(wanted - {int(s["index"]) for s in records})
-        raise ValueError(f"the manifest lacks scenes {missing[:10]}{'...' if len(missing) > 10 else ''} "
-                         f"of the first {config.scenes}: annotate them first")
+    count = m.scenes_requested if config.scenes is None else min(config.scenes, m.scenes_requested)
+    records = [s for s in m.scenes if int(s["index"]) < count]
+    missing = sorted(set(range(count)) - {int(s["index"]) for s in records})
+    if missing:
+        raise RenderError(f"the manifest lacks scenes {missing[:10]}{'...' if len(missing) > 10 else ''} "
+                          f"of the first {count}: annotate them first (or render fewer with --scenes)")
     out = Path(out)
+    content = json.dumps([m.header["generator"], records], sort_keys=True, separators=(",", ":"))
+    marker = {"manifest_sha256": hashlib.sha256(content.encode()).hexdigest(), "scenes": count,
+              "image_size": config.image_size, "seed": config.seed,
+              "appearance": config.appearance.to_dict() if config.appearance is not None else None}
+    if out.exists() and any(out.iterdir()):
+        previous = out / RENDER_MARKER
+        same = previous.is_file() and json.loads(previous.read_text()) == marker
+        if not same and previous.is_file() and overwrite:
+            shutil.rmtree(out)
+        elif not same:
+            why = ("holds another render (other manifest or options); pass overwrite (--overwrite) to "
+                   "replace it" if previous.is_file() else "is not empty and holds no render")
+            raise RenderError(f"{out} {why}: stale files would mix with the new ones")
     out.mkdir(parents=True, exist_ok=True)
+    (out / RENDER_MARKER).write_text(json.dumps(marker, indent=1))
     generator = dict(m.header["generator"])
     t0 = time.perf_counter()
     done: dict[int, list[dict[str, Any]]] = {}
@@ -360,6 +418,7 @@ def render_dataset(manifest: str | Path | Manifest, out: str | Path, config: Ren
     n_seen, n_unseen = write_split_files(out, samples)
     elapsed = time.perf_counter() - t0
     return {"out": str(out), "kind": m.kind, "layout": m.layout, "scenes": len(records),
+            "complete": count == m.scenes_requested,
             "scenes_without_grasps": sum(1 for v in done.values() if not v), "samples": len(samples),
             "base": n_seen, "new": n_unseen, "image_size": config.image_size or m.image_size,
             "appearance": (config.appearance.to_dict() if config.appearance is not None else None),

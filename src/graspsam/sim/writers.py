@@ -90,6 +90,20 @@ class StereoDepthModel:
     dropout: float = 0.002  # fraction of pixels invalid at random
     step: float = 1e-4  # quantisation step, metres
 
+    def __post_init__(self) -> None:
+        for name in ("noise", "edge_gradient", "dropout", "step"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+                raise ValueError(f"stereo depth model {name} must be a finite number, got {value!r}")
+        if self.noise < 0 or self.edge_gradient <= 0 or self.step <= 0:
+            raise ValueError("stereo depth model noise must be >= 0, edge_gradient and step > 0")
+        if not 0 <= self.dropout <= 1:
+            raise ValueError(f"stereo depth model dropout must be a fraction in [0, 1], got {self.dropout}")
+        d = self.edge_dilation
+        if not isinstance(d, int) or isinstance(d, bool) or d < 0:
+            raise ValueError(f"stereo depth model edge_dilation must be a whole number >= 0, "
+                             f"got {self.edge_dilation!r}")
+
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
 

@@ -69,6 +69,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ren.add_argument("--scenes", type=int, default=None, metavar="N",
                      help="render only the first N scenes (indices 0..N-1; default all)")
     ren.add_argument("--workers", type=int, default=1, help="parallel processes on this machine")
+    ren.add_argument("--overwrite", action="store_true",
+                     help="replace an earlier render in OUT (a folder 'sim render' wrote; never another)")
     ren.add_argument("--quiet", action="store_true", help="no progress lines")
     ren.add_argument("--json", metavar="OUT", default=None,
                      help="write the run summary as JSON ('-' = stdout)")
@@ -137,12 +139,16 @@ def _generate_config(args: argparse.Namespace) -> Any:
 
 def run_annotate(args: argparse.Namespace) -> int:
     from graspsam.sim.generate import annotate, print_progress
+    from graspsam.sim.manifest import ManifestError
     from graspsam.utils.io import write_json
 
     try:
-        summary = annotate(args.manifest, _generate_config(args),
-                           progress=None if args.quiet else print_progress)
-    except (ValueError, FileNotFoundError) as exc:
+        config = _generate_config(args)
+    except ValueError as exc:
+        raise _usage_error(str(exc)) from exc
+    try:
+        summary = annotate(args.manifest, config, progress=None if args.quiet else print_progress)
+    except (ManifestError, FileNotFoundError) as exc:
         raise _usage_error(str(exc)) from exc
     if args.json is not None:
         write_json(summary, args.json)
@@ -162,11 +168,18 @@ def run_render(args: argparse.Namespace) -> int:
         if k == n or k % 50 == 0:
             print(f"[{k}/{n}] scenes rendered", file=sys.stderr)
 
+    from graspsam.sim.manifest import ManifestError
+    from graspsam.sim.render import RenderError
+
     try:
         config = RenderConfig(image_size=args.image_size, seed=args.seed, scenes=args.scenes,
                               workers=args.workers, appearance=load_appearance(args.appearance))
-        summary = render_dataset(args.manifest, args.out, config, progress=None if args.quiet else progress)
     except (ValueError, FileNotFoundError) as exc:
+        raise _usage_error(f"--appearance / options: {exc}") from exc
+    try:
+        summary = render_dataset(args.manifest, args.out, config, progress=None if args.quiet else progress,
+                                 overwrite=args.overwrite)
+    except (ManifestError, RenderError, FileNotFoundError) as exc:
         raise _usage_error(str(exc)) from exc
     if args.json is not None:
         write_json(summary, args.json)
