@@ -101,6 +101,8 @@ def hub_state(monkeypatch: pytest.MonkeyPatch):
 
     monkeypatch.setattr(language, "_UNREACHABLE", {})
     monkeypatch.setattr(hub_constants, "HF_HUB_OFFLINE", False)
+    # No test opens a connection: the hub probe answers "reachable" unless a test says otherwise.
+    monkeypatch.setattr(language, "hub_reachable", lambda timeout=language.HUB_PROBE_SECONDS: True)
     monkeypatch.setenv("HF_HUB_OFFLINE", "0")
     monkeypatch.setenv("GRASPSAM_OFFLINE", "0")
     return hub_constants
@@ -186,3 +188,31 @@ def test_pickle_only_folder_is_refused_without_unpickling(
     with pytest.raises(PickleWeightsRefused, match=r"pytorch_model\.bin.*only safetensors") as info:
         GroundingDINO(tmp_path)
     assert "weights_only" not in str(info.value) and calls == []
+
+
+def test_an_unreachable_hub_fails_at_once_without_the_hub_retries(monkeypatch: pytest.MonkeyPatch,
+                                                                  hub_state) -> None:
+    """The first text prompt on a machine that cannot reach the hub: one short probe instead of
+    huggingface_hub's retries, then the process is offline and the answer is remembered."""
+    from graspsam.inference import language
+
+    calls = _failing_hub(monkeypatch)
+    probes: list[float] = []
+    monkeypatch.setattr(language, "hub_reachable", lambda timeout=language.HUB_PROBE_SECONDS:
+                        probes.append(timeout) or False)
+    with pytest.raises(LanguageModelUnavailable, match=r"no connection to huggingface\.co:443"):
+        GroundingDINO("some-org/some-model")
+    assert calls == [True] and probes == [language.HUB_PROBE_SECONDS]  # the cache only, no download
+    assert hub_state.HF_HUB_OFFLINE is True
+    with pytest.raises(LanguageModelUnavailable):
+        GroundingDINO("some-org/some-model")
+    assert calls == [True] and len(probes) == 1
+
+
+def test_hub_address_follows_hf_endpoint(monkeypatch: pytest.MonkeyPatch) -> None:
+    from graspsam.inference.language import hub_address
+
+    monkeypatch.delenv("HF_ENDPOINT", raising=False)
+    assert hub_address() == ("huggingface.co", 443)
+    monkeypatch.setenv("HF_ENDPOINT", "http://127.0.0.1:8123")
+    assert hub_address() == ("127.0.0.1", 8123)

@@ -204,6 +204,28 @@ def _nms(boxes: np.ndarray, order: list[int], iou_max: float) -> list[int]:
     return kept
 
 
+HUB_PROBE_SECONDS = 2.0
+
+
+def hub_address() -> tuple[str, int]:
+    """(host, port) of the HuggingFace hub this process would download from (``HF_ENDPOINT``)."""
+    from urllib.parse import urlparse
+
+    url = urlparse(os.environ.get("HF_ENDPOINT") or "https://huggingface.co")
+    return url.hostname or "huggingface.co", url.port or (80 if url.scheme == "http" else 443)
+
+
+def hub_reachable(timeout: float = HUB_PROBE_SECONDS) -> bool:
+    """Whether a TCP connection to the hub opens within ``timeout`` seconds."""
+    import socket
+
+    try:
+        with socket.create_connection(hub_address(), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
 def _load(source: str, local_files_only: bool | None) -> tuple[Any, Any]:
     try:
         from transformers import GroundingDinoForObjectDetection, GroundingDinoProcessor
@@ -242,6 +264,11 @@ def _load(source: str, local_files_only: bool | None) -> tuple[Any, Any]:
         try:  # a copy in the local HF cache needs no network round trip
             return load(True)
         except (OSError, ValueError):
+            if not hub_reachable():
+                # huggingface_hub retries an unreachable hub for ~25-30 s; one short connection
+                # attempt answers the same question in at most HUB_PROBE_SECONDS.
+                host, port = hub_address()
+                raise OSError(f"no connection to {host}:{port} within {HUB_PROBE_SECONDS:g} s") from None
             return load(False)
     except (OSError, ValueError) as exc:
         where = (
