@@ -86,3 +86,28 @@ def test_bad_shapes_are_rejected():
         rect_iou_exact(np.zeros((1, 3, 2)), np.zeros((1, 4, 2)))
     with pytest.raises(ValueError, match="NaN"):
         rect_iou_raster(np.full((1, 4, 2), np.nan), np.zeros((1, 4, 2)))
+
+
+def test_a_rectangle_larger_than_any_image_costs_no_huge_canvas(monkeypatch):
+    """A diverging model's opening of millions of pixels: the IoU is its intersection with the other
+    rectangle over its geometric area, as the filled pixels would give to within the perimeter."""
+    import tracemalloc
+
+    from graspsam.evaluation import iou as iou_module
+    from graspsam.structures.grasps import Grasps
+
+    gt = Grasps([[50.0, 40.0]], 0.3, 30.0, 12.0, 1.0).corners
+    wide = Grasps([[60.0, 45.0]], 0.1, 200.0, 90.0, 1.0).corners
+    exact = iou_module.rect_iou_raster(wide, gt)
+    monkeypatch.setattr(iou_module, "HUGE_PIXELS", 1000)  # the same pair through the huge-rectangle path
+    approx = iou_module.rect_iou_raster(wide, gt)
+    assert exact[0, 0] > 0 and abs(approx[0, 0] - exact[0, 0]) / exact[0, 0] < 0.05
+    assert abs(iou_module.rect_iou_raster(gt, wide)[0, 0] - approx[0, 0]) < 1e-12
+    monkeypatch.undo()
+    giant = Grasps([[60.0, 45.0]], 0.1, 1.2e7, 6e6, 1.0).corners
+    tracemalloc.start()
+    value = iou_module.rect_iou_raster(giant, gt)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert 0.0 < value[0, 0] < 1e-9 and peak < 50e6
+    np.testing.assert_array_equal(iou_module.rect_iou_raster(giant, giant, pairwise=False), [0.0])

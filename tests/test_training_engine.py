@@ -417,3 +417,23 @@ def test_init_weights_starts_from_every_weight_of_a_saved_model(tmp_path):
                             f"model.init_weights={saved}").model)
     with pytest.raises(CheckpointError, match="neither a bundled model"):
         build_model(_config(tmp_path / "e", "backbone=tiny", "model.init_weights=nowhere").model)
+
+
+def test_a_fine_tuned_model_exports_with_its_frozen_sam(tmp_path):
+    """A run started from a saved model (model.init_weights) has no SAM file to point to: its export
+    carries every weight and loads on its own, the frozen SAM being the saved model's."""
+    from graspsam.inference.predictor import load_model
+    from graspsam.modeling.serialization import save_graspsam
+    from graspsam.training.module import build_model
+
+    source = build_model(_config(tmp_path / "a", "backbone=tiny", "adapter=none").model)
+    with torch.no_grad():
+        for p in source.parameters():
+            p.add_(torch.randn_like(p))
+    saved = save_graspsam(source, tmp_path / "saved", self_contained=True)
+    cfg = _config(tmp_path / "run", "backbone=tiny", "adapter=none", "epochs=1",
+                  "trainer.checkpoint_every_n_steps=0", f"model.init_weights={saved}")
+    _trained_cache(cfg, build_model(cfg.model), _image_samples(4, 0))
+    tuned = load_model(str(tmp_path / "run" / "export"))
+    frozen = {k: v for k, v in source.state_dict().items() if k.startswith("sam.image_encoder.")}
+    assert frozen and all(torch.equal(tuned.state_dict()[k], v) for k, v in frozen.items())

@@ -119,19 +119,22 @@ def _check_quads(q: np.ndarray, name: str) -> np.ndarray:
     return q
 
 
-def rasterize_polygon(poly: np.ndarray, include_boundary: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def rasterize_polygon(poly: np.ndarray, include_boundary: bool = True,
+                      window: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Integer pixels (rows, cols) filled for ``poly`` (K, 2) (x, y), as ``skimage.draw.polygon`` fills.
 
     A pixel (r, c) is filled when the point (x=c, y=r) is inside the polygon. scikit-image >= 0.19
     (O'Rourke's crossing test) also fills points on an edge or a vertex (``include_boundary=True``,
     the default); older releases, which the GG-CNN code was written against, used the half-open
     even-odd rule (``False``). The bounding box starts at row/col 0, so negative coordinates are
-    dropped, as in the reference.
+    dropped, as in the reference. ``window`` (r0, r1, c0, c1), inclusive, fills only the pixels inside it.
     """
     poly = np.asarray(poly, dtype=np.float64)
     xs, ys = poly[:, 0], poly[:, 1]
     r0, r1 = int(max(0.0, ys.min())), int(np.ceil(ys.max()))
     c0, c1 = int(max(0.0, xs.min())), int(np.ceil(xs.max()))
+    if window is not None:
+        r0, r1, c0, c1 = max(r0, window[0]), min(r1, window[1]), max(c0, window[2]), min(c1, window[3])
     if r1 < r0 or c1 < c0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     rr, cc = np.mgrid[r0 : r1 + 1, c0 : c1 + 1]
@@ -166,25 +169,87 @@ def rect_iou_raster(
     b = _check_quads(b, "b")
     if not pairwise and len(a) != len(b):
         raise ValueError(f"elementwise IoU needs equal counts, got {len(a)} and {len(b)}")
+    # A rectangle far larger than any image (a diverging model's opening) would need a canvas of
+    # terabytes; its IoU with anything is then its intersection (filled only where the other one is)
+    # over its geometric area, which its pixel count matches to within its perimeter.
+    huge_a = [_bbox_pixels(q) > HUGE_PIXELS for q in a]
+    huge_b = [_bbox_pixels(q) > HUGE_PIXELS for q in b]
+    if any(huge_a) or any(huge_b):
+        return _iou_with_huge(a, b, huge_a, huge_b, pairwise, include_boundary)
     # Flat pixel sets: the canvas width only has to exceed every column index.
     cols = max([int(np.ceil(q[..., 0].max())) + 2 for q in (a, b) if len(q)] + [1])
     sa = [_flat(rasterize_polygon(q, include_boundary), cols) for q in a]
     sb = [_flat(rasterize_polygon(q, include_boundary), cols) for q in b]
 
-    def one(p: np.ndarray, q: np.ndarray) -> float:
-        if len(p) == 0 and len(q) == 0:
-            return 0.0
-        inter = len(np.intersect1d(p, q, assume_unique=True))
-        union = len(p) + len(q) - inter
-        return inter / union if union else 0.0
-
     if pairwise:
         out = np.zeros((len(a), len(b)))
         for i, p in enumerate(sa):
             for j, q in enumerate(sb):
-                out[i, j] = one(p, q)
+                out[i, j] = _set_iou(p, q)
         return out
-    return np.array([one(p, q) for p, q in zip(sa, sb)])
+    return np.array([_set_iou(p, q) for p, q in zip(sa, sb)])
+
+
+HUGE_PIXELS = 1 << 24  # bounding-box pixels (a 4096 x 4096 image) above which a rectangle is not filled
+
+
+def _set_iou(p: np.ndarray, q: np.ndarray) -> float:
+    if len(p) == 0 and len(q) == 0:
+        return 0.0
+    inter = len(np.intersect1d(p, q, assume_unique=True))
+    union = len(p) + len(q) - inter
+    return inter / union if union else 0.0
+
+
+def _bbox_pixels(q: np.ndarray) -> float:
+    lo, hi = np.maximum(q.min(axis=0), 0.0), np.maximum(q.max(axis=0), 0.0)
+    return float(np.prod(hi - lo + 1))
+
+
+def _iou_with_huge(a: np.ndarray, b: np.ndarray, huge_a: list[bool], huge_b: list[bool], pairwise: bool,
+                   include_boundary: bool) -> np.ndarray:
+    def window(q: np.ndarray) -> tuple[int, int, int, int]:
+        return (int(max(0.0, q[:, 1].min())), int(np.ceil(q[:, 1].max())),
+                int(max(0.0, q[:, 0].min())), int(np.ceil(q[:, 0].max())))
+
+    def area(q: np.ndarray, huge: bool) -> float:
+        if huge:  # the part at x, y >= 0: pixels at negative coordinates are dropped when filling
+            poly = _clip_half_plane(_clip_half_plane(q, 0), 1)
+            if len(poly) < 3:
+                return 0.0
+            x, y = poly[:, 0], poly[:, 1]
+            return 0.5 * abs(float(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1))))
+        return float(len(rasterize_polygon(q, include_boundary)[0]))
+
+    def one(p: np.ndarray, hp: bool, q: np.ndarray, hq: bool) -> float:
+        if hp and hq:  # both larger than any image: they never come from one scene's ground truth
+            return 0.0
+        small, big = (q, p) if hp else (p, q)
+        rr, cc = rasterize_polygon(small, include_boundary)
+        cols = int(np.ceil(small[:, 0].max())) + 2
+        inside = rasterize_polygon(big, include_boundary, window=window(small))
+        inter = len(np.intersect1d(np.sort(rr * cols + cc), np.sort(inside[0] * cols + inside[1]),
+                                   assume_unique=True))
+        union = area(p, hp) + area(q, hq) - inter
+        return inter / union if union > 0 else 0.0
+
+    if pairwise:
+        return np.array([[one(p, hp, q, hq) for q, hq in zip(b, huge_b)] for p, hp in zip(a, huge_a)])
+    return np.array([one(p, hp, q, hq) for p, hp, q, hq in zip(a, huge_a, b, huge_b)])
+
+
+def _clip_half_plane(poly: np.ndarray, axis: int) -> np.ndarray:
+    """``poly`` (K, 2) clipped to coordinate ``axis`` >= 0 (Sutherland-Hodgman, one edge)."""
+    out = []
+    for i in range(len(poly)):
+        cur, prev = poly[i], poly[i - 1]
+        if cur[axis] >= 0:
+            if prev[axis] < 0:
+                out.append(prev + (cur - prev) * (-prev[axis] / (cur[axis] - prev[axis])))
+            out.append(cur)
+        elif prev[axis] >= 0:
+            out.append(prev + (cur - prev) * (-prev[axis] / (cur[axis] - prev[axis])))
+    return np.asarray(out, dtype=np.float64).reshape(-1, 2)
 
 
 def _flat(rc: tuple[np.ndarray, np.ndarray], cols: int) -> np.ndarray:

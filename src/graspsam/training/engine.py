@@ -229,7 +229,9 @@ def export_checkpoint(
     if config.model.arch == "graspsam":
         from graspsam.modeling.serialization import save_graspsam
 
-        save_graspsam(model, out, extra={"training": meta})
+        # Started from a saved model's weights (model.init_weights): its frozen SAM is in no file of
+        # its own, so the export carries it.
+        save_graspsam(model, out, self_contained=bool(config.model.init_weights), extra={"training": meta})
     else:
         save_file(
             {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()},
