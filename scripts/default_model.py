@@ -336,6 +336,25 @@ def real_table(cfg: dict[str, Any], keys: list[str]) -> str:
     return "\n".join(lines)
 
 
+def real_card_section(cfg: dict[str, Any]) -> str:
+    """The model card's section on the real validation photographs (empty before the real stage ran)."""
+    keys = [k for k in cfg["real_models"] if (RUNS / "eval" / f"real_{k}.json").is_file()]
+    if not keys:
+        return ""
+    models = "; ".join(f"`{k}`: `graspsam eval {' '.join(map(str, cfg['real_models'][k]))}`" for k in keys)
+    return f"""
+## Real photographs (validation)
+
+Grasp success on real camera images the model never saw in training, top-1 (top-5), prompt seed 0,
+`python scripts/default_model.py real` ({models}; `--splits all`). `cornell_val`: 49 Cornell scenes
+(real objects and photographs); its mask, and so its clicks and box, is the union of the labelled
+rectangles. `jacquard_samples`: the 4 views of the Jacquard sample set. Used to measure and to choose
+settings (the zoom), never to train; 49 scenes make 2 scenes a difference of 4 points.
+
+{real_table(cfg, keys)}
+"""
+
+
 def _sim_runs(cfg: dict[str, Any], key: str) -> list[tuple[int, float, Path]]:
     """(scenario seed, opening margin in m, report file) of each sim-eval run of one model: every seed
     of ``eval.yaml``'s ``sim_seeds``, as predicted and with its ``sim_clearance`` when that is set."""
@@ -518,10 +537,12 @@ def stage_card(args: argparse.Namespace) -> None:
         (list(conf.get("early_strides") or [16]) != [16], f"`early_strides` {conf.get('early_strides')}"),
     ) if on]
     decoder_options = (" Not the paper's: " + "; ".join(options) + ".") if options else ""
+    sets = {name: {**data["sets"].get(spec.get("manifest", name), {}), **spec}  # a prefix set: its source's
+            for name, spec in data["sets"].items()}
     data_rows = "\n".join(
         f"| `{name}` | {spec['kind']} | {spec['split']} | {spec['seed']} | {spec['scenes']} | "
         f"{spec['candidates']} |"
-        for name, spec in data["sets"].items()
+        for name, spec in sets.items()
     )
     clearance = results.get("sim_eval_clearance") or {}
     clearance_cm = 100 * float(results.get("sim_clearance_m") or 0.0)
@@ -538,6 +559,7 @@ def stage_card(args: argparse.Namespace) -> None:
         for row, r in results["sim_eval"].items()
     )
     fit_samples = pre.get("train_samples_during_fit", pre["train_samples"])
+    real_section = real_card_section(_eval_config())
     pre_cfg = yaml.safe_load((CONFIGS / "pretrain.yaml").read_text())
     stopped = ("stopped by the wall-clock cap" if pre_cfg.get("max_steps")
                and pre["global_step"] < pre_cfg["max_steps"] else "the full schedule")
@@ -628,7 +650,8 @@ float32, self-contained: frozen SAM + {parts}; config in `config.json`). Built b
 ## Data
 
 Simulated only: Bullet scenes of `pybullet_data`'s procedural `random_urdfs` objects, 256 px, grasp
-rectangles from simulated parallel-jaw trials (`graspsam sim generate`).
+rectangles from simulated parallel-jaw trials (`graspsam sim annotate`, kept as the committed
+manifests `configs/default_model/manifests/`, then `graspsam sim render`).
 
 | set | kind | objects | seed | scenes | candidate grasps per object |
 |---|---|---|---|---|---|
@@ -696,7 +719,7 @@ depth jumps. sim-eval renders at {_eval_config()['sim_image_size']} px, the trai
 {mask_rows}
 
 Issue 8's goals: {goals}.
-
+{real_section}
 ## Limitations
 
 * Trained on simulation only, on a CPU budget of about an hour per stage on 2 cores: small data, a
