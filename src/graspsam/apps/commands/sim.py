@@ -28,11 +28,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     gen.add_argument("out", metavar="OUT", help="output folder (the dataset root)")
     _add_scene_args(gen)
-    gen.add_argument("--shard", default="0/1", metavar="i/N",
-                     help="take scenes with index %% N == i (0-based), for job arrays (default 0/1)")
-    gen.add_argument("--quiet", action="store_true", help="no progress lines")
-    gen.add_argument("--json", metavar="OUT", default=None,
-                     help="write the run summary as JSON ('-' = stdout)")
+    _add_output_args(gen)
     gen.set_defaults(func=run_generate)
 
     ann = sim_sub.add_parser(
@@ -44,11 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     ann.add_argument("manifest", metavar="MANIFEST", help="the manifest file to write (.jsonl.gz)")
     _add_scene_args(ann)
-    ann.add_argument("--shard", default="0/1", metavar="i/N",
-                     help="take scenes with index %% N == i (0-based), for job arrays (default 0/1)")
-    ann.add_argument("--quiet", action="store_true", help="no progress lines")
-    ann.add_argument("--json", metavar="OUT", default=None,
-                     help="write the run summary as JSON ('-' = stdout)")
+    _add_output_args(ann)
     ann.set_defaults(func=run_annotate)
 
     ren = sim_sub.add_parser(
@@ -71,9 +63,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ren.add_argument("--workers", type=int, default=1, help="parallel processes on this machine")
     ren.add_argument("--overwrite", action="store_true",
                      help="replace an earlier render in OUT (a folder 'sim render' wrote; never another)")
-    ren.add_argument("--quiet", action="store_true", help="no progress lines")
-    ren.add_argument("--json", metavar="OUT", default=None,
-                     help="write the run summary as JSON ('-' = stdout)")
+    _add_output_args(ren)
     ren.set_defaults(func=run_render)
     sim.set_defaults(func=lambda args: (sim.print_help(), 2)[1])
 
@@ -125,6 +115,14 @@ def _add_scene_args(parser: argparse.ArgumentParser) -> None:
                         help="grasp candidates tried per object (default 32 single, 12 clutter)")
     parser.add_argument("--no-randomize", action="store_true",
                         help="fixed top-down camera, light and table instead of randomised ones")
+    parser.add_argument("--shard", default="0/1", metavar="i/N",
+                        help="take scenes with index %% N == i (0-based), for job arrays (default 0/1)")
+
+
+def _add_output_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--json", metavar="OUT", default=None,
+                        help="write the run summary as JSON ('-' = stdout)")
 
 
 def _generate_config(args: argparse.Namespace) -> Any:
