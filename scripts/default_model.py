@@ -718,7 +718,7 @@ depth jumps. sim-eval renders at {_eval_config()['sim_image_size']} px, the trai
 {mask_head}
 {mask_rows}
 
-Issue 8's goals: {goals}.
+Goals: {goals}.
 {real_section}
 ## Limitations
 
@@ -734,8 +734,8 @@ Issue 8's goals: {goals}.
   come from a 16 x 16 SAM embedding at this resolution; a finer S/4 encoder feature in the decoder
   (`model.early_strides`) gave better masks and single-object grasps but not better clutter or
   physical results (`docs/default_model.md`); neither did three times the trials per cluttered
-  training object, and twice the cluttered training scenes (900, the recipe since the fourteenth
-  session) raised grasp success on every test set for two training seeds but not the physical
+  training object, and twice the cluttered training scenes (900, the recipe's since 2026-12-14)
+  raised grasp success on every test set for two training seeds but not the physical
   count. The annotator's grasp sampler given the target's true mask and a collision
   check on the rendered height map, with no model and no trial, also stays below 86 % on the same
   attempts (`benchmarks/sim_grasp_choice.py`). The outcome reranker, a model of the trial's outcome
@@ -752,10 +752,10 @@ Issue 8's goals: {goals}.
   it (see `docs/default_model.md`).
 * The stage-2 variants (target options, width weight, epochs, object zoom, the width expectile's
   weight) were compared on the seed-0 sim-eval scenarios, so GraspSAM's seed-0 count is optimistic.
-  Until the seventh session no variant had been run on the seed-1 scenarios before a choice; the
-  width-expectile variants were, although the choice among them followed seed 0 and grasp success
-  (`docs/default_model.md`), so the seed-1 count is no longer strictly unseen. The eighth session's
-  adapter choice (Rein against none and LoRA) followed the validation split and the grasp success on
+  Until the width-expectile variants (2026-12-14) no variant had been run on the seed-1 scenarios
+  before a choice; those variants were, although the choice among them followed seed 0 and grasp success
+  (`docs/default_model.md`), so the seed-1 count is no longer strictly unseen. The adapter choice
+  (Rein against none and LoRA) followed the validation split and the grasp success on
   the enlarged test sets, so GraspSAM's grasp success is optimistic too.
 * The test sets are a few hundred samples (n above; sim-eval {sim_attempts} attempts per model): a
   difference of a point or two in grasp success, or of a few attempts, is within noise.
