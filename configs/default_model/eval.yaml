@@ -21,8 +21,8 @@ test_sets:
   clutter_dense: {format: grasp-anything, root: data_sim/test_clutter_dense}
 sim_scenes: 100  # the paper: 100 scenarios (5 attempts per object of the 20)
 # Each seed is its own set of scenarios (another 20-object draw and other scenes); the table pools them
-# with a 95 % interval. The stage-2 variants were chosen on seed 0's; since the seventh session seed 1's
-# were looked at before some choices too (docs/default_model_experiments.md).
+# with a 95 % interval. The stage-2 variants were chosen on seed 0's; from the width-expectile variants
+# on (2026-12-14) seed 1's were looked at before some choices too (docs/default_model_experiments.md).
 sim_seeds: [0, 1]
 sim_image_size: 256
 # A second sim-eval per model with this many metres added to every predicted opening (a robot's

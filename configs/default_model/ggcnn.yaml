@@ -1,7 +1,7 @@
 # Two-stage ggcnn baseline for the bundled model's table: same simulated training data and batch size
 # as configs/default_model/graspsam.yaml; trained on ground-truth-masked RGB; at test time the stage-1
 # SAM (runs/default_model/pretrain/sam.safetensors) segments the object.
-# Budget: 12 epochs (4128 steps on the 900 cluttered scenes since the fourteenth session), as GraspSAM's,
+# Budget: 12 epochs (4128 steps on the 900 cluttered scenes since 2026-12-14), as GraspSAM's,
 # in bfloat16 mixed precision like it: 78 min on one thread beside the GraspSAM and GR-ConvNet runs
 # (in float32 its 2340 steps on the 450 scenes had taken 83 min on one core).
 # Run: python scripts/default_model.py baselines

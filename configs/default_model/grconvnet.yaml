@@ -1,10 +1,10 @@
 # Two-stage grconvnet baseline for the bundled model's table: same simulated training data and batch size
 # as configs/default_model/graspsam.yaml; trained on ground-truth-masked RGB; at test time the stage-1
 # SAM (runs/default_model/pretrain/sam.safetensors) segments the object.
-# Budget: GraspSAM's 12 epochs (4128 steps on the 900 cluttered scenes since the fourteenth session), in
+# Budget: GraspSAM's 12 epochs (4128 steps on the 900 cluttered scenes since 2026-12-14), in
 # bfloat16 mixed precision like it: 109 min on one thread beside the GraspSAM and GG-CNN runs. In float32
 # its 224 px full-resolution residual trunk cost ~2.4 s per batch of 8 on two threads (channels-last
-# inputs, trainer.reuse_cpu_memory), and the 2340 steps on the 450 scenes ran over two sessions.
+# inputs, trainer.reuse_cpu_memory), and the 2340 steps on the 450 scenes ran in three parts (~2.6 h).
 # Run: python scripts/default_model.py baselines
 model: {arch: grconvnet, baseline_modality: rgb, baseline_input_size: 224, baseline_channels: 32, baseline_dropout: 0.1}
 data:
