@@ -284,7 +284,7 @@ class TrainConfig:
         return _from_dict(cls, data, "")
 
 
-# Short names for the most used keys, as the issue lists them.
+# Short names for the most used keys; each stands for the full dotted key.
 ALIASES = {
     "dataset": "data.datasets",
     "datasets": "data.datasets",
