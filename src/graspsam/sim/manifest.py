@@ -139,8 +139,14 @@ def write_manifest(path: str | Path, manifest: Manifest) -> None:
             gz.write(_line(scene))
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(raw.getvalue())
-    tmp.replace(path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(raw.getvalue())
+            fh.flush()
+            os.fsync(fh.fileno())  # on disk before it replaces the manifest: a crash keeps one whole file
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _line(obj: dict[str, Any]) -> bytes:

@@ -265,6 +265,7 @@ def sample_table(rng: np.random.Generator) -> TableAppearance:
 
 # Texture patterns per kind. Few enough that the cached PNGs stay a small, shared, fixed set.
 TEXTURE_VARIANTS = 64
+TEXTURE_VERSION = 1  # bump when _texture_image draws other patterns
 
 
 def texture_cache_dir() -> Path:
@@ -456,7 +457,9 @@ class World:
         c = self.client
         kwargs: dict[str, Any] = {"rgbaColor": list(table.rgba)}
         if table.texture != "none":
-            path = texture_cache_dir() / f"{table.texture}_{table.texture_seed}.png"
+            # The version names the pattern generator (_texture_image): a cache written by another
+            # generator would change the pixels of a scene rendered from its manifest.
+            path = texture_cache_dir() / f"v{TEXTURE_VERSION}_{table.texture}_{table.texture_seed}.png"
             if not path.exists():
                 import io
 
