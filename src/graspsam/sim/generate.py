@@ -241,9 +241,14 @@ def generate(out: str | Path, config: GenerateConfig,
     elapsed = time.perf_counter() - t0
     samples = [s for i in sorted(done) for s in done[i]["samples"]]
     n_seen, n_unseen = write_split_files(out, samples)
-    if all("record" in d for d in done.values()):
+    without = sorted(i for i, d in done.items() if "record" not in d)
+    if not without:
         write_manifest(out / MANIFEST_NAME, Manifest(make_header(generator_settings(config), config.scenes),
                                                      [done[i]["record"] for i in sorted(done)]))
+    else:  # finished by a graspsam that kept no records: their physics is not known any more
+        print(f"warning: {len(without)} finished scenes of {out} (first {without[:5]}) have no manifest "
+              f"record; {MANIFEST_NAME} is not written (annotate into a new folder to get one)",
+              file=sys.stderr)
     totals = {k: sum(r["stats"][k] for r in done.values())
               for k in ("candidates", "trials", "skipped", "positives", "negatives")}
     return {
