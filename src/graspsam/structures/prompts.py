@@ -14,14 +14,50 @@ A prompt may combine points and a box. ``text`` cannot be combined with geometri
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
+
+# How a prompt is made from an object's mask, in evaluation, training and simulation: k random
+# foreground clicks, the mask's tight box, the box plus clicks, or the object's name.
+PromptKind = Literal["1point", "3points", "5points", "10points", "box", "mixed", "text"]
+PROMPT_KINDS: tuple[str, ...] = get_args(PromptKind)
+
+# Spellings earlier releases took; accepted with a DeprecationWarning until the next minor release.
+_DEPRECATED_KINDS = {
+    "point1": "1point", "points1": "1point",
+    "3point": "3points", "points3": "3points",
+    "5point": "5points", "points5": "5points",
+    "10point": "10points", "points10": "10points",
+}
 
 
 class PromptError(ValueError):
     """A prompt that cannot be used: wrong shape, outside the image, empty."""
+
+
+def prompt_kind(name: str) -> PromptKind:
+    """``name`` as a :data:`PromptKind`; an old spelling (``points10``, ``10point``) is accepted with a
+    ``DeprecationWarning``, anything else is a ``ValueError`` listing the kinds."""
+    if name in PROMPT_KINDS:
+        return name  # type: ignore[return-value]
+    if name in _DEPRECATED_KINDS:
+        new = _DEPRECATED_KINDS[name]
+        warnings.warn(f"prompt kind {name!r} is deprecated; use {new!r}", DeprecationWarning, stacklevel=2)
+        return new  # type: ignore[return-value]
+    raise ValueError(f"unknown prompt kind {name!r}; choose from {', '.join(PROMPT_KINDS)}")
+
+
+def clicks_of(kind: PromptKind) -> int:
+    """How many foreground clicks a prompt of ``kind`` has (0 for ``box`` and ``text``; ``mixed`` is
+    a box plus a caller-chosen number of clicks, so it has no fixed count)."""
+    if kind in ("box", "text"):
+        return 0
+    if kind == "mixed":
+        raise ValueError("a 'mixed' prompt's number of clicks is set by the caller")
+    return int(kind.removesuffix("s").removesuffix("point"))
 
 
 def _numbers(value: Any, dtype: type, name: str) -> np.ndarray:
