@@ -163,7 +163,7 @@ def stage_eval(args: argparse.Namespace) -> None:
     ``runs/default_model/eval``; then the table of every model that has both (``results.md``)."""
     from graspsam.evaluation.engine import evaluate, format_table
     from graspsam.evaluation.test_sets import build_test_set, read_test_sets
-    from graspsam.inference.detector import build_detector
+    from graspsam.inference.detector_registry import build_detector
     from graspsam.utils.io import write_json
 
     cfg = _eval_config()

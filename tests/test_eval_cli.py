@@ -219,7 +219,7 @@ def test_eval_cornell_without_splits_names_the_flag(tmp_path, capsys):
 def test_eval_zoom_reaches_the_predictor(jacquard, tmp_path, monkeypatch, capsys):
     """``--zoom K`` reaches the GraspSAM detector's predictor (which refines each prompt on the object
     crop), the report names the setting, and a K below 1 is a usage error."""
-    from graspsam.inference import detector as detector_module
+    from graspsam.inference import detector_registry as detector_module
     from graspsam.inference import graspsam_detector
 
     built = []

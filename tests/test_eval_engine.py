@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from graspsam.evaluation.engine import evaluate, format_table, make_prompt
-from graspsam.inference.detector import GraspPrediction, build_detector
+from graspsam.inference.detector import GraspPrediction
+from graspsam.inference.detector_registry import build_detector
 from graspsam.structures.grasps import Grasps
 
 

@@ -10,7 +10,7 @@ import pytest
 from graspsam.apps.cli import main
 from graspsam.evaluation.engine import evaluate
 from graspsam.evaluation.paired import compare_outcomes, compare_reports, mcnemar_exact, outcomes
-from graspsam.inference.detector import build_detector
+from graspsam.inference.detector_registry import build_detector
 from test_eval_engine import SPLITS, Shifted
 
 

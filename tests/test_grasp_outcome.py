@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from graspsam.inference.candidates import fit_to_mask, sample_grasps_on_mask
-from graspsam.inference.detector import GraspPrediction, build_detector, register_detector
+from graspsam.inference.detector import GraspPrediction
+from graspsam.inference.detector_registry import build_detector, register_detector
 from graspsam.inference.reranker import GraspReranker, RerankedDetector
 from graspsam.modeling.grasp_outcome import (
     GraspOutcomeConfig,

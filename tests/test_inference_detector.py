@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from graspsam.inference.detector import GraspDetector, build_detector, list_detectors
+from graspsam.inference.detector import GraspDetector
+from graspsam.inference.detector_registry import build_detector, list_detectors
 from graspsam.inference.graspsam_detector import GraspSAMDetector, is_graspsam_checkpoint
 from graspsam.structures.prompts import Prompt
 
@@ -48,7 +49,7 @@ def test_checkpoint_path_builds_graspsam_detector(tmp_path) -> None:
 
 
 def test_an_unknown_detector_option_is_an_error_naming_it():
-    from graspsam.inference.detector import build_detector
+    from graspsam.inference.detector_registry import build_detector
 
     with pytest.raises(ValueError, match=r"no option.*mask_gat"):
         build_detector("graspsam", model="graspsam_tiny_rein", mask_gat=True)

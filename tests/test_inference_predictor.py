@@ -160,7 +160,7 @@ def test_bfloat16_precision_runs(tiny_model: torch.nn.Module) -> None:
 def test_bfloat16_falls_back_to_float32_where_it_would_be_emulated(
     tiny_model: torch.nn.Module, monkeypatch
 ) -> None:
-    from graspsam.inference.detector import build_detector
+    from graspsam.inference.detector_registry import build_detector
     from graspsam.modeling import fused_ops
 
     monkeypatch.setattr(fused_ops, "cpu_bf16_supported", lambda: False)

@@ -100,7 +100,7 @@ def test_tta_prediction_turns_with_the_image():
 
 
 def test_the_graspsam_detector_passes_tta_on():
-    from graspsam.inference.detector import build_detector
+    from graspsam.inference.detector_registry import build_detector
 
     det = build_detector("graspsam", model="graspsam_tiny_rein", tta=True)
     assert det.predictor.tta and det.name.endswith("+tta")

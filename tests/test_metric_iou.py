@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from graspsam.evaluation.iou import rasterize_polygon, rect_iou_exact, rect_iou_raster
+from graspsam.evaluation.iou import rect_iou_exact, rect_iou_raster
 from graspsam.structures.grasps import Grasps
+from graspsam.structures.polygons import rasterize_polygon
 
 
 def _rect(cx, cy, angle_deg, width, jaw):

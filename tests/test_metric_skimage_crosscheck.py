@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from graspsam.evaluation.iou import rasterize_polygon, rect_iou_raster
+from graspsam.evaluation.iou import rect_iou_raster
 from graspsam.evaluation.metric import grasp_success
 from graspsam.structures.grasp_maps import find_peaks, gaussian_blur
 from graspsam.structures.grasps import Grasps
+from graspsam.structures.polygons import rasterize_polygon
 
 skimage = pytest.importorskip("skimage", reason="scikit-image (dev extra) is not installed")
 from skimage.draw import polygon  # noqa: E402

@@ -151,7 +151,7 @@ def test_predict_and_eval_cli_paper_flag(tmp_path: Path) -> None:
 
 
 def test_eval_builds_graspsam_with_the_paper_decoding() -> None:
-    from graspsam.inference.detector import build_detector
+    from graspsam.inference.detector_registry import build_detector
 
     det = build_detector("graspsam", model="graspsam_tiny_rein", postprocess="paper")
     assert det.predictor.postprocess_config == POSTPROCESS_PRESETS["paper"]

@@ -9,7 +9,8 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-from graspsam.inference.detector import GraspPrediction, build_detector
+from graspsam.inference.detector import GraspPrediction
+from graspsam.inference.detector_registry import build_detector
 from graspsam.sim.evaluate import (
     FAILURE_MODES,
     SimEvalConfig,

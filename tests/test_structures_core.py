@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from graspsam.apps.cli import main
-from graspsam.inference.detector import GroundTruth, build_detector
+from graspsam.inference.detector import GroundTruth
+from graspsam.inference.detector_registry import build_detector
 from graspsam.structures.grasps import Grasps, wrap_angle
 from graspsam.structures.prompts import Prompt, PromptError
 from graspsam.utils.io import write_json

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
+from graspsam.modeling.baselines import GGCNN, GRConvNet
 from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt
-from graspsam.training.baselines import GGCNN, GRConvNet
 from graspsam.training.config import load_config
 from graspsam.training.datamodule import GraspDataModule
 from graspsam.training.engine import train
@@ -98,9 +98,9 @@ def test_baseline_trains_and_runs_two_stage(arch, precision, tmp_path):
         dtypes = {t.dtype for t in map(f.get_tensor, f.keys()) if t.is_floating_point()}
     assert dtypes == {torch.float32}
 
-    from graspsam.inference.detector import build_detector
+    from graspsam.inference.baselines import TwoStageDetector
+    from graspsam.inference.detector_registry import build_detector
     from graspsam.modeling.backbones import build_sam
-    from graspsam.training.baselines.detectors import TwoStageDetector
 
     sam = build_sam("efficient_sam_tiny")
     det = build_detector(arch, checkpoint=str(tmp_path / "run" / "export"), sam=sam)
@@ -126,9 +126,9 @@ def test_baseline_tta_maps_turn_with_the_input(arch, size):
     """Averaged over the 8 symmetries, the maps of a turned (or mirrored) input are the turned maps:
     quality and opening move, and the grasp angle turns with the image (cos 2θ, sin 2θ change sign as
     ``undo_dihedral_maps`` says). A plain network is not equivariant, so the check can fail."""
+    from graspsam.inference.baselines import TwoStageDetector
+    from graspsam.modeling.baselines import BaselineGraspModel
     from graspsam.structures.grasp_maps import apply_dihedral
-    from graspsam.training.baselines.detectors import TwoStageDetector
-    from graspsam.training.module import BaselineGraspModel
 
     torch.manual_seed(0)
     net = BaselineGraspModel(arch, 3, size, channels=8, dropout=0.0)
@@ -146,7 +146,7 @@ def test_baseline_tta_maps_turn_with_the_input(arch, size):
 
 @pytest.mark.parametrize("arch, size", [("ggcnn", 60), ("grconvnet", 48)])
 def test_channels_last_run_gives_the_plain_layout_results(arch, size):
-    from graspsam.training.module import BaselineGraspModel
+    from graspsam.modeling.baselines import BaselineGraspModel
 
     torch.manual_seed(0)
     model = BaselineGraspModel(arch, 3, size, channels=8, dropout=0.0).eval()

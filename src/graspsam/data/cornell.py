@@ -23,8 +23,8 @@ import numpy as np
 from graspsam.data.base import GraspDataset, SampleRecord, drop_implausible, read_depth_tiff
 from graspsam.data.errors import DatasetError
 from graspsam.data.io import read_rgb, read_text
-from graspsam.evaluation.iou import rasterize_polygon
 from graspsam.structures.grasps import Grasps
+from graspsam.structures.polygons import rasterize_polygon
 
 _CPOS = re.compile(r"^(pcd\d+)cpos\.txt$")
 

@@ -32,8 +32,9 @@ _EXPORTS = {
     "cut_mask_at_depth_steps": "depth_cut",
     "GraspDetector": "detector",
     "GraspPrediction": "detector",
-    "build_detector": "detector",
-    "list_detectors": "detector",
+    "build_detector": "detector_registry",
+    "list_detectors": "detector_registry",
+    "register_detector": "detector_registry",
 }
 
 __all__ = sorted(_EXPORTS)

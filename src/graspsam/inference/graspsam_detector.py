@@ -20,8 +20,6 @@ from graspsam.inference.detector import (
     GraspPrediction,
     GroundTruth,
     check_shared_options,
-    register_checkpoint_loader,
-    register_detector,
 )
 from graspsam.inference.predictor import DEFAULT_MODEL, GraspPredictor, PostprocessConfig, load_model
 from graspsam.structures.prompts import Prompt
@@ -78,7 +76,6 @@ def is_graspsam_checkpoint(path: str | Path) -> bool:
     return False
 
 
-@register_detector("graspsam")
 def build_graspsam_detector(
     model: str | Path = DEFAULT_MODEL,
     *,
@@ -117,7 +114,6 @@ def build_graspsam_detector(
     return GraspSAMDetector(predictor, name=f"graspsam[{Path(str(model)).name}]" + ("+tta" if tta else ""))
 
 
-@register_checkpoint_loader
 def load_graspsam_detector(path: Path, **kwargs: Any) -> GraspSAMDetector | None:
     if not is_graspsam_checkpoint(path):
         return None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from graspsam.inference.detector import GraspPrediction, GroundTruth, check_shared_options, register_detector
+from graspsam.inference.detector import GraspPrediction, GroundTruth, check_shared_options
 from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt
 
@@ -45,7 +45,6 @@ class OracleDetector:
         return out
 
 
-@register_detector("oracle")
 def build_oracle(seed: int = 0, **shared: object) -> OracleDetector:
     check_shared_options("oracle", shared)
     return OracleDetector(seed=seed)

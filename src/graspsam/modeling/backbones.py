@@ -332,3 +332,10 @@ def build_sam(
     state = read_state_dict(path)
     load_state_dict_strict(sam, state, optional_prefixes=OPTIONAL_KEYS.get(spec.family, ()), source=str(path))
     return sam
+
+
+def resolve_sam_checkpoint(backbone: str, checkpoint: str | None) -> str | None:
+    """``"pretrained"`` -> itself when the backbone has official weights, else None (test backbones)."""
+    if checkpoint != "pretrained":
+        return checkpoint
+    return checkpoint if getattr(get_backbone(backbone), "url", None) else None

@@ -1,7 +1,7 @@
-"""graspsam.training: config, losses, the Lightning module / data module, ``train``, and the baselines.
+"""graspsam.training: config, losses, the Lightning module / data module and ``train`` (GraspSAM and the
+two-stage baselines, whose networks are in :mod:`graspsam.modeling.baselines`).
 
-Attributes are imported lazily so that ``import graspsam.training.baselines`` (done by the detector
-registry) does not pull in Lightning.
+Attributes are imported on first use, so ``import graspsam.training`` does not pull in Lightning.
 """
 
 from __future__ import annotations

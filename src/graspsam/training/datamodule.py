@@ -26,8 +26,11 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
+from PIL import Image
 from torch.utils.data import ConcatDataset, DataLoader, Dataset, Sampler, Subset
 
+from graspsam.modeling.baselines import BASELINE_INPUT_SIZE, baseline_input, resize_square
+from graspsam.structures.grasp_maps import draw_grasp_maps
 from graspsam.training.config import TrainConfig
 
 PROMPT_CHOICES_MIXED = ("box", "10points")  # the official 'default' mode: box or 10 points
@@ -310,8 +313,6 @@ def default_transform(config: TrainConfig, model: Any = None) -> Callable[..., d
     mode of its family (MobileSAM: longest side + pad; EfficientSAM: stretch) and ``width_scale``.
     """
     if config.model.arch != "graspsam":
-        from graspsam.training.baselines.detectors import baseline_transform
-
         return baseline_transform(config)
     if model is None:
         raise ValueError("the GraspSAM transform needs the model (input size, family, width_scale)")
@@ -360,6 +361,28 @@ def graspsam_transform(img_size: int, family: str, width_scale: float, map_overl
         if "box" in t:
             out["box"] = t["box"][None]
         out["grasps"] = t["grasps"]  # input pixels: the validation success rate scores against them
+        return out
+
+    return transform
+
+
+def baseline_transform(config: Any):
+    """Training transform for the baselines: GT-masked input and maps at the network's resolution."""
+    m = config.model
+    size = m.baseline_input_size or BASELINE_INPUT_SIZE[m.arch]
+
+    def transform(sample: dict[str, Any], rng: np.random.Generator | None = None, prompt: str | None = None):
+        image, mask = sample["image"], np.asarray(sample["mask"], bool)
+        h, w = mask.shape
+        x = baseline_input(image, mask, sample.get("depth"), size, m.baseline_modality)
+        grasps = sample["grasps"].scaled(size / w, size / h)
+        maps = draw_grasp_maps(grasps, (size, size), width_scale=size / 2, stride=1.0,
+                               overlap=config.data.map_overlap)
+        small_mask = resize_square(mask.astype(np.uint8) * 255, size, Image.NEAREST) > 127
+        out = {"image": torch.from_numpy(x), "mask": torch.from_numpy(small_mask[None].astype(np.float32))}
+        for k, v in maps.as_tensors().items():
+            out[k] = v[None]  # one prompt: [1, s, s]
+        out["grasps"] = grasps  # network pixels, for the validation success rate
         return out
 
     return transform

@@ -184,7 +184,7 @@ class _ExportBest(Callback):
 
 
 def exportable(model: torch.nn.Module) -> bool:
-    from graspsam.training.module import BaselineGraspModel
+    from graspsam.modeling.baselines import BaselineGraspModel
 
     if isinstance(model, BaselineGraspModel):
         return True

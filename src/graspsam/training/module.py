@@ -17,65 +17,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from graspsam.modeling.backbones import resolve_sam_checkpoint
+from graspsam.modeling.baselines import BASELINE_INPUT_SIZE, BaselineGraspModel, modality_channels
 from graspsam.modeling.serialization import CheckpointError
 from graspsam.training.config import ModelConfig, TrainConfig
 from graspsam.training.losses import GraspLoss
-
-
-@dataclasses.dataclass
-class MapOutput:
-    """Grasp maps without a mask (the baselines): the fields of ``GraspOutput``, ``[B, P, h, w]``."""
-
-    quality: torch.Tensor
-    angle_cos: torch.Tensor
-    angle_sin: torch.Tensor
-    width: torch.Tensor
-    mask: torch.Tensor | None = None
-
-
-class BaselineGraspModel(nn.Module):
-    """A GG-CNN / GR-ConvNet wrapped to the GraspSAM call: ``forward(images) -> MapOutput``.
-
-    ``images`` are the masked inputs ``[B, C, s, s]`` built by
-    :func:`graspsam.training.baselines.detectors.baseline_input` (the two-stage protocol: the object's
-    mask blanks the rest of the scene). Outputs are resized to ``map_size`` when the network's native
-    output differs (GG-CNN is exact only at 300 px).
-    """
-
-    def __init__(
-        self, arch: str, in_channels: int, input_size: int, channels: int = 32, dropout: float = 0.0
-    ) -> None:
-        super().__init__()
-        from graspsam.training.baselines import GGCNN, GRConvNet
-
-        if arch == "ggcnn":
-            self.net: nn.Module = GGCNN(in_channels)
-        elif arch == "grconvnet":
-            self.net = GRConvNet(in_channels, channels, dropout)
-        else:
-            raise ValueError(f"unknown baseline {arch!r}; use ggcnn or grconvnet")
-        self.arch = arch
-        self.in_channels = in_channels
-        self.input_size = input_size
-
-    def forward(
-        self, images: torch.Tensor, point_coords: Any = None, point_labels: Any = None, boxes: Any = None
-    ) -> MapOutput:
-        if images.ndim != 4 or images.shape[1] != self.in_channels:
-            raise ValueError(
-                f"{self.arch} expects [B, {self.in_channels}, H, W] inputs, got {tuple(images.shape)}"
-            )
-        size = images.shape[-2:]
-        if images.device.type == "cpu":
-            # oneDNN's CPU convolutions run NHWC faster; the weights stay NCHW (checkpoints unchanged).
-            # Training step, batch 8, 2 threads: GG-CNN 0.60 -> 0.40 s, GR-ConvNet 2.8 -> 2.4 s.
-            images = images.contiguous(memory_format=torch.channels_last)
-        maps = []
-        for m in self.net(images):
-            if m.shape[-2:] != size:
-                m = nn.functional.interpolate(m, size=size, mode="bilinear", align_corners=False)
-            maps.append(m)  # [B, 1, s, s]: one prompt per masked image
-        return MapOutput(*maps)
 
 
 def build_model(config: ModelConfig, zoom: float = 0.0, zoom_min_side: int = 64) -> nn.Module:
@@ -99,8 +45,6 @@ def build_model(config: ModelConfig, zoom: float = 0.0, zoom_min_side: int = 64)
             model = build_graspsam_at(config.graspsam_name, config.img_size, None, **extra)
             return init_from_saved(model, config.init_weights)
         return build_graspsam_at(config.graspsam_name, config.img_size, config.sam_checkpoint, **extra)
-    from graspsam.training.baselines.detectors import BASELINE_INPUT_SIZE, modality_channels
-
     size = config.baseline_input_size or BASELINE_INPUT_SIZE[config.arch]
     return BaselineGraspModel(
         config.arch,
@@ -130,15 +74,6 @@ def init_from_saved(model: nn.Module, source: str) -> nn.Module:
                               f"{missing[:5]}, unexpected {unexpected[:5]}, other shapes {shapes[:5]}")
     model.load_state_dict(saved)
     return model
-
-
-def resolve_sam_checkpoint(backbone: str, checkpoint: str | None) -> str | None:
-    """``"pretrained"`` -> itself when the backbone has official weights, else None (test backbones)."""
-    if checkpoint != "pretrained":
-        return checkpoint
-    from graspsam.modeling.backbones import get_backbone
-
-    return checkpoint if getattr(get_backbone(backbone), "url", None) else None
 
 
 def build_graspsam_at(name: str, img_size: int | None = None, sam_checkpoint: str | None = None,

@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
 
     from graspsam.data import build_dataset
     from graspsam.evaluation.engine import evaluate, format_table
-    from graspsam.inference.detector import build_detector
+    from graspsam.inference.detector_registry import build_detector
     from graspsam.inference.language import LanguageModelUnavailable
     from graspsam.utils.io import write_json
 

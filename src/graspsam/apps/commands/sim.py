@@ -221,7 +221,7 @@ def _predictor_kwargs(items: list[str]) -> dict[str, Any]:
 
 
 def run_eval(args: argparse.Namespace) -> int:
-    from graspsam.inference.detector import build_detector
+    from graspsam.inference.detector_registry import build_detector
     from graspsam.sim.evaluate import SimEvalConfig, print_progress, sim_eval
     from graspsam.utils.io import write_json
 
