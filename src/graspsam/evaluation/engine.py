@@ -20,8 +20,11 @@ from typing import Any
 
 import numpy as np
 
+from graspsam.data.prompts import PromptSampler
 from graspsam.evaluation.metric import GraspSuccessMetric, SampleResult
 from graspsam.inference.detector import GraspDetector, GroundTruth
+from graspsam.inference.language import GroundingDINO
+from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt, PromptError
 
 EVAL_PROMPTS = ("1point", "3points", "5points", "10points", "box", "text")
@@ -111,13 +114,7 @@ class TextPrompts:
         if not text:
             raise PromptError(f"sample {index} has no text (object name / instruction) for a text prompt")
         if self._grounder is None:
-            try:
-                from graspsam.inference.language import GroundingDINO
-            except ImportError as exc:
-                raise RuntimeError(
-                    "text prompts need graspsam.inference.language (Grounding DINO) and the [language] "
-                    f"extra: {exc}"
-                ) from exc
+            # GroundingDINO names the missing [language] extra itself when transformers is absent.
             self._grounder = GroundingDINO()
         found = self._grounder(image, text)
         if len(found) == 0:
@@ -138,7 +135,6 @@ def make_prompt(
         return (text_prompts or TextPrompts())(sample["image"], sample.get("text"), index)
     if prompt not in _SAMPLER_MODE:
         raise ValueError(f"unknown prompt {prompt!r}; choose from {', '.join(EVAL_PROMPTS)}")
-    from graspsam.data.prompts import PromptSampler
 
     # One stream per split: the Base and New sets never share prompt draws.
     split_id = SPLITS.index(split) if split in SPLITS else 2
@@ -200,7 +196,6 @@ def evaluate(
             count += 1
             if p is None:
                 no_text_box += 1
-                from graspsam.structures.grasps import Grasps
 
                 _record(rows, i, metric.update(Grasps.empty(), gt_grasps, split))
                 continue

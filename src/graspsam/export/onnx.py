@@ -43,6 +43,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from graspsam.modeling.fast_paths import fast_paths
 from graspsam.modeling.graspsam import GraspOutput, GraspSAMConfig, ImageFeatures, labelled_prompts
 from graspsam.modeling.sam import FAMILIES, Transform, preprocess_image
 from graspsam.modeling.weights import CheckpointError, sha256sum
@@ -170,7 +171,6 @@ def export_onnx(
     out.mkdir(parents=True, exist_ok=True)
     manifest_path = out / MANIFEST_NAME
     manifest_path.unlink(missing_ok=True)  # a failed export must not leave an old manifest in force
-    from graspsam.modeling.fast_paths import fast_paths
 
     was_training = model.training
     model.eval()

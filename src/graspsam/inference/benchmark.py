@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from graspsam.inference.predictor import GraspPredictor
+from graspsam.modeling.fast_paths import fast_paths
 from graspsam.structures.prompts import Prompt
 
 _CPU_MS: list[float] = []  # process CPU time of the last _median call (see benchmark_predictor)
@@ -129,7 +130,6 @@ def compare_outputs(
     ``reference_fast_paths=False`` runs the reference with :mod:`graspsam.modeling.fast_paths` off:
     the plain computation, in the official code's order, that the optimised one must reproduce.
     """
-    from graspsam.modeling.fast_paths import fast_paths
 
     rng = np.random.default_rng(seed)
     image = rng.integers(0, 256, (image_size, image_size, 3), dtype=np.uint8)

@@ -21,6 +21,7 @@ from graspsam.inference.detector import (
     GroundTruth,
     check_shared_options,
 )
+from graspsam.inference.language import GroundingDINO
 from graspsam.inference.predictor import DEFAULT_MODEL, GraspPredictor, PostprocessConfig, load_model
 from graspsam.structures.prompts import Prompt
 
@@ -98,7 +99,6 @@ def build_graspsam_detector(
     check_shared_options("graspsam", shared)
     text_detector = None
     if grounding_model is not None:
-        from graspsam.inference.language import GroundingDINO
 
         text_detector = GroundingDINO(grounding_model, box_threshold=box_threshold, device=device or "cpu")
     predictor = GraspPredictor(

@@ -41,6 +41,7 @@ import torch
 from torch.nn import functional as F
 
 from graspsam.data.transforms import DIHEDRAL
+from graspsam.inference.language import CATEGORY_AGNOSTIC_PROMPT, GroundingDINO, NoObjectDetected
 from graspsam.inference.results import GraspResult
 from graspsam.structures.grasp_maps import apply_dihedral
 from graspsam.structures.grasps import Grasps
@@ -432,12 +433,10 @@ class GraspPredictor:
 
     def predict_all_objects(self, *, text: str | None = None, top_k: int = 1) -> list[GraspResult]:
         """Category-agnostic grasping: every box Grounding DINO finds for ``"A rigid object."``."""
-        from graspsam.inference.language import CATEGORY_AGNOSTIC_PROMPT
 
         return self.predict_text(text or CATEGORY_AGNOSTIC_PROMPT, top_k=top_k, all_boxes=True)
 
     def _ground(self, state: ImageState, text: str) -> Any:
-        from graspsam.inference.language import GroundingDINO, NoObjectDetected
 
         if self.text_detector is None:
             self.text_detector = GroundingDINO(device=str(self.device))

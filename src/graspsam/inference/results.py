@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from PIL import Image, ImageDraw
 
+from graspsam.inference.poses import grasps_to_poses
 from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt
 
@@ -316,7 +317,6 @@ class GraspResult:
         go to :func:`~graspsam.inference.poses.grasps_to_poses` (``window``, ``approach``,
         ``gripper_rotation``, ``T_base_cam``, ``depth_offset_m``).
         """
-        from graspsam.inference.poses import grasps_to_poses
 
         if depth is None:
             if self.depth is None:

@@ -31,9 +31,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from graspsam.inference.detector import GroundTruth
 from graspsam.sim.annotate import AnnotationConfig, annotate_object
 from graspsam.sim.objects import ObjectSpec, everyday_objects, random_urdf_objects
 from graspsam.sim.scenes import Scene, SceneConfig, build_scene
+from graspsam.sim.world import World
 from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt
 
@@ -107,7 +109,6 @@ def falls_through_table(spec: ObjectSpec) -> bool:
     """Whether ``spec``, dropped alone from 5 cm onto the table, ends up below it (cached per object)."""
     key = (spec.name, str(spec.path), float(spec.scale))
     if key not in _FALLS_THROUGH:
-        from graspsam.sim.world import World
 
         with World() as world:
             body = world.add_object(spec, np.array([0.0, 0.0, 0.05]), np.array([0.0, 0.0, 0.0, 1.0]))
@@ -159,9 +160,7 @@ def sim_eval(
     progress: Callable[[int, int, dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Run the protocol with ``detector`` (a :class:`graspsam.inference.detector.GraspDetector`)."""
-    from graspsam.inference.detector import GroundTruth
     from graspsam.sim.gripper import Gripper, world_grasp_from_pixels
-    from graspsam.sim.world import World
 
     objects = object_set_for_eval(config)
     needs_gt = _needs_ground_truth(detector)

@@ -34,8 +34,19 @@ from typing import Any
 import numpy as np
 
 from graspsam.sim.annotate import AnnotationConfig, annotate_scene
+from graspsam.sim.gripper import Gripper
+from graspsam.sim.manifest import (
+    Manifest,
+    ManifestError,
+    make_header,
+    merge_scenes,
+    read_manifest,
+    write_manifest,
+)
 from graspsam.sim.objects import ObjectSpec, object_set
+from graspsam.sim.render import RenderConfig, SceneRenderer, scene_record
 from graspsam.sim.scenes import SceneConfig, build_scene, draw_objects
+from graspsam.sim.world import World
 from graspsam.sim.writers import _atomic_write, write_split_files
 
 STATE_DIR = ".graspsam_sim"
@@ -117,7 +128,6 @@ _WORKER: dict[str, Any] = {}
 def _worker_init(config: GenerateConfig, out: str | None, pool_worker: bool = False) -> None:
     import signal
 
-    from graspsam.sim.world import World
 
     if pool_worker:
         # Ctrl-C reaches every process of the group: the parent alone handles it (saves what is
@@ -128,7 +138,6 @@ def _worker_init(config: GenerateConfig, out: str | None, pool_worker: bool = Fa
     _WORKER["out"] = Path(out) if out is not None else None
     _WORKER["pool"] = object_set(config.objects, config.split)
     if out is not None:
-        from graspsam.sim.render import RenderConfig, SceneRenderer
 
         _WORKER["renderer"] = SceneRenderer(out, generator_settings(config), RenderConfig(),
                                             world=_WORKER["world"])
@@ -136,8 +145,6 @@ def _worker_init(config: GenerateConfig, out: str | None, pool_worker: bool = Fa
 
 def annotate_scene_record(index: int) -> dict[str, Any]:
     """Build and annotate scene ``index`` in this worker (the physics); returns its manifest record."""
-    from graspsam.sim.gripper import Gripper
-    from graspsam.sim.render import scene_record
 
     world, config, pool = (_WORKER[k] for k in ("world", "config", "pool"))
     objects, view = plan_objects(config, pool, index)
@@ -158,7 +165,6 @@ def annotate_scene_record(index: int) -> dict[str, Any]:
 
 def record_stats(record: dict[str, Any]) -> dict[str, int]:
     """candidates / trials / skipped / positives / negatives of one scene record."""
-    from graspsam.sim.manifest import Manifest
 
     stats = Manifest({}, [record]).stats()
     return {k: stats[k] for k in ("candidates", "trials", "skipped", "positives", "negatives")}
@@ -224,7 +230,6 @@ def generate(out: str | Path, config: GenerateConfig,
     ``graspsam sim render`` takes, so a dataset and its manifest (``<out>/manifest.jsonl.gz``, every
     finished scene) always agree.
     """
-    from graspsam.sim.manifest import Manifest, make_header, write_manifest
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -274,14 +279,6 @@ def annotate(manifest: str | Path, config: GenerateConfig,
     settings) are kept and skipped, and the file is rewritten with every finished scene at least every
     ``save_every_seconds`` and at the end, so an interrupted run loses at most that much work.
     """
-    from graspsam.sim.manifest import (
-        Manifest,
-        ManifestError,
-        make_header,
-        merge_scenes,
-        read_manifest,
-        write_manifest,
-    )
 
     path = Path(manifest)
     settings = generator_settings(config)

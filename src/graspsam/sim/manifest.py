@@ -40,6 +40,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from graspsam import __version__
+
 FORMAT = "graspsam.sim.manifest"
 VERSION = 1
 LAYOUTS = {"single": "jacquard", "clutter": "grasp_anything"}
@@ -111,7 +113,6 @@ class Manifest:
 
 def make_header(generator: dict[str, Any], scenes_requested: int) -> dict[str, Any]:
     """The header line: format, version, layout, the settings that decide the scenes' content."""
-    from graspsam import __version__
 
     try:
         import pybullet

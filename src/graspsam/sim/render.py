@@ -25,10 +25,13 @@ from typing import Any
 import numpy as np
 
 from graspsam.sim.annotate import ObjectAnnotation
+from graspsam.sim.appearance import apply_sensor, sample_look
+from graspsam.sim.gripper import world_grasp_from_pixels
 from graspsam.sim.manifest import SKIPPED_PREFIX, SUCCESS, Manifest, read_manifest
 from graspsam.sim.objects import ObjectSpec, object_set
 from graspsam.sim.scenes import Scene, SceneObject
 from graspsam.sim.world import Camera, Lighting, TableAppearance, World
+from graspsam.sim.writers import GraspAnythingWriter, JacquardWriter, write_split_files
 from graspsam.structures.grasps import Grasps
 
 
@@ -70,7 +73,6 @@ def _outcome_label(entry: dict[str, Any]) -> str:
 
 def scene_record(scene: Scene, annotations: list[ObjectAnnotation], index: int, view: int) -> dict[str, Any]:
     """The manifest record of an annotated scene (what :func:`rebuild_scene` needs, and the trials)."""
-    from graspsam.sim.gripper import world_grasp_from_pixels
 
     grasps = []
     for ann in annotations:
@@ -278,7 +280,6 @@ class SceneRenderer:
 
     def __init__(self, out: str | Path, generator: dict[str, Any], config: RenderConfig,
                  world: World | None = None) -> None:
-        from graspsam.sim.writers import GraspAnythingWriter, JacquardWriter
 
         self.out = Path(out)
         self.kind = str(generator["kind"])
@@ -306,7 +307,6 @@ class SceneRenderer:
         appearance = self.config.appearance
         look = None
         if appearance is not None and appearance.enabled:
-            from graspsam.sim.appearance import sample_look
 
             look = sample_look(appearance, record, base,
                                np.random.default_rng([self.config.seed, self.seed, index, 11]), self.kind)
@@ -322,7 +322,6 @@ class SceneRenderer:
         if moved:
             annotations = [_visible_only(a, scene, k) for k, a in enumerate(annotations)]
         if look is not None:
-            from graspsam.sim.appearance import apply_sensor
 
             rng = np.random.default_rng([self.config.seed, self.seed, index, 12])
             scene.rendering.rgb = apply_sensor(scene.rendering.rgb, scene, look, rng)
@@ -381,7 +380,6 @@ def render_dataset(manifest: str | Path | Manifest, out: str | Path, config: Ren
     import json
     import shutil
 
-    from graspsam.sim.writers import write_split_files
 
     config = config or RenderConfig()
     m = manifest if isinstance(manifest, Manifest) else read_manifest(manifest)

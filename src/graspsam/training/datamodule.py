@@ -29,6 +29,7 @@ import torch
 from PIL import Image
 from torch.utils.data import ConcatDataset, DataLoader, Dataset, Sampler, Subset
 
+from graspsam.data.prompts import PromptSampler
 from graspsam.modeling.baselines import BASELINE_INPUT_SIZE, baseline_input, resize_square
 from graspsam.structures.grasp_maps import draw_grasp_maps
 from graspsam.training.config import TrainConfig
@@ -333,7 +334,6 @@ _SAMPLER_MODES = {
 
 def graspsam_transform(img_size: int, family: str, width_scale: float, map_overlap: str = "last",
                        angle_quality_bins: int = 0) -> Callable[..., dict[str, Any]]:
-    from graspsam.data.prompts import PromptSampler
     from graspsam.data.transforms import GraspSampleTransform
 
     mode = "longest" if family == "mobile_sam" else "stretch"

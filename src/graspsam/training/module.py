@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from graspsam.evaluation.metric import grasp_success
 from graspsam.modeling.backbones import resolve_sam_checkpoint
 from graspsam.modeling.baselines import BASELINE_INPUT_SIZE, BaselineGraspModel, modality_channels
 from graspsam.modeling.serialization import CheckpointError
@@ -305,7 +306,6 @@ class GraspModule(L.LightningModule):
         return loss.total
 
     def validation_success(self, out: Any, batch: dict[str, Any]) -> float:
-        from graspsam.evaluation.metric import grasp_success
         from graspsam.structures.grasp_maps import decode_grasp_maps
 
         size = int(batch["image"].shape[-1])
