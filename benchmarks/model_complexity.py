@@ -22,7 +22,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from graspsam.modeling.complexity import format_complexity_table, model_complexity
-    from graspsam.modeling.graspsam import list_graspsam_models
+    from graspsam.modeling.registry import list_graspsam_models
     from graspsam.utils.io import write_json
 
     start = time.perf_counter()

@@ -46,7 +46,7 @@ def _child(backbone: str, task: str, fast: bool, img_size: int, reps: int, threa
 
     torch.set_num_threads(threads)
     from graspsam.modeling.fast_paths import set_fast_paths
-    from graspsam.modeling.graspsam import build_graspsam
+    from graspsam.modeling.registry import build_graspsam
 
     set_fast_paths(fast)
     overrides = {} if img_size == 1024 else {"sam_overrides": {"img_size": img_size}}

@@ -382,7 +382,7 @@ def prepare_sam_file(backbone: str, folder: Path) -> Path:
     """Our model's frozen SAM, with random BatchNorm statistics, as the official SAM checkpoint file."""
     import torch
 
-    from graspsam.modeling.graspsam import build_graspsam
+    from graspsam.modeling.registry import build_graspsam
 
     model = build_graspsam(f"graspsam_{backbone}_rein", seed=0)
     gen = torch.Generator().manual_seed(2)

@@ -25,7 +25,8 @@ import torch
 from PIL import Image
 
 from graspsam.export import OnnxGraspModel, export_onnx
-from graspsam.inference.predictor import GraspPredictor, load_model
+from graspsam.inference.loading import load_model
+from graspsam.inference.predictor import GraspPredictor
 
 
 def _median_ms(fn, repeats: int) -> float:

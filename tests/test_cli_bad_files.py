@@ -18,7 +18,7 @@ from graspsam.apps.cli import main
 
 @pytest.fixture(scope="module")
 def saved(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from graspsam.modeling.graspsam import build_graspsam
+    from graspsam.modeling.registry import build_graspsam
     from graspsam.modeling.serialization import save_graspsam
 
     torch.manual_seed(0)

@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from graspsam.modeling.pretrained import (
+from graspsam.modeling.registry import (
     DEFAULT_MODEL,
-    bundled_path,
-    list_pretrained,
-    load_pretrained,
+    bundled_model_path,
+    create_model,
+    list_models,
     model_card,
+    model_info,
 )
-from graspsam.modeling.weights import CheckpointError
 
 ASSETS = Path(__file__).resolve().parents[1] / "src" / "graspsam" / "assets"
 
@@ -37,12 +37,12 @@ def offline(monkeypatch, tmp_path):
 
 @pytest.fixture(scope="module")
 def model():
-    return load_pretrained()
+    return create_model(DEFAULT_MODEL)
 
 
 def test_bundled_files_are_package_data_of_a_few_megabytes():
-    path = bundled_path()
-    assert path.parent.name == "weights" and DEFAULT_MODEL in list_pretrained()
+    path = bundled_model_path(DEFAULT_MODEL)
+    assert path.parent.name == "weights" and list_models()[0] == DEFAULT_MODEL
     size_mb = path.stat().st_size / 1e6
     assert 1 < size_mb < 25, size_mb
     card = model_card()
@@ -52,15 +52,29 @@ def test_bundled_files_are_package_data_of_a_few_megabytes():
     assert config["config"]["backbone"] == "mobile_sam_sim"
 
 
-def test_unknown_bundled_name_is_a_clear_error():
-    with pytest.raises(CheckpointError, match="not_a_model"):
-        bundled_path("not_a_model")
+def test_unknown_name_is_a_clear_error():
+    assert bundled_model_path("not_a_model") is None
+    with pytest.raises(ValueError, match="not_a_model"):
+        create_model("not_a_model")
+    with pytest.raises(ValueError, match="not_a_model"):
+        model_info("not_a_model")
+
+
+def test_model_info_gives_architecture_weights_and_preprocessing():
+    info = model_info(DEFAULT_MODEL)
+    assert info.weights == bundled_model_path(DEFAULT_MODEL)
+    assert info.config.backbone == "mobile_sam_sim" and info.img_size == 256
+    assert info.resize == "longest_side_pad"  # MobileSAM family
+    arch = model_info("graspsam_efficient_sam_vitt_rein")
+    assert arch.weights is None and arch.img_size == 1024 and arch.resize == "stretch"
+    with pytest.raises(ValueError, match="cannot be overridden"):
+        create_model(DEFAULT_MODEL, fusion_dim=8)
 
 
 def test_loads_offline_and_the_name_resolves_through_the_predictor(offline):
-    from graspsam.inference.predictor import load_model
+    from graspsam.inference.loading import load_model
 
-    a = load_pretrained()
+    a = create_model(DEFAULT_MODEL)
     b = load_model(DEFAULT_MODEL)
     assert a.config.backbone == b.config.backbone == "mobile_sam_sim" and a.img_size == 256
     sa, sb = a.state_dict(), b.state_dict()

@@ -17,8 +17,10 @@ pytest.importorskip("onnxscript", reason="the export extra (onnxscript) is not i
 
 from graspsam.apps.cli import main
 from graspsam.export import MANIFEST_NAME, ExportError, OnnxGraspModel, export_onnx, is_onnx_export
-from graspsam.inference.predictor import GraspPredictor, load_model
-from graspsam.modeling.graspsam import OUTPUT_FIELDS, build_graspsam
+from graspsam.inference.loading import load_model
+from graspsam.inference.predictor import GraspPredictor
+from graspsam.modeling.graspsam import OUTPUT_FIELDS
+from graspsam.modeling.registry import build_graspsam
 
 # float32 through two runtimes: the graphs are checked at export to 1e-4 (DEFAULT_ATOL).
 ATOL = 1e-4

@@ -11,7 +11,8 @@ import torch
 
 from decoder_paths import outputs_both_paths
 from graspsam.modeling.grasp_decoder import angle_bin_centers, angle_from_bins
-from graspsam.modeling.graspsam import GraspSAMConfig, build_graspsam
+from graspsam.modeling.graspsam import GraspSAMConfig
+from graspsam.modeling.registry import build_graspsam
 from graspsam.modeling.serialization import CONFIG_NAME, WEIGHTS_NAME, load_graspsam, save_graspsam
 from graspsam.training.config import LossConfig, load_config
 from graspsam.training.losses import GraspLoss, angle_bin_loss

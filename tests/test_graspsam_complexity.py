@@ -16,7 +16,7 @@ from graspsam.modeling.complexity import (
     format_complexity_table,
     model_complexity,
 )
-from graspsam.modeling.graspsam import build_graspsam
+from graspsam.modeling.registry import build_graspsam
 
 
 @pytest.fixture(scope="module")

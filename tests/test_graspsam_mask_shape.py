@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from graspsam.modeling.fast_paths import fast_paths
-from graspsam.modeling.graspsam import GraspSAMConfig, build_graspsam
+from graspsam.modeling.graspsam import GraspSAMConfig
+from graspsam.modeling.registry import build_graspsam
 from graspsam.modeling.serialization import CONFIG_NAME, WEIGHTS_NAME, load_graspsam, save_graspsam
 from graspsam.training.config import load_config
 

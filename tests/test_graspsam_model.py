@@ -8,14 +8,8 @@ import pytest
 import torch
 
 from graspsam.modeling.adapters import LoRAAdapter, Rein, ReinAdapter
-from graspsam.modeling.graspsam import (
-    GraspOutput,
-    GraspSAM,
-    GraspSAMConfig,
-    build_graspsam,
-    get_graspsam_config,
-    list_graspsam_models,
-)
+from graspsam.modeling.graspsam import GraspOutput, GraspSAM, GraspSAMConfig
+from graspsam.modeling.registry import build_graspsam, get_graspsam_config, list_graspsam_models
 
 BACKBONES = ("mobile_sam_tiny", "efficient_sam_tiny")
 ADAPTERS = ("rein", "lora", "none")

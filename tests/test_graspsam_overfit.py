@@ -10,7 +10,8 @@ import math
 
 import torch
 
-from graspsam.modeling.graspsam import GraspOutput, GraspSAM, build_graspsam
+from graspsam.modeling.graspsam import GraspOutput, GraspSAM
+from graspsam.modeling.registry import build_graspsam
 
 
 def synthetic_sample(

@@ -9,7 +9,8 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
-from graspsam.modeling.graspsam import GraspSAM, build_graspsam
+from graspsam.modeling.graspsam import GraspSAM
+from graspsam.modeling.registry import build_graspsam
 from graspsam.modeling.serialization import (
     CONFIG_NAME,
     WEIGHTS_NAME,

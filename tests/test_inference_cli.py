@@ -163,7 +163,7 @@ def test_predict_bad_image_files(tmp_path: Path, capsys) -> None:
 
 
 def test_demo(tmp_path: Path, capsys) -> None:
-    from graspsam.inference.predictor import bundled_model_path
+    from graspsam.modeling.registry import bundled_model_path
 
     if bundled_model_path("graspsam_default") is None:
         assert main(["demo", "--out", str(tmp_path / "d0")]) == 2
@@ -285,7 +285,7 @@ def test_compare_outputs_bfloat16() -> None:
 
     from graspsam.inference.benchmark import compare_outputs
     from graspsam.inference.predictor import GraspPredictor
-    from graspsam.modeling.graspsam import build_graspsam
+    from graspsam.modeling.registry import build_graspsam
 
     torch.manual_seed(0)
     model = build_graspsam("graspsam_tiny_rein")

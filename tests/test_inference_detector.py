@@ -32,7 +32,7 @@ def test_unknown_model_is_a_clear_error() -> None:
 
 
 def test_checkpoint_path_builds_graspsam_detector(tmp_path) -> None:
-    from graspsam.modeling.graspsam import build_graspsam
+    from graspsam.modeling.registry import build_graspsam
     from graspsam.modeling.serialization import save_graspsam
 
     torch.manual_seed(0)

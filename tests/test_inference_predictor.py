@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from graspsam.inference.predictor import GraspPredictor, ModelNotFoundError, NoImageError, load_model
+from graspsam.inference.loading import ModelNotFoundError, load_model
+from graspsam.inference.predictor import GraspPredictor, NoImageError
 from graspsam.structures.grasps import Grasps, wrap_angle
 from graspsam.structures.prompts import Prompt, PromptError
 from inference_standin import ANGLE, OPENING, StandInGraspSAM
@@ -18,7 +19,7 @@ def _image(h: int = 100, w: int = 200, seed: int = 0) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def tiny_model() -> torch.nn.Module:
-    from graspsam.modeling.graspsam import build_graspsam
+    from graspsam.modeling.registry import build_graspsam
 
     torch.manual_seed(0)
     return build_graspsam("graspsam_tiny_rein").eval()
@@ -383,7 +384,7 @@ def test_object_zoom_refines_on_a_crop_around_the_first_mask() -> None:
 
 
 def test_zoom_is_read_from_the_model_config() -> None:
-    from graspsam.modeling.graspsam import build_graspsam
+    from graspsam.modeling.registry import build_graspsam
 
     model = build_graspsam("graspsam_tiny_none", zoom=2.5, zoom_min_side=32)
     pred = GraspPredictor(model)

@@ -69,7 +69,7 @@ def test_tta_keeps_a_prompted_peak_at_the_prompt_and_encodes_eight_times():
 def test_tta_prediction_turns_with_the_image():
     # Averaged over the whole group, the prediction for a turned image is the turned prediction
     # (the 8 forward passes are the same ones, in another order), whatever the model.
-    from graspsam.modeling.graspsam import build_graspsam
+    from graspsam.modeling.registry import build_graspsam
 
     torch.manual_seed(0)
     model = build_graspsam("graspsam_tiny_rein").eval()

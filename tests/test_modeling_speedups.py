@@ -14,7 +14,8 @@ import torch
 
 from graspsam.modeling import efficient_vit, transformer
 from graspsam.modeling.fast_paths import fast_paths, fast_paths_enabled
-from graspsam.modeling.graspsam import GraspSAM, build_graspsam
+from graspsam.modeling.graspsam import GraspSAM
+from graspsam.modeling.registry import build_graspsam
 from graspsam.modeling.tiny_vit import Conv2dBN
 
 FIELDS = ("mask", "quality", "angle_cos", "angle_sin", "width")

@@ -15,8 +15,8 @@ import pytest
 import torch
 
 from graspsam.apps.cli import main
-from graspsam.modeling.graspsam import build_graspsam
 from graspsam.modeling.official import convert_official_checkpoint
+from graspsam.modeling.registry import build_graspsam
 from graspsam.modeling.serialization import load_graspsam
 from graspsam.modeling.weights import CheckpointError
 

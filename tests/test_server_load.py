@@ -25,7 +25,7 @@ def test_concurrent_clients_all_answered() -> None:
     import torch
 
     from graspsam.inference.predictor import GraspPredictor
-    from graspsam.modeling.graspsam import build_graspsam
+    from graspsam.modeling.registry import build_graspsam
 
     torch.manual_seed(0)
     app = create_app({"tiny": lambda: GraspPredictor(build_graspsam("graspsam_tiny_rein"))})

@@ -375,7 +375,7 @@ def test_a_platform_without_glibc_is_reported(tmp_path, monkeypatch):
 def test_cached_frozen_features_equal_encode_image_with_the_stage0_feature(tmp_path):
     """Without an adapter the cache keeps the encoder's outputs, here TinyViT's S/4 stage-0 map:
     decoding from the cache must see exactly what ``encode_image`` computes."""
-    from graspsam.modeling.graspsam import build_graspsam
+    from graspsam.modeling.registry import build_graspsam
 
     cfg = _config(tmp_path / "run", "backbone=tiny", "adapter=none")
     model = build_graspsam("graspsam_tiny_none", backbone="mobile_sam_tiny", early_strides=(4,)).eval()
@@ -422,7 +422,7 @@ def test_init_weights_starts_from_every_weight_of_a_saved_model(tmp_path):
 def test_a_fine_tuned_model_exports_with_its_frozen_sam(tmp_path):
     """A run started from a saved model (model.init_weights) has no SAM file to point to: its export
     carries every weight and loads on its own, the frozen SAM being the saved model's."""
-    from graspsam.inference.predictor import load_model
+    from graspsam.inference.loading import load_model
     from graspsam.modeling.serialization import save_graspsam
     from graspsam.training.module import build_model
 

@@ -19,7 +19,7 @@ class UsageError(Exception):
 def load_model_for_command(spec: Any, **kwargs: Any) -> Any:
     """``inference.predictor.load_model``, with an unknown name or a bad checkpoint / export folder
     reported as a :class:`UsageError` (exit 2, the reason) instead of a traceback."""
-    from graspsam.inference.predictor import ModelNotFoundError, load_model
+    from graspsam.inference.loading import ModelNotFoundError, load_model
 
     try:
         return load_model(spec, **kwargs)

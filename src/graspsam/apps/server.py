@@ -249,7 +249,8 @@ class _ModelSlot:
     def predictor(self) -> Any:
         # Called with self.lock held.
         if self._predictor is None:
-            from graspsam.inference.predictor import GraspPredictor, load_model
+            from graspsam.inference.loading import load_model
+            from graspsam.inference.predictor import GraspPredictor
 
             src = self.source
             if isinstance(src, GraspPredictor):
@@ -440,7 +441,7 @@ def create_app(
         return data
 
     def model_errors(fn: Callable[[], Any]) -> Any:
-        from graspsam.inference.predictor import ModelNotFoundError
+        from graspsam.inference.loading import ModelNotFoundError
         from graspsam.structures.prompts import PromptError
 
         try:

@@ -17,9 +17,8 @@ _EXPORTS = {
     "GraspPredictor": "predictor",
     "PostprocessConfig": "predictor",
     "NoImageError": "predictor",
-    "ModelNotFoundError": "predictor",
-    "load_model": "predictor",
-    "list_models": "predictor",
+    "ModelNotFoundError": "loading",
+    "load_model": "loading",
     "GraspResult": "results",
     "GraspPose": "poses",
     "CameraIntrinsics": "poses",
@@ -37,10 +36,14 @@ _EXPORTS = {
     "register_detector": "detector_registry",
 }
 
-__all__ = sorted(_EXPORTS)
+_ELSEWHERE = {"list_models": "graspsam.modeling.registry"}
+
+__all__ = sorted([*_EXPORTS, *_ELSEWHERE])
 
 
 def __getattr__(name: str) -> Any:
     if name in _EXPORTS:
         return getattr(importlib.import_module(f"graspsam.inference.{_EXPORTS[name]}"), name)
+    if name in _ELSEWHERE:
+        return getattr(importlib.import_module(_ELSEWHERE[name]), name)
     raise AttributeError(f"module 'graspsam.inference' has no attribute {name!r}")

@@ -172,7 +172,7 @@ def run_benchmark(
     on a CPU that would emulate it is a ``ValueError`` that says so.
     """
     from graspsam.modeling import fused_ops
-    from graspsam.modeling.graspsam import build_graspsam
+    from graspsam.modeling.registry import build_graspsam
 
     emulated = fused_ops.bf16_emulated_reason(device)
     if precisions is None:

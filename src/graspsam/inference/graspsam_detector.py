@@ -22,7 +22,9 @@ from graspsam.inference.detector import (
     check_shared_options,
 )
 from graspsam.inference.language import GroundingDINO
-from graspsam.inference.predictor import DEFAULT_MODEL, GraspPredictor, PostprocessConfig, load_model
+from graspsam.inference.loading import load_model
+from graspsam.inference.predictor import GraspPredictor, PostprocessConfig
+from graspsam.modeling.registry import DEFAULT_MODEL
 from graspsam.structures.prompts import Prompt
 
 

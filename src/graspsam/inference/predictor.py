@@ -42,6 +42,7 @@ from torch.nn import functional as F
 
 from graspsam.data.transforms import DIHEDRAL
 from graspsam.inference.language import CATEGORY_AGNOSTIC_PROMPT, GroundingDINO, NoObjectDetected
+from graspsam.inference.loading import load_model
 from graspsam.inference.results import GraspResult
 from graspsam.structures.grasp_maps import apply_dihedral
 from graspsam.structures.grasps import Grasps
@@ -696,87 +697,3 @@ def _grasps_to_original(g: Grasps, sx: float, sy: float) -> Grasps:
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
-
-
-DEFAULT_MODEL = "graspsam_default"
-
-
-class ModelNotFoundError(ValueError):
-    """A model name that is neither a checkpoint path, a bundled model nor a registered config."""
-
-
-def bundled_model_path(name: str) -> Path | None:
-    """``src/graspsam/weights/<name>`` (a ``save_graspsam`` folder) or ``<name>.safetensors``, if shipped."""
-    root = Path(__file__).resolve().parents[1] / "weights"
-    for candidate in (root / name, root / f"{name}.safetensors"):
-        if candidate.exists():
-            return candidate
-    return None
-
-
-def list_models() -> list[str]:
-    """Names ``load_model`` accepts: bundled checkpoints first, then registered (random-weight) configs."""
-    from graspsam.modeling.graspsam import list_graspsam_models
-
-    root = Path(__file__).resolve().parents[1] / "weights"
-    bundled = (
-        sorted(
-            p.name.removesuffix(".safetensors")
-            for p in root.glob("*")
-            if (p.is_dir() and (p / "config.json").is_file()) or p.suffix == ".safetensors"
-        )
-        if root.is_dir()
-        else []
-    )
-    return bundled + [n for n in list_graspsam_models() if n not in bundled]
-
-
-def load_model(
-    spec: str | Path, device: str | torch.device | None = None, *, sam_checkpoint: str | Path | None = None
-) -> torch.nn.Module:
-    """A GraspSAM from a checkpoint path (``save_graspsam`` output), a bundled model or a registry name.
-
-    Resolution order: an existing path (a checkpoint, or a ``graspsam export`` folder, which gives a
-    ``graspsam.export.OnnxGraspModel``); a model shipped in ``graspsam/weights/`` (``graspsam_default``);
-    a registered configuration (``list_graspsam_models()``: random weights, fine for timing and tests).
-    ``sam_checkpoint`` is the official SAM file a trainable-only checkpoint was trained on (or, for a
-    registered name, the SAM weights to start from).
-    """
-    path = Path(spec)
-    if path.exists():
-        from graspsam.export.onnx import OnnxGraspModel, is_onnx_export
-
-        if is_onnx_export(path):  # a `graspsam export` folder: onnxruntime behind the same interface
-            if sam_checkpoint is not None:
-                raise ValueError(f"{path} is an ONNX export, complete in itself: it takes no sam_checkpoint")
-            return OnnxGraspModel(path).to(device)  # .to: a CPU no-op, any other device refused
-        from graspsam.modeling.serialization import load_graspsam
-
-        model = load_graspsam(path, sam_checkpoint)
-    else:
-        name = str(spec)
-        if any(sep in name for sep in ("/", "\\")) or path.suffix in (".safetensors", ".pt", ".pth"):
-            raise ModelNotFoundError(f"model checkpoint {name!r} does not exist")
-        bundled = bundled_model_path(name)
-        if bundled is not None:
-            from graspsam.modeling.serialization import load_graspsam
-
-            model = load_graspsam(bundled, sam_checkpoint)
-        else:
-            from graspsam.modeling.graspsam import build_graspsam, list_graspsam_models
-
-            known = list_graspsam_models()
-            if name not in known:
-                if name == DEFAULT_MODEL:
-                    raise ModelNotFoundError(
-                        f"the bundled model {DEFAULT_MODEL!r} is missing from this installation "
-                        f"(expected under {Path(__file__).resolve().parents[1] / 'weights'}); pass a "
-                        f"checkpoint path or a registered name with --model / model=, e.g. graspsam_tiny_rein"
-                    )
-                raise ModelNotFoundError(
-                    f"unknown model {name!r}: not a file, and not one of {list_models()}"
-                )
-            model = build_graspsam(name, None if sam_checkpoint is None else str(sam_checkpoint))
-    if device is not None:
-        model.to(device)
-    return model.eval()

@@ -36,11 +36,8 @@ from graspsam.modeling.complexity import (
     count_parameters,
     model_complexity,
 )
-from graspsam.modeling.graspsam import (
-    GraspOutput,
-    GraspSAM,
-    GraspSAMConfig,
-    ImageFeatures,
+from graspsam.modeling.graspsam import GraspOutput, GraspSAM, GraspSAMConfig, ImageFeatures
+from graspsam.modeling.registry import (
     build_graspsam,
     get_graspsam_config,
     list_graspsam_models,

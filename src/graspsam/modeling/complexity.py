@@ -38,8 +38,10 @@ import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
+from graspsam.modeling.graspsam import GraspSAM
+from graspsam.modeling.registry import build_graspsam, get_graspsam_config, list_graspsam_models
+
 from .fast_paths import fast_paths
-from .graspsam import GraspSAM, build_graspsam, get_graspsam_config, list_graspsam_models
 
 __all__ = [
     "PAPER_COMPLEXITY",

@@ -257,7 +257,7 @@ def save_grasp_outcome(model: GraspOutcomeNet, path: str | Path, extra: dict[str
 
 
 def bundled_outcome_path(name: str = DEFAULT_OUTCOME_MODEL) -> Path:
-    from .pretrained import weights_dir
+    from graspsam.modeling.registry import weights_dir
 
     return weights_dir() / "outcome" / f"{name}.safetensors"
 

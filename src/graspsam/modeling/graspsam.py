@@ -24,7 +24,6 @@ State-dict layout: ``sam.<official SAM keys>``, ``adapter.<...>``, ``decoder.<..
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,10 +44,7 @@ __all__ = [
     "GraspSAM",
     "GraspSAMConfig",
     "ImageFeatures",
-    "build_graspsam",
-    "get_graspsam_config",
-    "list_graspsam_models",
-    "register_graspsam_config",
+    "build_graspsam_from_config",
 ]
 
 OUTPUT_FIELDS = ("mask", "quality", "angle_cos", "angle_sin", "width")
@@ -488,53 +484,6 @@ def labelled_prompts(
     return coords.view(b, p, -1, 2), labels.view(b, p, -1)
 
 
-# -- registry ---------------------------------------------------------------------------------
-_REGISTRY: dict[str, GraspSAMConfig] = {}
-
-# Middle width of the early-feature upsamplers: 128 for TinyViT and ViT-t, 256 for ViT-s. The
-# official code picks 128 for EfficientSAM ViT-t by a substring accident ('vit_t' in 'eff_vit_t');
-# kept, because the paper's trainable-parameter figures were measured with it.
-_BACKBONES = {
-    "mobile_sam": {"fusion_dim": 128},
-    "efficient_sam_vitt": {"fusion_dim": 128},
-    "efficient_sam_vits": {"fusion_dim": 256},
-    "mobile_sam_sim": {"fusion_dim": 64},  # the bundled graspsam_default (docs/default_model.md)
-}
-TINY_BACKBONE = "efficient_sam_tiny"
-
-
-def register_graspsam_config(name: str, config: GraspSAMConfig, *, overwrite: bool = False) -> None:
-    """Register a named configuration for :func:`build_graspsam`."""
-    if name in _REGISTRY and not overwrite:
-        raise ValueError(f"GraspSAM configuration {name!r} is already registered")
-    _REGISTRY[name] = config.replace(name=name)
-
-
-def list_graspsam_models(include_tiny: bool = True) -> list[str]:
-    names = sorted(_REGISTRY)
-    return names if include_tiny else [n for n in names if not n.startswith("graspsam_tiny_")]
-
-
-def get_graspsam_config(name: str) -> GraspSAMConfig:
-    try:
-        return copy.deepcopy(_REGISTRY[name])
-    except KeyError:
-        raise ValueError(f"unknown GraspSAM model {name!r}; registered: {list_graspsam_models()}") from None
-
-
-for _backbone, _extra in _BACKBONES.items():
-    for _adapter in ADAPTER_KINDS:
-        register_graspsam_config(
-            f"graspsam_{_backbone}_{_adapter}", GraspSAMConfig(backbone=_backbone, adapter=_adapter, **_extra)
-        )
-for _adapter in ADAPTER_KINDS:
-    # Small everything: seconds on a CPU, for tests and examples (random weights only).
-    register_graspsam_config(
-        f"graspsam_tiny_{_adapter}",
-        GraspSAMConfig(backbone=TINY_BACKBONE, adapter=_adapter, fusion_dim=16, rein_tokens=8, rein_rank=4),
-    )
-
-
 def build_graspsam_from_config(
     config: GraspSAMConfig,
     sam_checkpoint: str | Path | None = None,
@@ -555,18 +504,3 @@ def build_graspsam_from_config(
     # Where the frozen weights came from; saved with trainable-only files so loading can rebuild them.
     model.sam_source = None if sam_checkpoint is None else str(sam_checkpoint)
     return model
-
-
-def build_graspsam(
-    name: str, sam_checkpoint: str | Path | None = None, *, seed: int = 0, **overrides: Any
-) -> GraspSAM:
-    """Build a registered GraspSAM (``list_graspsam_models()``), overriding config fields by keyword.
-
-    ``sam_checkpoint`` initialises the frozen SAM: ``None`` = random (seeded; tests, FLOP counting),
-    ``"pretrained"`` = the official file from the weights cache (downloaded if missing), or a path
-    to a local MobileSAM / EfficientSAM checkpoint.
-    """
-    config = get_graspsam_config(name)
-    if overrides:
-        config = config.replace(**overrides)
-    return build_graspsam_from_config(config, sam_checkpoint, seed=seed)

@@ -128,7 +128,8 @@ def convert_official_checkpoint(
     or ``"pretrained"`` for the one in the weights cache). Returns a report: model name, counts of
     mapped and dropped keys, the dropped keys, the output folder.
     """
-    from .graspsam import build_graspsam
+    from graspsam.modeling.registry import build_graspsam
+
     from .serialization import save_graspsam
 
     state = _strip_module_prefix(read_state_dict(checkpoint))

@@ -117,6 +117,12 @@ def _read_header(path: Path) -> tuple[dict[str, Any], Path]:
     raise CheckpointError(f"{path} has no GraspSAM config (no 'graspsam' header, no {CONFIG_NAME} beside it)")
 
 
+def read_config(path: str | Path) -> GraspSAMConfig:
+    """The :class:`GraspSAMConfig` a saved model was built with, without loading its weights."""
+    header, _weights = _read_header(Path(path))
+    return GraspSAMConfig.from_dict(header.get("config", {}))
+
+
 def _default_sam_source(recorded: str | None, path: Path) -> str | None:
     """The frozen SAM to rebuild when the caller names none: what the model was built from."""
     if recorded is None or recorded == "pretrained":

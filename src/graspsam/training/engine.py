@@ -35,7 +35,7 @@ from lightning.pytorch.utilities import rank_zero_warn
 from graspsam.training.config import TrainConfig, bf16_cpu_warning, save_config
 from graspsam.training.datamodule import GraspDataModule
 from graspsam.training.module import CheckpointError, GraspModule
-from graspsam.utils.cpu_memory import reuse_freed_memory
+from graspsam.utils import cpu_memory
 
 _TENSOR = "__tensor__"
 _ITEMS = "__items__"
@@ -441,7 +441,7 @@ def train(
     config.validate()
     if config.trainer.reuse_cpu_memory and _runs_on_cpu(config.trainer.accelerator):
 
-        if not reuse_freed_memory():
+        if not cpu_memory.reuse_freed_memory():
             rank_zero_warn("trainer.reuse_cpu_memory needs glibc (Linux); keeping the system allocator's "
                            "defaults")
     L.seed_everything(config.trainer.seed, workers=True, verbose=False)

@@ -20,6 +20,7 @@ from torch import nn
 from graspsam.evaluation.metric import grasp_success
 from graspsam.modeling.backbones import resolve_sam_checkpoint
 from graspsam.modeling.baselines import BASELINE_INPUT_SIZE, BaselineGraspModel, modality_channels
+from graspsam.modeling.registry import build_graspsam, bundled_model_path, get_graspsam_config
 from graspsam.modeling.serialization import CheckpointError
 from graspsam.training.config import ModelConfig, TrainConfig
 from graspsam.training.losses import GraspLoss
@@ -59,13 +60,11 @@ def build_model(config: ModelConfig, zoom: float = 0.0, zoom_min_side: int = 64)
 def init_from_saved(model: nn.Module, source: str) -> nn.Module:
     """Copy every weight of the saved GraspSAM ``source`` (a bundled name, a model folder or file) into
     ``model``; a saved model of another architecture is refused with the keys that differ."""
-    from graspsam.modeling.pretrained import bundled_path, list_pretrained
     from graspsam.modeling.serialization import load_graspsam
 
-    path = bundled_path(source) if source in list_pretrained() else Path(source)
+    path = bundled_model_path(source) or Path(source)
     if not path.exists():
-        raise CheckpointError(f"model.init_weights: {source} is neither a bundled model "
-                              f"({', '.join(list_pretrained())}) nor an existing path")
+        raise CheckpointError(f"model.init_weights: {source} is neither a bundled model nor a path")
     saved = load_graspsam(path).state_dict()
     own = model.state_dict()
     missing, unexpected = sorted(set(own) - set(saved)), sorted(set(saved) - set(own))
@@ -81,7 +80,6 @@ def build_graspsam_at(name: str, img_size: int | None = None, sam_checkpoint: st
                       **overrides: Any) -> nn.Module:
     """``build_graspsam`` at another input size than the backbone's native one (the SAM input size is a
     backbone override; positional embeddings are resized by the backbone builder)."""
-    from graspsam.modeling.graspsam import build_graspsam, get_graspsam_config
 
     base = get_graspsam_config(name)
     sam_checkpoint = resolve_sam_checkpoint(base.backbone, sam_checkpoint)

@@ -102,7 +102,7 @@ def version_section(args: argparse.Namespace) -> dict[str, Any]:
 def models_section(args: argparse.Namespace) -> dict[str, Any]:
     """Every registered GraspSAM configuration, counted on the meta device; ``--model`` adds one in detail."""
     from graspsam.modeling.complexity import model_report, models_summary
-    from graspsam.modeling.graspsam import list_graspsam_models
+    from graspsam.modeling.registry import list_graspsam_models
 
     section: dict[str, Any] = {"models": models_summary()}
     name = getattr(args, "model", None)

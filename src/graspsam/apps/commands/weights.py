@@ -64,8 +64,8 @@ def official_files() -> list[dict[str, Any]]:
 
 def bundled_files() -> list[dict[str, Any]]:
     """The models shipped inside the package (GraspSAM and the grasp-outcome reranker)."""
-    from graspsam.inference.predictor import bundled_model_path, list_models
     from graspsam.modeling.grasp_outcome import DEFAULT_OUTCOME_MODEL, bundled_outcome_path
+    from graspsam.modeling.registry import bundled_model_path, list_models
 
     rows = []
     for name in list_models():
