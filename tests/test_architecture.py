@@ -199,3 +199,26 @@ def test_product_files_stay_small() -> None:
         if (n := len(p.read_text().splitlines())) > 500
     )
     assert not big, "files over 500 lines:\n" + "\n".join(big)
+
+
+def test_top_level_names_are_lazy_and_resolve() -> None:
+    import subprocess
+
+    code = (
+        "import sys, graspsam\n"
+        "assert 'torch' not in sys.modules, 'import graspsam pulled torch'\n"
+        "from graspsam import GraspPredictor, GraspResult, Grasps, Prompt\n"
+        "from graspsam import list_models, load_model, model_info\n"
+        "from graspsam.inference.predictor import GraspPredictor as P\n"
+        "assert GraspPredictor is P and callable(load_model) and 'graspsam_default' in list_models()\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    import graspsam
+
+    try:
+        graspsam.NotAName  # noqa: B018
+    except AttributeError as exc:
+        assert "NotAName" in str(exc)
+    else:
+        raise AssertionError("an unknown attribute of graspsam must raise AttributeError")
