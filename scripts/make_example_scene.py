@@ -16,9 +16,10 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from graspsam.sim.camera import CameraRandomization
 from graspsam.sim.objects import random_urdf_objects
 from graspsam.sim.scenes import SceneConfig, build_scene
-from graspsam.sim.world import CameraRandomization, World
+from graspsam.sim.world import World
 
 ASSETS = Path(__file__).resolve().parents[1] / "src" / "graspsam" / "assets"
 

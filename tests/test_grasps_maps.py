@@ -7,14 +7,9 @@ import pytest
 import torch
 from scipy import ndimage
 
-from graspsam.structures.grasp_maps import (
-    decode_grasp_maps,
-    draw_grasp_maps,
-    find_peaks,
-    gaussian_blur,
-    max_filter,
-)
+from graspsam.structures.grasp_maps import decode_grasp_maps, draw_grasp_maps
 from graspsam.structures.grasps import Grasps
+from graspsam.structures.map_filters import find_peaks, gaussian_blur, max_filter
 
 
 def test_centre_third_is_filled_with_full_opening_and_angle():

@@ -316,7 +316,7 @@ def test_encode_once_batched_path_equals_plain_forward(tiny_model: torch.nn.Modu
 
 
 def test_postprocess_at_input_resolution_agrees() -> None:
-    from graspsam.inference.predictor import PostprocessConfig
+    from graspsam.inference.postprocess import PostprocessConfig
 
     img = _image()
     fast = GraspPredictor(StandInGraspSAM(img_size=256))

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from graspsam.data.transforms import DIHEDRAL, dihedral_sample
+from graspsam.data.transforms import dihedral_sample
 from graspsam.inference.predictor import GraspPredictor
-from graspsam.structures.grasp_maps import dihedral_points, draw_grasp_maps, undo_dihedral_maps
+from graspsam.structures.dihedral import DIHEDRAL, dihedral_points, undo_dihedral_maps
+from graspsam.structures.grasp_maps import draw_grasp_maps
 from graspsam.structures.grasps import Grasps, wrap_angle
 from inference_standin import StandInGraspSAM
 

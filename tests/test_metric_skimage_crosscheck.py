@@ -11,8 +11,8 @@ import torch
 
 from graspsam.evaluation.iou import rect_iou_raster
 from graspsam.evaluation.metric import grasp_success
-from graspsam.structures.grasp_maps import find_peaks, gaussian_blur
 from graspsam.structures.grasps import Grasps
+from graspsam.structures.map_filters import find_peaks, gaussian_blur
 from graspsam.structures.polygons import rasterize_polygon
 
 skimage = pytest.importorskip("skimage", reason="scikit-image (dev extra) is not installed")

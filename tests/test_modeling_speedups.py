@@ -16,7 +16,7 @@ from graspsam.modeling import efficient_vit, transformer
 from graspsam.modeling.fast_paths import fast_paths, fast_paths_enabled
 from graspsam.modeling.graspsam import GraspSAM
 from graspsam.modeling.registry import build_graspsam
-from graspsam.modeling.tiny_vit import Conv2dBN
+from graspsam.modeling.tiny_vit_convs import Conv2dBN
 
 FIELDS = ("mask", "quality", "angle_cos", "angle_sin", "width")
 RTOL = 1e-5
@@ -339,7 +339,7 @@ def test_without_bfloat16_kernels_autocast_takes_the_plain_path(monkeypatch):
 
 @needs_onednn
 def test_tiny_vit_uses_the_fused_kernels_at_inference_and_not_when_training(monkeypatch):
-    from graspsam.modeling import tiny_vit
+    from graspsam.modeling import tiny_vit, tiny_vit_convs
 
     calls = {"conv": 0, "linear": 0}
 
@@ -349,7 +349,7 @@ def test_tiny_vit_uses_the_fused_kernels_at_inference_and_not_when_training(monk
             return fn(*args, **kwargs)
         return wrapped
 
-    monkeypatch.setattr(tiny_vit, "conv2d_gelu", counting("conv", fused_ops.conv2d_gelu))
+    monkeypatch.setattr(tiny_vit_convs, "conv2d_gelu", counting("conv", fused_ops.conv2d_gelu))
     monkeypatch.setattr(tiny_vit, "linear_gelu", counting("linear", fused_ops.linear_gelu))
     model = _model("mobile_sam_tiny", "rein").eval()
     images, coords, labels = _inputs(model)
@@ -454,17 +454,17 @@ def test_conv_transpose_2x2_as_one_product_equals_the_layer(channels_last, bias)
 
 @pytest.mark.parametrize("strip_bytes", [1, 3000])  # 4-row strips (the minimum), and 5-row ones
 def test_frozen_mbconv_in_row_strips_equals_the_whole_map(monkeypatch, strip_bytes):
-    from graspsam.modeling import tiny_vit
+    from graspsam.modeling import tiny_vit_convs
 
     torch.manual_seed(0)
-    block = tiny_vit.MBConv(6, 4.0)
+    block = tiny_vit_convs.MBConv(6, 4.0)
     _randomise_bn(block)
     block.requires_grad_(False).eval()
     x = torch.randn(2, 6, 19, 9).contiguous(memory_format=torch.channels_last)  # 19: a short last strip
     with torch.no_grad():
         whole = block(x)
         assert block._strip_rows(x) is None  # a small map runs whole at the default strip size
-        monkeypatch.setattr(tiny_vit, "MBCONV_STRIP_BYTES", strip_bytes)
+        monkeypatch.setattr(tiny_vit_convs, "MBCONV_STRIP_BYTES", strip_bytes)
         rows = block._strip_rows(x)
         assert rows is not None and rows < 19
         strips = block(x)

@@ -19,7 +19,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from graspsam.inference.predictor import POSTPROCESS_PRESETS, GraspPredictor, PostprocessConfig
+from graspsam.inference.postprocess import POSTPROCESS_PRESETS, PostprocessConfig
+from graspsam.inference.predictor import GraspPredictor
 
 skimage = pytest.importorskip("skimage")
 

@@ -9,6 +9,7 @@ import pytest
 
 pytest.importorskip("pybullet")
 
+from graspsam.sim.camera import look_at, sample_camera, top_down_camera
 from graspsam.sim.gripper import Gripper, GripperConfig, world_grasp_from_pixels
 from graspsam.sim.objects import (
     ObjectSpec,
@@ -17,7 +18,7 @@ from graspsam.sim.objects import (
     random_urdf_split,
     user_object,
 )
-from graspsam.sim.world import HeightMap, PlacedObject, World, look_at, sample_camera, top_down_camera
+from graspsam.sim.world import HeightMap, PlacedObject, World
 from graspsam.structures.grasps import Grasps
 
 pytestmark = pytest.mark.sim

@@ -128,7 +128,7 @@ def test_baseline_tta_maps_turn_with_the_input(arch, size):
     ``undo_dihedral_maps`` says). A plain network is not equivariant, so the check can fail."""
     from graspsam.inference.baselines import TwoStageDetector
     from graspsam.modeling.baselines import BaselineGraspModel
-    from graspsam.structures.grasp_maps import apply_dihedral
+    from graspsam.structures.dihedral import apply_dihedral
 
     torch.manual_seed(0)
     net = BaselineGraspModel(arch, 3, size, channels=8, dropout=0.0)

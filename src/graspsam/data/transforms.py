@@ -22,6 +22,7 @@ import torch
 from torch.utils.data import Dataset
 
 from graspsam.data.prompts import PromptSampler
+from graspsam.structures.dihedral import DIHEDRAL
 from graspsam.structures.grasp_maps import draw_angle_bin_maps, draw_grasp_maps
 from graspsam.structures.grasps import Grasps
 
@@ -168,9 +169,6 @@ def resize_sample(
     out = dict(s)
     out.update(image=image, mask=mask, depth=depth, grasps=s["grasps"].scaled(sx, sy))
     return out, Geometry((h0, w0), tuple(int(v) for v in box), (sx, sy), size, (nh, nw))
-
-
-DIHEDRAL = 8  # the symmetries of the square: 4 quarter turns, each with or without a mirror
 
 
 def dihedral_sample(sample: dict[str, Any], d: int) -> dict[str, Any]:

@@ -44,7 +44,8 @@ import torch
 from torch import nn
 
 from graspsam.modeling.fast_paths import fast_paths
-from graspsam.modeling.graspsam import GraspOutput, GraspSAMConfig, ImageFeatures, labelled_prompts
+from graspsam.modeling.graspsam import GraspOutput, GraspSAMConfig, ImageFeatures
+from graspsam.modeling.prompt_encoder import labelled_prompts
 from graspsam.modeling.sam import FAMILIES, Transform, preprocess_image
 from graspsam.modeling.weights import CheckpointError, sha256sum
 

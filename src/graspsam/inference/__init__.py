@@ -15,7 +15,7 @@ from typing import Any
 
 _EXPORTS = {
     "GraspPredictor": "predictor",
-    "PostprocessConfig": "predictor",
+    "PostprocessConfig": "postprocess",
     "NoImageError": "predictor",
     "ModelNotFoundError": "loading",
     "load_model": "loading",

@@ -17,11 +17,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from graspsam.data.transforms import DIHEDRAL
 from graspsam.inference.detector import GraspPrediction, GroundTruth, check_shared_options
 from graspsam.modeling.backbones import build_sam, resolve_sam_checkpoint
 from graspsam.modeling.baselines import MAP_FIELDS, baseline_input, load_baseline_net
-from graspsam.structures.grasp_maps import apply_dihedral, decode_grasp_maps, undo_dihedral_maps
+from graspsam.structures.dihedral import DIHEDRAL, apply_dihedral, undo_dihedral_maps
+from graspsam.structures.grasp_maps import decode_grasp_maps
 from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt
 

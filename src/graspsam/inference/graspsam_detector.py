@@ -23,7 +23,8 @@ from graspsam.inference.detector import (
 )
 from graspsam.inference.language import GroundingDINO
 from graspsam.inference.loading import load_model
-from graspsam.inference.predictor import GraspPredictor, PostprocessConfig
+from graspsam.inference.postprocess import PostprocessConfig
+from graspsam.inference.predictor import GraspPredictor
 from graspsam.modeling.registry import DEFAULT_MODEL
 from graspsam.structures.prompts import Prompt
 

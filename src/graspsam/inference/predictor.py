@@ -13,14 +13,9 @@ coordinate mapping stay inside. The image embedding and the prompt-independent h
 (``ImageFeatures``) are computed once in :meth:`GraspPredictor.set_image`; each prompt then costs only
 the prompt encoder, the two-way transformer and the heads, and several prompts share one batched call.
 
-Post-processing (maps -> ranked grasps) follows the official recipe; by default it is expressed at
-the map resolution instead of after a nearest x4 upsampling (the same filter, 4x fewer pixels per side):
-Gaussian smoothing with sigma 2 / 2 / 1 input pixels on quality / angle / width, local maxima at least
-20 input pixels apart with quality >= 0.2 away from the border, jaw = opening / 2. One fix: the angle
-is smoothed through (cos 2θ, sin 2θ) rather than as an angle, so smoothing never averages across the
-±pi/2 wrap. ``postprocess="paper"`` decodes exactly as the official eval.py does (upsampled maps,
-the angle map smoothed), and gives its grasps. Set ``mask_gate=True`` to only keep grasps inside the
-predicted mask (the official code ignores the mask).
+Post-processing (maps -> ranked grasps, :mod:`graspsam.inference.postprocess`) follows the official
+recipe; ``postprocess="paper"`` decodes exactly as the official eval.py does. ``mask_gate=True`` keeps
+only grasps inside the predicted mask (the official code ignores the mask).
 
 Not thread-safe: one predictor holds one image; the server serialises calls with a lock.
 """
@@ -28,25 +23,23 @@ Not thread-safe: one predictor holds one image; the server serialises calls with
 from __future__ import annotations
 
 import contextlib
-import os
 import time
 import warnings
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from torch.nn import functional as F
 
-from graspsam.data.transforms import DIHEDRAL
 from graspsam.inference.language import CATEGORY_AGNOSTIC_PROMPT, GroundingDINO, NoObjectDetected
 from graspsam.inference.loading import load_model
+from graspsam.inference.postprocess import PostprocessConfig, maps_to_results
 from graspsam.inference.results import GraspResult
-from graspsam.structures.grasp_maps import apply_dihedral
-from graspsam.structures.grasps import Grasps
-from graspsam.structures.prompts import Prompt, PromptError
+from graspsam.structures.dihedral import DIHEDRAL, apply_dihedral
+from graspsam.structures.prompts import Prompt, PromptError, as_prompt
+from graspsam.utils.images import as_rgb_uint8
 
 PRECISIONS = ("float32", "bfloat16")
 # Prompts per decoder call on a CPU under decoder_batch_size="auto" (measured, docs/inference.md).
@@ -55,62 +48,6 @@ CPU_DECODER_BATCH_SIZE = 1
 
 class NoImageError(RuntimeError):
     """``predict`` was called before ``set_image``."""
-
-
-@dataclass(frozen=True)
-class PostprocessConfig:
-    """Maps -> grasps. Distances in model-input pixels (1024-px frame for the full models)."""
-
-    sigma_quality: float = 2.0
-    sigma_angle: float = 2.0
-    sigma_width: float = 1.0
-    min_distance: float = 20.0
-    threshold: float = 0.2
-    exclude_border: bool = True
-    jaw_ratio: float = 0.5  # jaw = opening * jaw_ratio (official: length / 2)
-    # 'map': search peaks on the S/4 output maps with the distances scaled down (fast, the default);
-    # 'input': nearest-upsample to the model input first, as the official eval does (slower).
-    resolution: str = "map"
-    # 'vector': smooth (cos 2θ, sin 2θ) and convert (never averages across the ±90° wrap);
-    # 'angle': smooth the angle map itself, as the official eval does.
-    angle_smoothing: str = "vector"
-
-    def __post_init__(self) -> None:
-        if min(self.sigma_quality, self.sigma_angle, self.sigma_width, self.min_distance) < 0:
-            raise ValueError("post-processing sigmas and min_distance must be >= 0")
-        if self.resolution not in ("map", "input"):
-            raise ValueError(f"resolution must be 'map' or 'input', got {self.resolution!r}")
-        if self.angle_smoothing not in ("vector", "angle"):
-            raise ValueError(f"angle_smoothing must be 'vector' or 'angle', got {self.angle_smoothing!r}")
-        if self.jaw_ratio <= 0:
-            raise ValueError(f"jaw_ratio must be > 0, got {self.jaw_ratio}")
-
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any]) -> PostprocessConfig:
-        """From a mapping of field values (e.g. JSON from ``--predictor-arg 'postprocess={...}'``); an
-        unknown key is an error that names the fields."""
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise ValueError(f"unknown post-processing setting(s) {unknown}; choose from {sorted(names)}")
-        return cls(**values)
-
-    @classmethod
-    def preset(cls, name: str) -> PostprocessConfig:
-        """A named recipe from :data:`POSTPROCESS_PRESETS`; an unknown name is an error naming them."""
-        if name not in POSTPROCESS_PRESETS:
-            known = ", ".join(POSTPROCESS_PRESETS)
-            raise ValueError(f"unknown post-processing {name!r}; choose from {known}")
-        return POSTPROCESS_PRESETS[name]
-
-
-# "default": the recipe at the S/4 map resolution with the angle smoothed as a vector (fast).
-# "paper": the official eval.py decoding step for step: nearest x4 upsampling to the model input,
-# Gaussian sigma 2 / 2 / 1 px there, the angle map itself smoothed; the same grasps as that code.
-POSTPROCESS_PRESETS: dict[str, PostprocessConfig] = {
-    "default": PostprocessConfig(),
-    "paper": PostprocessConfig(resolution="input", angle_smoothing="angle"),
-}
 
 
 @dataclass
@@ -126,61 +63,6 @@ class ImageState:
     # With test-time augmentation: the features of the model input under symmetries 1..7
     # (graspsam.structures.grasp_maps.dihedral_points); ``features`` is symmetry 0.
     tta_features: list[Any] | None = None
-
-
-def _as_rgb_uint8(image: Any, image_format: str) -> np.ndarray:
-    """Validate an image into a contiguous HWC uint8 RGB array; errors name what is wrong."""
-    if image_format not in ("RGB", "BGR"):
-        raise ValueError(f"image_format must be 'RGB' or 'BGR', got {image_format!r}")
-    from PIL import Image as PILImage
-
-    from graspsam.utils.images import image_file_to_rgb, read_rgb_file
-
-    if isinstance(image, (str, os.PathLike)):
-        if image_format != "RGB":
-            raise ValueError(f"image_format={image_format!r} applies to arrays; an image file is read as RGB")
-        image = read_rgb_file(image)
-    if isinstance(image, PILImage.Image):
-        # An image file's rules: palette expanded, opaque alpha dropped, anything else refused.
-        image = image_file_to_rgb(image, "PIL image")
-    if isinstance(image, torch.Tensor):
-        raise TypeError("image must be a numpy HWC uint8 array (not a torch tensor); use tensor.numpy()")
-    if not isinstance(image, np.ndarray):
-        raise TypeError(f"image must be a numpy array (HWC uint8 RGB), a PIL image or an image file path, "
-                        f"got {type(image).__name__}")
-    from graspsam.utils.images import grey_to_rgb
-
-    image = grey_to_rgb(image)  # 8-bit grey (H, W) or (H, W, 1): its channels replicated
-    if image.ndim == 2:
-        raise ValueError(f"image has shape {image.shape} and dtype {image.dtype}: a single-channel image "
-                         "that is not 8-bit grey; expected (H, W, 3) RGB")
-    if image.ndim != 3:
-        raise ValueError(f"image must be (H, W, 3), got shape {image.shape}")
-    if image.shape[2] != 3:
-        raise ValueError(f"image has {image.shape[2]} channels (shape {image.shape}); expected 3 (RGB)")
-    if image.dtype != np.uint8:
-        raise ValueError(f"image dtype is {image.dtype}; expected uint8 (0-255)")
-    if image.shape[0] < 2 or image.shape[1] < 2:
-        raise ValueError(f"image is too small: {image.shape[1]}x{image.shape[0]} pixels")
-    if image_format == "BGR":
-        image = image[..., ::-1]
-    return np.ascontiguousarray(image)
-
-
-def _as_prompt(value: Prompt | dict[str, Any]) -> Prompt:
-    if isinstance(value, Prompt):
-        return value
-    if not isinstance(value, dict):
-        raise PromptError(f"a prompt must be a Prompt or a dict, got {type(value).__name__}")
-    unknown = set(value) - {"point_coords", "point_labels", "box", "text", "meta"}
-    if unknown:
-        raise PromptError(f"unknown prompt keys {sorted(unknown)}; use point_coords, point_labels, box, text")
-    try:
-        return Prompt(**value)
-    except PromptError:
-        raise
-    except (TypeError, ValueError) as exc:
-        raise PromptError(f"invalid prompt {value!r}: {exc}") from exc
 
 
 class GraspPredictor:
@@ -331,7 +213,7 @@ class GraspPredictor:
         ``depth`` (optional, (H, W) like the image) is kept for :meth:`GraspResult.to_poses`.
         """
         t0 = time.perf_counter()
-        rgb = _as_rgb_uint8(image, image_format)
+        rgb = as_rgb_uint8(image, image_format)
         h, w = rgb.shape[:2]
         if depth is not None:
             depth = np.asarray(depth)
@@ -473,7 +355,7 @@ class GraspPredictor:
         resolved: list[Prompt] = []
         detections: list[dict[str, Any] | None] = []
         for i, raw in enumerate(prompts):
-            p = _as_prompt(raw)
+            p = as_prompt(raw)
             det = None
             if p.text is not None:
                 found = self._ground(state, p.text)
@@ -571,7 +453,11 @@ class GraspPredictor:
                 out = self._symmetry_average(state.tta_features, out, coords, labels, boxes)
         _sync(self.device)
         t1 = time.perf_counter()
-        results = self._postprocess(state, out, prompts, top_k)
+        results = maps_to_results(
+            out, prompts, top_k, image=state.image, depth=state.depth, original_size=state.original_size,
+            scale=state.scale, img_size=self.img_size, width_scale=float(self.model.width_scale),
+            config=self.postprocess_config, mask_threshold=self.mask_threshold, mask_gate=self.mask_gate,
+        )
         t2 = time.perf_counter()
         n = len(prompts)
         for r in results:
@@ -587,7 +473,7 @@ class GraspPredictor:
         """The mean of the maps predicted under all 8 symmetries, each mapped back to the input frame
         (cos 2θ / sin 2θ averaged as vectors, mask logits as logits)."""
         from graspsam.modeling.graspsam import OUTPUT_FIELDS, GraspOutput
-        from graspsam.structures.grasp_maps import dihedral_points, undo_dihedral_maps
+        from graspsam.structures.dihedral import dihedral_points, undo_dihedral_maps
 
         size = int(self.img_size)
         total = {k: getattr(out, k).float() for k in OUTPUT_FIELDS}
@@ -607,91 +493,10 @@ class GraspPredictor:
             total = {k: total[k] + back[k] for k in OUTPUT_FIELDS}
         return GraspOutput(**{k: v / (len(tta_features) + 1) for k, v in total.items()})
 
-    def _postprocess(
-        self, state: ImageState, out: Any, prompts: list[Prompt], top_k: int
-    ) -> list[GraspResult]:
-        from graspsam.structures.grasp_maps import decode_grasp_maps
-
-        cfg = self.postprocess_config
-        h, w = state.original_size
-        sx, sy = state.scale
-        s = self.img_size
-        mask_logits = out.mask[0].float()  # [P, s4, s4]
-        s4 = mask_logits.shape[-1]
-        px = s / s4  # model-input pixels per map pixel
-        # Part of the map that covers the image (MobileSAM pads bottom/right).
-        mh = min(s4, int(np.ceil(h * sy / px)))
-        mw = min(s4, int(np.ceil(w * sx / px)))
-
-        # Masks in original pixels: upsample the whole map, crop the padding (SAM's postprocess).
-        full_h, full_w = round(s4 * px / sy), round(s4 * px / sx)
-        up = F.interpolate(mask_logits[:, None], size=(full_h, full_w), mode="bilinear", align_corners=False)
-        masks = (up[:, 0, :h, :w] > self.mask_threshold).cpu().numpy()
-        probs = torch.sigmoid(mask_logits[:, :mh, :mw]).cpu().numpy()
-
-        def crop(t: torch.Tensor) -> torch.Tensor:
-            return t[0, :, :mh, :mw].float()
-
-        maps = {k: crop(getattr(out, k)) for k in ("quality", "angle_cos", "angle_sin", "width")}
-        if self.mask_gate:
-            maps["quality"] = maps["quality"] * (mask_logits[:, :mh, :mw] > self.mask_threshold)
-        # The recipe's distances are in the official 1024-px input frame; ``unit`` converts them to the
-        # pixels the peaks are searched in (map pixels, or model-input pixels for resolution='input').
-        if cfg.resolution == "input":
-            grid = {k: v.repeat_interleave(int(px), 1).repeat_interleave(int(px), 2) for k, v in maps.items()}
-            step, unit = 1.0, s / 1024.0
-        else:
-            grid, step, unit = maps, px, s / 1024.0 / px
-        found = decode_grasp_maps(
-            grid["quality"],
-            grid["angle_cos"],
-            grid["angle_sin"],
-            grid["width"],
-            width_scale=float(self.model.width_scale),
-            top_k=top_k,
-            stride=step,
-            sigma_quality=cfg.sigma_quality * unit,
-            sigma_angle=cfg.sigma_angle * unit,
-            sigma_width=cfg.sigma_width * unit,
-            min_distance=max(1, round(cfg.min_distance * unit)),
-            threshold=cfg.threshold,
-            exclude_border=cfg.exclude_border,
-            angle_smoothing=cfg.angle_smoothing,
-        )
-        angle = (0.5 * torch.atan2(maps["angle_sin"], maps["angle_cos"])).cpu().numpy()
-        quality = maps["quality"].cpu().numpy()
-        width = (maps["width"] * float(self.model.width_scale) / sx).cpu().numpy()  # original px (x)
-        results = []
-        for j, prompt in enumerate(prompts):
-            g = found[j]
-            if cfg.jaw_ratio != 0.5 and len(g):
-                g = Grasps(g.center, g.angle, g.width, g.width * cfg.jaw_ratio, g.quality)
-            pj = probs[j]
-            results.append(
-                GraspResult(
-                    grasps=_grasps_to_original(g, sx, sy),
-                    mask=masks[j],
-                    image_size=(h, w),
-                    mask_score=float(pj[pj > 0.5].mean()) if (pj > 0.5).any() else 0.0,
-                    maps={"quality": quality[j], "angle": angle[j], "width": width[j]},
-                    maps_scale=(px / sx, px / sy),
-                    prompt=prompt,
-                    image=state.image,
-                    depth=state.depth,
-                )
-            )
-        return results
-
 
 def _to_model(xy: np.ndarray, sx: float, sy: float) -> np.ndarray:
     """Original -> model-input pixels. Integer coordinates are pixel centres (as in K and the maps)."""
     return (np.asarray(xy, np.float64) + 0.5) * np.array([sx, sy]) - 0.5
-
-
-def _grasps_to_original(g: Grasps, sx: float, sy: float) -> Grasps:
-    if len(g) == 0:
-        return g
-    return g.translated(0.5, 0.5).scaled(1 / sx, 1 / sy).translated(-0.5, -0.5)
 
 
 def _sync(device: torch.device) -> None:

@@ -271,3 +271,81 @@ class EfficientSamPromptEncoder(nn.Module):
             raise PromptError("EfficientSAM needs at least one point or box prompt")
         prompt = labelled_points(coords, labels, boxes, pad_without_box=False)
         return self.embed_labelled_points(*prompt), None
+
+
+def check_prompts(
+    b: int,
+    point_coords: torch.Tensor | None,
+    point_labels: torch.Tensor | None,
+    boxes: torch.Tensor | None,
+) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor | None, int]:
+    """Validate batched prompts and flatten them to ``B * P`` rows (image-major)."""
+    if point_coords is None and boxes is None:
+        raise ValueError("a prompt is required: give point_coords (+ point_labels) and/or boxes")
+    p = None
+    coords = labels = flat_boxes = None
+    if point_coords is not None:
+        point_coords = torch.as_tensor(point_coords)
+        if point_coords.ndim != 4 or point_coords.shape[-1] != 2 or point_coords.shape[0] != b:
+            raise ValueError(f"point_coords must be [B={b}, P, N, 2], got {tuple(point_coords.shape)}")
+        if not torch.isfinite(point_coords).all():
+            raise ValueError("point_coords contains NaN or infinite values")
+        p, n = point_coords.shape[1], point_coords.shape[2]
+        if point_labels is None:
+            point_labels = torch.ones(point_coords.shape[:3], dtype=torch.long)
+        point_labels = torch.as_tensor(point_labels)
+        if tuple(point_labels.shape) != tuple(point_coords.shape[:3]):
+            raise ValueError(
+                f"point_labels must be [B, P, N] = {tuple(point_coords.shape[:3])}, "
+                f"got {tuple(point_labels.shape)}"
+            )
+        point_labels = point_labels.long()
+        bad = ~torch.isin(point_labels, torch.tensor([-1, 0, 1], device=point_labels.device))
+        if bad.any():
+            raise ValueError(
+                "point_labels must be 1 (fg), 0 (bg) or -1 (padding), "
+                f"got {point_labels[bad].unique().tolist()}"
+            )
+        coords, labels = point_coords.reshape(b * p, n, 2), point_labels.reshape(b * p, n)
+    elif point_labels is not None:
+        raise ValueError("point_labels given without point_coords")
+    if boxes is not None:
+        boxes = torch.as_tensor(boxes)
+        if boxes.ndim != 3 or boxes.shape[-1] != 4 or boxes.shape[0] != b:
+            raise ValueError(f"boxes must be [B={b}, P, 4] XYXY, got {tuple(boxes.shape)}")
+        if p is not None and boxes.shape[1] != p:
+            raise ValueError(f"point_coords has P={p} prompts per image but boxes has {boxes.shape[1]}")
+        if not torch.isfinite(boxes).all():
+            raise ValueError("boxes contains NaN or infinite values (every prompt of a call needs a box)")
+        if ((boxes[..., 2] < boxes[..., 0]) | (boxes[..., 3] < boxes[..., 1])).any():
+            raise ValueError("boxes must be XYXY with x_max >= x_min and y_max >= y_min")
+        p = boxes.shape[1]
+        flat_boxes = boxes.reshape(b * p, 4)
+    elif labels is not None and not (labels >= 0).any(dim=1).all():
+        raise ValueError("a prompt has only padding points (label -1) and no box")
+    assert p is not None
+    if p < 1:
+        raise ValueError("at least one prompt per image is required (P >= 1)")
+    return coords, labels, flat_boxes, p
+
+
+def labelled_prompts(
+    b: int,
+    point_coords: torch.Tensor | None,
+    point_labels: torch.Tensor | None,
+    boxes: torch.Tensor | None,
+    *,
+    pad_without_box: bool,
+    device: torch.device | str | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``decode``'s prompts, validated (:func:`check_prompts`), in the labelled-point form of
+    ``prompt_encoder.labelled_points``: ``(coords [B, P, T, 2], labels [B, P, T])``, what
+    ``decode_labelled_points`` and the exported decoder graph take."""
+    coords, labels, flat_boxes, p = check_prompts(b, point_coords, point_labels, boxes)
+    coords, labels = labelled_points(
+        None if coords is None else coords.to(device),
+        None if labels is None else labels.to(device),
+        None if flat_boxes is None else flat_boxes.to(device),
+        pad_without_box=pad_without_box,
+    )
+    return coords.view(b, p, -1, 2), labels.view(b, p, -1)

@@ -36,15 +36,9 @@ from typing import Any
 
 import numpy as np
 
+from graspsam.sim.camera import Camera, CameraRandomization, look_at
 from graspsam.sim.scenes import CAMERA_DISTANCE, PALETTE, Scene
-from graspsam.sim.world import (
-    Camera,
-    CameraRandomization,
-    Lighting,
-    TableAppearance,
-    look_at,
-    sample_lighting,
-)
+from graspsam.sim.world import Lighting, TableAppearance, sample_lighting
 from graspsam.sim.writers import StereoDepthModel
 from graspsam.utils.config import check_keys
 

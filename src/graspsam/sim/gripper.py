@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from graspsam.sim.world import Camera, HeightMap, World
+from graspsam.sim.camera import Camera
+from graspsam.sim.world import HeightMap, World
 from graspsam.structures.grasps import Grasps
 
 

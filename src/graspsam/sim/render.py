@@ -26,11 +26,12 @@ import numpy as np
 
 from graspsam.sim.annotate import ObjectAnnotation
 from graspsam.sim.appearance import apply_sensor, sample_look
+from graspsam.sim.camera import Camera
 from graspsam.sim.gripper import world_grasp_from_pixels
 from graspsam.sim.manifest import SKIPPED_PREFIX, SUCCESS, Manifest, read_manifest
 from graspsam.sim.objects import ObjectSpec, object_set
 from graspsam.sim.scenes import Scene, SceneObject
-from graspsam.sim.world import Camera, Lighting, TableAppearance, World
+from graspsam.sim.world import Lighting, TableAppearance, World
 from graspsam.sim.writers import GraspAnythingWriter, JacquardWriter, write_split_files
 from graspsam.structures.grasps import Grasps
 

@@ -17,18 +17,16 @@ from typing import Any
 
 import numpy as np
 
+from graspsam.sim.camera import CameraRandomization, sample_camera, top_down_camera
 from graspsam.sim.objects import ObjectSpec
 from graspsam.sim.world import (
-    CameraRandomization,
     HeightMap,
     Lighting,
     Rendering,
     TableAppearance,
     World,
-    sample_camera,
     sample_lighting,
     sample_table,
-    top_down_camera,
 )
 
 KINDS = ("single", "clutter")

@@ -160,3 +160,20 @@ class Prompt:
         if self.text is not None:
             out["text"] = self.text
         return out
+
+
+def as_prompt(value: Prompt | dict[str, Any]) -> Prompt:
+    """``value`` (a :class:`Prompt` or a dict of its fields) as a :class:`Prompt`; a clear error otherwise."""
+    if isinstance(value, Prompt):
+        return value
+    if not isinstance(value, dict):
+        raise PromptError(f"a prompt must be a Prompt or a dict, got {type(value).__name__}")
+    unknown = set(value) - {"point_coords", "point_labels", "box", "text", "meta"}
+    if unknown:
+        raise PromptError(f"unknown prompt keys {sorted(unknown)}; use point_coords, point_labels, box, text")
+    try:
+        return Prompt(**value)
+    except PromptError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise PromptError(f"invalid prompt {value!r}: {exc}") from exc

@@ -159,7 +159,8 @@ class PromptedView(Dataset):
         sample = self.dataset[index]
         dihedral = None
         if self.augment == "dihedral":
-            from graspsam.data.transforms import DIHEDRAL, dihedral_sample
+            from graspsam.data.transforms import dihedral_sample
+            from graspsam.structures.dihedral import DIHEDRAL
 
             # Its own stream: the transform's draws (the prompt) keep theirs.
             dihedral = int(np.random.default_rng([self.seed, epoch, index, 3]).integers(DIHEDRAL))

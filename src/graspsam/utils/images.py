@@ -132,3 +132,38 @@ def load_npy_bytes(data: bytes, name: str, max_elements: int = 3 * MAX_PIXELS) -
     except (ValueError, OSError) as exc:
         raise ValueError(f"{name} is not a readable .npy array: {exc}") from None
     return array
+
+
+def as_rgb_uint8(image: Any, image_format: str) -> np.ndarray:
+    """Validate an image into a contiguous HWC uint8 RGB array; errors name what is wrong."""
+    if image_format not in ("RGB", "BGR"):
+        raise ValueError(f"image_format must be 'RGB' or 'BGR', got {image_format!r}")
+    from PIL import Image as PILImage
+
+    if isinstance(image, (str, os.PathLike)):
+        if image_format != "RGB":
+            raise ValueError(f"image_format={image_format!r} applies to arrays; an image file is read as RGB")
+        image = read_rgb_file(image)
+    if isinstance(image, PILImage.Image):
+        # An image file's rules: palette expanded, opaque alpha dropped, anything else refused.
+        image = image_file_to_rgb(image, "PIL image")
+    if type(image).__module__.startswith("torch"):  # checked by name: torch is not imported here
+        raise TypeError("image must be a numpy HWC uint8 array (not a torch tensor); use tensor.numpy()")
+    if not isinstance(image, np.ndarray):
+        raise TypeError(f"image must be a numpy array (HWC uint8 RGB), a PIL image or an image file path, "
+                        f"got {type(image).__name__}")
+    image = grey_to_rgb(image)  # 8-bit grey (H, W) or (H, W, 1): its channels replicated
+    if image.ndim == 2:
+        raise ValueError(f"image has shape {image.shape} and dtype {image.dtype}: a single-channel image "
+                         "that is not 8-bit grey; expected (H, W, 3) RGB")
+    if image.ndim != 3:
+        raise ValueError(f"image must be (H, W, 3), got shape {image.shape}")
+    if image.shape[2] != 3:
+        raise ValueError(f"image has {image.shape[2]} channels (shape {image.shape}); expected 3 (RGB)")
+    if image.dtype != np.uint8:
+        raise ValueError(f"image dtype is {image.dtype}; expected uint8 (0-255)")
+    if image.shape[0] < 2 or image.shape[1] < 2:
+        raise ValueError(f"image is too small: {image.shape[1]}x{image.shape[0]} pixels")
+    if image_format == "BGR":
+        image = image[..., ::-1]
+    return np.ascontiguousarray(image)
