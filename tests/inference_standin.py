@@ -14,6 +14,8 @@ import torch
 from PIL import Image
 from torch import nn
 
+from graspsam.modeling.sam import Transform, make_transform
+
 ANGLE = 0.4  # radians, package convention
 OPENING = 12.0  # model-input pixels
 
@@ -27,18 +29,15 @@ class StandInGraspSAM(nn.Module):
         self.weight = nn.Parameter(torch.zeros(1))  # gives the predictor a device
         self.decode_calls: list[int] = []
 
-    def preprocess(self, image: np.ndarray) -> tuple[torch.Tensor, None]:
-        h, w = image.shape[:2]
+    def preprocess(self, image: np.ndarray) -> tuple[torch.Tensor, Transform]:
         s = self.img_size
-        if self.family == "efficient_sam":
-            size = (s, s)
-        else:
-            k = s / max(h, w)
-            size = (round(w * k), round(h * k))
+        transform = make_transform(self.family, s, image.shape[:2])
+        ih, iw = transform.input_size
+        size = (iw, ih)
         resized = np.asarray(Image.fromarray(image).resize(size, Image.BILINEAR))
         canvas = np.zeros((s, s, 3), np.float32)
         canvas[: resized.shape[0], : resized.shape[1]] = resized
-        return torch.from_numpy(canvas).permute(2, 0, 1)[None] / 255.0, None
+        return torch.from_numpy(canvas).permute(2, 0, 1)[None] / 255.0, transform
 
     def encode_image(self, images: torch.Tensor) -> torch.Tensor:
         return images

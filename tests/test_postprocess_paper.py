@@ -21,6 +21,7 @@ from torch.nn import functional as F
 
 from graspsam.inference.postprocess import POSTPROCESS_PRESETS, PostprocessConfig
 from graspsam.inference.predictor import GraspPredictor
+from graspsam.modeling.sam import Transform, make_transform
 
 skimage = pytest.importorskip("skimage")
 
@@ -37,8 +38,8 @@ class MapsModel(nn.Module):
         self.maps = maps
         self.weight = nn.Parameter(torch.zeros(1))
 
-    def preprocess(self, image: np.ndarray) -> tuple[torch.Tensor, None]:
-        return torch.zeros(1, 3, 1024, 1024), None
+    def preprocess(self, image: np.ndarray) -> tuple[torch.Tensor, Transform]:
+        return torch.zeros(1, 3, 1024, 1024), make_transform(self.family, 1024, image.shape[:2])
 
     def encode_image(self, images: torch.Tensor) -> torch.Tensor:
         return images

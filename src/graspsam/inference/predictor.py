@@ -37,6 +37,7 @@ from graspsam.inference.language import CATEGORY_AGNOSTIC_PROMPT, GroundingDINO,
 from graspsam.inference.loading import load_model
 from graspsam.inference.postprocess import PostprocessConfig, maps_to_results
 from graspsam.inference.results import GraspResult
+from graspsam.modeling.sam import Transform
 from graspsam.structures.dihedral import DIHEDRAL, apply_dihedral
 from graspsam.structures.prompts import Prompt, PromptError, as_prompt
 from graspsam.utils.images import as_rgb_uint8
@@ -58,11 +59,17 @@ class ImageState:
     image: np.ndarray
     depth: np.ndarray | None
     original_size: tuple[int, int]
-    scale: tuple[float, float]  # model-input pixels per original pixel, (sx, sy)
+    transform: Transform  # original <-> model-input pixels (the model's preprocessing)
     timings: dict[str, float] = field(default_factory=dict)
     # With test-time augmentation: the features of the model input under symmetries 1..7
     # (graspsam.structures.grasp_maps.dihedral_points); ``features`` is symmetry 0.
     tta_features: list[Any] | None = None
+
+    @property
+    def scale(self) -> tuple[float, float]:
+        """Model-input pixels per original pixel, (sx, sy)."""
+        sx, sy = self.transform.scale_xy
+        return float(sx), float(sy)
 
 
 class GraspPredictor:
@@ -254,21 +261,10 @@ class GraspPredictor:
             image=rgb,
             depth=depth,
             original_size=(h, w),
-            scale=self._input_scale(h, w, transform),
+            transform=transform,
             timings={"preprocess": (t1 - t0) * 1e3, "encode": (t2 - t1) * 1e3},
             tta_features=tta_features,
         )
-
-    def _input_scale(self, h: int, w: int, transform: Any = None) -> tuple[float, float]:
-        """Model-input pixels per original pixel: MobileSAM letterboxes, EfficientSAM stretches."""
-        if hasattr(transform, "scale_xy"):  # the backbone's own numbers, rounding included
-            sx, sy = transform.scale_xy
-            return float(sx), float(sy)
-        s = self.img_size
-        if getattr(self.model, "family", "mobile_sam") == "efficient_sam":
-            return s / w, s / h
-        k = s / max(h, w)
-        return k, k
 
     # --- prompts --------------------------------------------------------------------------------
     def predict(
@@ -431,7 +427,6 @@ class GraspPredictor:
 
     # --- core -----------------------------------------------------------------------------------
     def _run_group(self, state: ImageState, prompts: list[Prompt], top_k: int) -> list[GraspResult]:
-        sx, sy = state.scale
         coords = labels = boxes = None
         n_max = max((len(p.point_coords) if p.point_coords is not None else 0) for p in prompts)
         if n_max:
@@ -440,12 +435,13 @@ class GraspPredictor:
             for j, p in enumerate(prompts):
                 if p.point_coords is not None:
                     n = len(p.point_coords)
-                    coords[0, j, :n] = torch.from_numpy(_to_model(p.point_coords, sx, sy)).float()
+                    xy = state.transform.apply_coords(p.point_coords, pixel_centres=True)
+                    coords[0, j, :n] = torch.from_numpy(xy).float()
                     labels[0, j, :n] = torch.from_numpy(p.point_labels)
         if prompts[0].box is not None:
-            boxes = torch.stack(
-                [torch.from_numpy(_to_model(p.box.reshape(2, 2), sx, sy).reshape(4)).float() for p in prompts]
-            )[None]
+            to_input = state.transform.apply_boxes
+            boxes = torch.stack([torch.from_numpy(to_input(p.box, pixel_centres=True)).float()
+                                 for p in prompts])[None]
         t0 = time.perf_counter()
         with torch.inference_mode(), self._autocast():
             out = self.model.decode(state.features, point_coords=coords, point_labels=labels, boxes=boxes)
@@ -492,11 +488,6 @@ class GraspPredictor:
             back = undo_dihedral_maps({k: getattr(o, k).float() for k in OUTPUT_FIELDS}, d)
             total = {k: total[k] + back[k] for k in OUTPUT_FIELDS}
         return GraspOutput(**{k: v / (len(tta_features) + 1) for k, v in total.items()})
-
-
-def _to_model(xy: np.ndarray, sx: float, sy: float) -> np.ndarray:
-    """Original -> model-input pixels. Integer coordinates are pixel centres (as in K and the maps)."""
-    return (np.asarray(xy, np.float64) + 0.5) * np.array([sx, sy]) - 0.5
 
 
 def _sync(device: torch.device) -> None:

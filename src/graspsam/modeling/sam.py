@@ -82,22 +82,26 @@ class Transform:
         ih, iw = self.input_size
         return iw / w, ih / h
 
-    def apply_coords(self, coords: np.ndarray) -> np.ndarray:
-        """Original-pixel XY ``[..., 2]`` -> model-input pixels (float64)."""
+    def apply_coords(self, coords: np.ndarray, pixel_centres: bool = False) -> np.ndarray:
+        """Original-pixel XY ``[..., 2]`` -> model-input pixels (float64).
+
+        ``pixel_centres=False``: SAM's map, ``x * sx`` (what the official predictors do).
+        ``pixel_centres=True``: integer coordinates are pixel centres, ``(x + 0.5) * sx - 0.5``, so a
+        click stays on the same image content at any scale (:class:`GraspPredictor`, whose grasp maps
+        and camera intrinsics use the same convention)."""
         coords = np.array(coords, dtype=np.float64)
         if coords.shape[-1:] != (2,):
             raise PromptError(f"coordinates must have a last axis of 2 (x, y), got shape {coords.shape}")
-        sx, sy = self.scale_xy
-        coords[..., 0] *= sx
-        coords[..., 1] *= sy
-        return coords
+        scale = np.array(self.scale_xy, dtype=np.float64)
+        return (coords + 0.5) * scale - 0.5 if pixel_centres else coords * scale
 
-    def apply_boxes(self, boxes: np.ndarray) -> np.ndarray:
-        """Original-pixel XYXY ``[..., 4]`` -> model-input pixels."""
+    def apply_boxes(self, boxes: np.ndarray, pixel_centres: bool = False) -> np.ndarray:
+        """Original-pixel XYXY ``[..., 4]`` -> model-input pixels (corners as :meth:`apply_coords`)."""
         boxes = np.asarray(boxes, dtype=np.float64)
         if boxes.shape[-1:] != (4,):
             raise PromptError(f"boxes must have a last axis of 4 (x0, y0, x1, y1), got shape {boxes.shape}")
-        return self.apply_coords(boxes.reshape(*boxes.shape[:-1], 2, 2)).reshape(boxes.shape)
+        corners = boxes.reshape(*boxes.shape[:-1], 2, 2)
+        return self.apply_coords(corners, pixel_centres).reshape(boxes.shape)
 
     def inverse_coords(self, coords: np.ndarray) -> np.ndarray:
         """Model-input XY ``[..., 2]`` -> original pixels."""
