@@ -455,7 +455,7 @@ def _outcome_text() -> str:
     recipe = yaml.safe_load((CONFIGS / "outcome.yaml").read_text())
     views = ["the object's true mask"]
     if recipe.get("mask_model"):
-        kinds = ", ".join(recipe.get("prompts", ["points10"]))
+        kinds = ", ".join(recipe.get("prompts", ["10points"]))
         views.append(f"the mask `{recipe['mask_model']}` predicts for its prompt ({kinds}), cut where the "
                      f"depth jumps")
     if recipe.get("bleed_negatives"):

@@ -88,11 +88,11 @@ def test_transform_builds_model_tensors_rgb_and_rgbd():
 def test_prompt_sampler_is_deterministic_per_seed_and_index():
     mask = np.zeros((50, 50), bool)
     mask[10:30, 5:45] = True
-    s = PromptSampler("10point", seed=3)
+    s = PromptSampler("10points", seed=3)
     a, b = s(mask, 7), s(mask, 7)
     np.testing.assert_array_equal(a.point_coords, b.point_coords)
     assert not np.array_equal(s(mask, 8).point_coords, a.point_coords)
-    assert not np.array_equal(PromptSampler("10point", seed=4)(mask, 7).point_coords, a.point_coords)
+    assert not np.array_equal(PromptSampler("10points", seed=4)(mask, 7).point_coords, a.point_coords)
     xs, ys = a.point_coords.T.astype(int)
     assert mask[ys, xs].all() and len({(x, y) for x, y in zip(xs, ys)}) == 10  # without replacement
     box = PromptSampler("box")(mask, 0).box
@@ -109,5 +109,5 @@ def test_small_and_empty_masks():
     assert len(p.point_coords) == 5 and p.meta["with_replacement"]
     with pytest.raises(PromptError, match="empty"):
         PromptSampler("1point")(np.zeros((20, 20), bool), 3)
-    with pytest.raises(ValueError, match="unknown prompt mode"):
+    with pytest.raises(ValueError, match="unknown prompt kind"):
         PromptSampler("7point")

@@ -371,7 +371,7 @@ def test_training_needs_failed_trials(tmp_path):
     loaded = OutcomeTrainConfig.from_yaml(tmp_path / "ok.yaml", {"epochs": 2})
     assert loaded.train == ["data"] and loaded.prompts == ["points3", "box"] and loaded.epochs == 2
     for bad in (["points0"], ["clicks"], ["text"]):
-        with pytest.raises(ValueError, match="grasp-outcome training: prompt kind must be"):
+        with pytest.raises(ValueError, match="grasp-outcome training: unknown prompt kind"):
             OutcomeTrainConfig.from_dict({"train": ["x"], "prompts": bad})
     with pytest.raises(ValueError, match="'prompts' is empty"):
         OutcomeTrainConfig.from_dict({"train": ["x"], "prompts": []})
@@ -462,10 +462,10 @@ def test_object_prompts_of_each_kind_and_their_mix(tmp_path):
     mask = np.zeros((32, 32), bool)
     mask[5:9, 10:20] = True
     with pytest.raises(ValueError, match="mask is empty"):
-        mask_prompt(np.zeros((32, 32), bool), "point1", np.random.default_rng(0))
+        mask_prompt(np.zeros((32, 32), bool), "1point", np.random.default_rng(0))
     box = mask_prompt(mask, "box", np.random.default_rng(0))
     assert box.point_coords is None and box.box.tolist() == [10, 5, 20, 9]
-    for kind, n in (("point1", 1), ("points10", 10)):
+    for kind, n in (("1point", 1), ("10points", 10)):
         p = mask_prompt(mask, kind, np.random.default_rng(0))
         assert p.box is None and p.point_coords.shape == (n, 2)
         cols, rows = np.floor(p.point_coords).astype(int).T
@@ -478,15 +478,15 @@ def test_object_prompts_of_each_kind_and_their_mix(tmp_path):
     _write_two_box_scenes(root, boxes, scenes=6)
     cfg = GraspOutcomeConfig(cells=16, prompt_channel=True)
     seen = _SpreadingPredictor(boxes)
-    collect_trials(root, "all", cfg, prompts=["point1", "box"], predictor=seen)
+    collect_trials(root, "all", cfg, prompts=["1point", "box"], predictor=seen)
     kinds = ["box" if p.box is not None else len(p.point_coords) for p in seen.prompts]
     assert len(kinds) == 12 and set(kinds) == {1, "box"}  # one drawn per object, both kinds drawn
     # With one kind, the clicks are those the single-kind default draws.
     ten, default = _SpreadingPredictor(boxes), _SpreadingPredictor(boxes)
-    collect_trials(root, "all", cfg, prompts=["points10"], predictor=ten)
+    collect_trials(root, "all", cfg, prompts=["10points"], predictor=ten)
     collect_trials(root, "all", cfg, predictor=default)
     assert all(np.array_equal(a.point_coords, b.point_coords) for a, b in zip(ten.prompts, default.prompts))
-    with pytest.raises(ValueError, match="prompt kind must be"):
+    with pytest.raises(ValueError, match="unknown prompt kind"):
         collect_trials(root, "all", cfg, prompts=["three clicks"])
 
 

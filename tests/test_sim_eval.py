@@ -105,7 +105,7 @@ def test_a_lost_or_exploded_drop_counts_as_falling_through(monkeypatch, z, falls
     on one machine in a full test run): only an object at rest on the table passes."""
     from dataclasses import replace
 
-    from graspsam.sim import world as world_module
+    from graspsam.sim import evaluate
     from graspsam.sim.evaluate import falls_through_table
     from graspsam.sim.objects import random_urdf
 
@@ -125,7 +125,7 @@ def test_a_lost_or_exploded_drop_counts_as_falling_through(monkeypatch, z, falls
         def pose(self, body):
             return (np.array([0.0, 0.0, z]), np.array([0.0, 0.0, 0.0, 1.0]))
 
-    monkeypatch.setattr(world_module, "World", Dropped)
+    monkeypatch.setattr(evaluate, "World", Dropped)
     spec = replace(random_urdf(167), name=f"probe{z}")  # its own cache entry
     assert falls_through_table(spec) is falls
 
@@ -225,7 +225,7 @@ def test_object_set_and_prompts():
             return m
 
     rng = np.random.default_rng(0)
-    p10 = make_prompt(FakeScene(), 0, "points10", rng)
+    p10 = make_prompt(FakeScene(), 0, "10points", rng)
     assert p10.point_coords.shape == (10, 2) and (p10.point_labels == 1).all()
     assert ((p10.point_coords[:, 0] > 8) & (p10.point_coords[:, 0] < 12)).all()
     assert make_prompt(FakeScene(), 0, "box", rng).box.tolist() == [8, 5, 12, 10]

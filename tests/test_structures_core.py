@@ -97,3 +97,31 @@ def test_write_json_stdout_and_file(tmp_path, capsys):
 def test_cli_without_command_prints_help(capsys):
     assert main([]) == 2
     assert "graspsam" in capsys.readouterr().out
+
+
+def test_prompt_kinds_one_vocabulary_old_spellings_warn():
+    import warnings
+
+    from graspsam.data.prompts import PromptSampler
+    from graspsam.sim.evaluate import prompt_clicks
+    from graspsam.structures.prompts import PROMPT_KINDS, clicks_of, prompt_kind
+
+    assert PROMPT_KINDS == ("1point", "3points", "5points", "10points", "box", "mixed", "text")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a current spelling never warns
+        assert [prompt_kind(k) for k in PROMPT_KINDS] == list(PROMPT_KINDS)
+    for old, new in (("points10", "10points"), ("10point", "10points"), ("point1", "1point"),
+                     ("3point", "3points"), ("points5", "5points")):
+        with pytest.warns(DeprecationWarning, match=new):
+            assert prompt_kind(old) == new
+    with pytest.raises(ValueError, match="10points"):
+        prompt_kind("ten points")
+    assert [clicks_of(k) for k in ("1point", "3points", "5points", "10points", "box")] == [1, 3, 5, 10, 0]
+    with pytest.warns(DeprecationWarning):
+        old = PromptSampler("10point", seed=0)
+    assert old.mode == "10points" and old.num_points == 10
+    mask = np.zeros((20, 20), bool)
+    mask[5:15, 5:15] = True
+    assert np.array_equal(old(mask, 3).point_coords, PromptSampler("10points", seed=0)(mask, 3).point_coords)
+    with pytest.warns(DeprecationWarning):
+        assert prompt_clicks("points10") == 10

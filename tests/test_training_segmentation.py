@@ -135,7 +135,7 @@ def test_pretrain_runs_end_to_end_and_writes_a_loadable_sam(tmp_path):
     )
     metrics = pretrain(config)
     assert metrics["train_samples"] == 2 and metrics["val_samples"] == 1 and metrics["global_step"] == 1
-    assert set(metrics["val_miou"]) == {"1point", "10point", "box"}
+    assert set(metrics["val_miou"]) == {"1point", "10points", "box"}
     assert all(0.0 <= v <= 1.0 for v in metrics["val_miou"].values())
     sam = build_sam("mobile_sam_tiny", checkpoint=tmp_path / "run" / "sam.safetensors")
     assert (tmp_path / "run" / "metrics.json").is_file() and sam.img_size == 128

@@ -5,7 +5,8 @@ seed, so two evaluations of one checkpoint differ. Here a prompt depends only on
 ``(seed, sample index)``: the same sample gets the same prompt in every run, in any order, in any
 worker process.
 
-Modes: ``'1point'``, ``'3point'``, ``'5point'``, ``'10point'`` (k foreground pixels drawn uniformly
+Modes (:data:`graspsam.structures.prompts.PromptKind`): ``'1point'``, ``'3points'``, ``'5points'``,
+``'10points'`` (k foreground pixels drawn uniformly
 without replacement), ``'box'`` (the mask's tight box, inclusive pixel indices, as
 ``masks_to_boxes`` gives), ``'mixed'`` (the box plus ``mixed_points`` points). Points are
 (x = column, y = row) pixel indices with label 1, as the reference feeds them to SAM.
@@ -21,9 +22,9 @@ import warnings
 
 import numpy as np
 
-from graspsam.structures.prompts import Prompt, PromptError
+from graspsam.structures.prompts import PROMPT_KINDS, Prompt, PromptError, clicks_of, prompt_kind
 
-PROMPT_MODES = ("1point", "3point", "5point", "10point", "box", "mixed")
+PROMPT_MODES = tuple(k for k in PROMPT_KINDS if k != "text")  # a mask gives clicks or a box, not a name
 
 
 def mask_box(mask: np.ndarray) -> np.ndarray:
@@ -36,9 +37,10 @@ def mask_box(mask: np.ndarray) -> np.ndarray:
 
 
 class PromptSampler:
-    """``PromptSampler('10point', seed=0)(mask, index)`` -> :class:`Prompt`."""
+    """``PromptSampler('10points', seed=0)(mask, index)`` -> :class:`Prompt`."""
 
-    def __init__(self, mode: str = "10point", seed: int = 0, mixed_points: int = 1) -> None:
+    def __init__(self, mode: str = "10points", seed: int = 0, mixed_points: int = 1) -> None:
+        mode = prompt_kind(mode)
         if mode not in PROMPT_MODES:
             raise ValueError(f"unknown prompt mode {mode!r}; choose from {', '.join(PROMPT_MODES)}")
         if mixed_points < 1:
@@ -53,7 +55,7 @@ class PromptSampler:
             return 0
         if self.mode == "mixed":
             return self.mixed_points
-        return int(self.mode.removesuffix("point"))
+        return clicks_of(self.mode)  # type: ignore[arg-type]
 
     def rng(self, index: int) -> np.random.Generator:
         # A fresh stream per (seed, index): independent of the order samples are visited in.

@@ -244,7 +244,7 @@ class GraspSampleTransform:
         self.mode = mode
         self.stride = stride
         self.width_scale = float(width_scale) if width_scale is not None else size / 2
-        self.prompt = prompt if prompt is not None else PromptSampler("10point", seed=0)
+        self.prompt = prompt if prompt is not None else PromptSampler("10points", seed=0)
         self.use_depth = use_depth
         self.crop = crop
         self.mask_targets = mask_targets

@@ -28,14 +28,6 @@ from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt, PromptError
 
 EVAL_PROMPTS = ("1point", "3points", "5points", "10points", "box", "text")
-# The data package's sampler spells modes in the singular ("10point").
-_SAMPLER_MODE = {
-    "1point": "1point",
-    "3points": "3point",
-    "5points": "5point",
-    "10points": "10point",
-    "box": "box",
-}
 PROMPT_TITLES = {
     "1point": "1 point",
     "3points": "3 points",
@@ -133,12 +125,12 @@ def make_prompt(
     """The prompt for one sample; ``None`` when a text prompt grounds to nothing (a failure)."""
     if prompt == "text":
         return (text_prompts or TextPrompts())(sample["image"], sample.get("text"), index)
-    if prompt not in _SAMPLER_MODE:
+    if prompt not in EVAL_PROMPTS:
         raise ValueError(f"unknown prompt {prompt!r}; choose from {', '.join(EVAL_PROMPTS)}")
 
     # One stream per split: the Base and New sets never share prompt draws.
     split_id = SPLITS.index(split) if split in SPLITS else 2
-    return PromptSampler(_SAMPLER_MODE[prompt], seed=seed * 7 + split_id)(sample["mask"], index)
+    return PromptSampler(prompt, seed=seed * 7 + split_id)(sample["mask"], index)
 
 
 def evaluate(

@@ -8,8 +8,8 @@ was picked or the target was not lifted 20 cm; 5 attempts per object, 100 scenar
   (New categories), so the report splits Base vs New;
 * scenario ``i`` targets object ``set[i % 20]`` (so ``--scenes 100`` gives 5 attempts per object) among
   5 others drawn from the rest, dropped in a 16 cm square;
-* the prompt is made from the target's true mask: ``points10`` (10 random clicks, the paper's),
-  ``point1``, ``box`` (the mask's bounding box) or ``text`` (the object's phrase);
+* the prompt is made from the target's true mask: ``10points`` (10 random clicks, the paper's),
+  ``1point``, ``box`` (the mask's bounding box) or ``text`` (the object's phrase);
 * the detector's top grasp is executed with the simulated gripper (lift 0.2 m, hold 1 s); success
   means the target, and only the target, rose and is held.
 
@@ -20,7 +20,6 @@ random draw is seeded from ``[seed, i]``, so a report is reproducible.
 
 from __future__ import annotations
 
-import re
 import sys
 import time
 from collections import Counter
@@ -37,19 +36,19 @@ from graspsam.sim.objects import ObjectSpec, everyday_objects, random_urdf_objec
 from graspsam.sim.scenes import Scene, SceneConfig, build_scene
 from graspsam.sim.world import World
 from graspsam.structures.grasps import Grasps
-from graspsam.structures.prompts import Prompt
+from graspsam.structures.prompts import Prompt, clicks_of, prompt_kind
 
 if TYPE_CHECKING:
     from graspsam.sim.gripper import WorldGrasp
 
-PROMPTS = ("points10", "point1", "box", "text")
+PROMPTS = ("10points", "1point", "box", "text")
 
 
 @dataclass
 class SimEvalConfig:
     scenes: int = 100
     seed: int = 0
-    prompt: str = "points10"
+    prompt: str = "10points"
     objects_per_scene: int = 6
     base_objects: int = 10
     new_objects: int = 5
@@ -62,6 +61,7 @@ class SimEvalConfig:
     opening_margin: float = 0.0
 
     def __post_init__(self) -> None:
+        self.prompt = prompt_kind(self.prompt)
         if self.prompt not in PROMPTS:
             raise ValueError(f"prompt must be one of {PROMPTS}, got {self.prompt!r}")
         if self.scenes < 1:
@@ -120,13 +120,13 @@ def falls_through_table(spec: ObjectSpec) -> bool:
 
 
 def prompt_clicks(kind: str) -> int:
-    """Clicks of a mask prompt kind: ``"points<N>"`` / ``"point1"`` -> N (>= 1), ``"box"`` -> 0."""
-    if kind == "box":
-        return 0
-    match = re.fullmatch(r"points?(\d+)", str(kind))
-    if not match or int(match.group(1)) < 1:
-        raise ValueError(f"prompt kind must be 'points<N>' (N >= 1), 'point1' or 'box', got {kind!r}")
-    return int(match.group(1))
+    """Clicks of a mask prompt kind (``"10points"`` -> 10, ``"box"`` -> 0); ``text`` and ``mixed``
+    are not made from a mask here."""
+    kind = prompt_kind(kind)
+    if kind in ("text", "mixed"):
+        raise ValueError(f"a {kind!r} prompt is not made from a mask; use 1point, 3points, 5points, "
+                         "10points or box")
+    return clicks_of(kind)
 
 
 def mask_prompt(mask: np.ndarray, kind: str, rng: np.random.Generator) -> Prompt:

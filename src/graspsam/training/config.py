@@ -16,8 +16,9 @@ from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
 from graspsam.structures.grasp_maps import MAP_OVERLAPS
+from graspsam.structures.prompts import PROMPT_KINDS
 
-PROMPT_TYPES = ("1point", "3points", "5points", "10points", "box", "mixed")
+PROMPT_TYPES = tuple(k for k in PROMPT_KINDS if k != "text")  # training prompts come from masks
 PRECISIONS = ("32", "32-true", "bf16-mixed", "bf16-true", "16-mixed")
 ARCHS = ("graspsam", "ggcnn", "grconvnet")
 

@@ -324,15 +324,6 @@ def default_transform(config: TrainConfig, model: Any = None) -> Callable[..., d
                               map_overlap=config.data.map_overlap, angle_quality_bins=bins)
 
 
-_SAMPLER_MODES = {
-    "1point": "1point",
-    "3points": "3point",
-    "5points": "5point",
-    "10points": "10point",
-    "box": "box",
-}
-
-
 def graspsam_transform(img_size: int, family: str, width_scale: float, map_overlap: str = "last",
                        angle_quality_bins: int = 0) -> Callable[..., dict[str, Any]]:
     from graspsam.data.transforms import GraspSampleTransform
@@ -341,10 +332,10 @@ def graspsam_transform(img_size: int, family: str, width_scale: float, map_overl
     per_kind = {
         kind: GraspSampleTransform(
             img_size, mode=mode, stride=4, width_scale=width_scale,
-            prompt=PromptSampler(sampler_mode, seed=0), map_overlap=map_overlap,
+            prompt=PromptSampler(kind, seed=0), map_overlap=map_overlap,
             angle_bins=angle_quality_bins,
         )
-        for kind, sampler_mode in _SAMPLER_MODES.items()
+        for kind in ("1point", "3points", "5points", "10points", "box")
     }
 
     def transform(sample: dict[str, Any], rng: np.random.Generator, prompt: str) -> dict[str, Any]:

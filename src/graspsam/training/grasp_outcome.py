@@ -62,7 +62,7 @@ class OutcomeTrainConfig:
     prompt_channel: bool = False  # the model also sees the prompt's clicks (GraspOutcomeConfig)
     # The prompt of each object (for the prompt channel and the predicted masks), one kind drawn per
     # object, seeded: "points<N>" (N clicks on the mask, "point1" for one) or "box" (its bounding box).
-    prompts: list[str] = dataclasses.field(default_factory=lambda: ["points10"])
+    prompts: list[str] = dataclasses.field(default_factory=lambda: ["10points"])
     mask_model: str | None = None  # a GraspSAM (name or path) whose masks give a second view
     # The predicted masks are cut at depth steps as the reranker cuts them (None: as predicted).
     depth_step: float | None = DEFAULT_DEPTH_STEP
@@ -79,7 +79,7 @@ class OutcomeTrainConfig:
         if config.lr <= 0:
             raise ValueError(f"grasp-outcome training: lr must be > 0, got {config.lr}")
         if not config.prompts:
-            raise ValueError("grasp-outcome training: 'prompts' is empty; give prompt kinds, e.g. [points10]")
+            raise ValueError("grasp-outcome training: 'prompts' is empty; give prompt kinds, e.g. [10points]")
         for kind in config.prompts:
             try:
                 prompt_clicks(kind)
@@ -119,7 +119,7 @@ def _read_grasps(path: Path) -> Grasps:
 
 
 def collect_trials(root: str | Path, split: str, config: GraspOutcomeConfig, *,
-                   prompts: tuple[str, ...] | list[str] = ("points10",), predictor: Any = None,
+                   prompts: tuple[str, ...] | list[str] = ("10points",), predictor: Any = None,
                    depth_step: float | None = DEFAULT_DEPTH_STEP, bleed: bool = False,
                    seed: int = 0) -> Trials:
     """The trials of one Grasp-Anything-layout root's ``split`` as crops and outcomes.

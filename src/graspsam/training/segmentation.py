@@ -289,7 +289,7 @@ def _loader(dataset: Any, batch_size: int, shuffle: bool, seed: int) -> torch.ut
 
 @torch.no_grad()
 def evaluate_segmentation(
-    sam: Sam, dataset: Any, modes: tuple[str, ...] = ("1point", "10point", "box"), seed: int = 0,
+    sam: Sam, dataset: Any, modes: tuple[str, ...] = ("1point", "10points", "box"), seed: int = 0,
     batch_size: int = 8,
 ) -> dict[str, float]:
     """Mean IoU of the upsampled mask at input resolution per prompt mode on ``dataset``."""
