@@ -130,13 +130,6 @@ class SplitIndex:
             return "new"
         return None
 
-    def contains(self, split: str, key: str) -> bool:
-        if split == "all":
-            return True
-        if split not in self._sets:
-            raise ValueError(f"unknown split {split!r}; choose from {SPLIT_NAMES}")
-        return key in self._sets[split]
-
     def order(self, split: str) -> dict[str, int]:
         """Position of each key in the named split's sorted list."""
         return {k: i for i, k in enumerate(self.parts[split])}

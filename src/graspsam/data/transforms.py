@@ -45,11 +45,6 @@ class Geometry:
         sx, sy = self.scale
         return grasps.scaled(1 / sx, 1 / sy).translated(self.crop[0], self.crop[1])
 
-    def grasps_to_input(self, grasps: Grasps) -> Grasps:
-        sx, sy = self.scale
-        return grasps.translated(-self.crop[0], -self.crop[1]).scaled(sx, sy)
-
-
 def center_crop_box(height: int, width: int, size: int | None = None) -> tuple[int, int, int, int]:
     """The centred square (side ``size``, default the short side) as x0, y0, x1, y1."""
     side = min(height, width) if size is None else int(size)

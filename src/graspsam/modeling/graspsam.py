@@ -164,18 +164,6 @@ class ImageFeatures:
     def batch_size(self) -> int:
         return self.embedding.shape[0]
 
-    def select(self, index: int | slice | torch.Tensor) -> ImageFeatures:
-        """Features of a subset of the images (keeps the batch dimension)."""
-        if isinstance(index, int):
-            index = slice(index, index + 1)
-        return ImageFeatures(
-            self.embedding[index],
-            [t[index] for t in self.interm],
-            self.mask_features[index],
-            self.grasp_features[index],
-        )
-
-
 @dataclass
 class GraspOutput:
     """Model outputs, each ``[B, P, S/4, S/4]``: mask logits, quality (>= 0), cos 2θ, sin 2θ, and

@@ -310,6 +310,3 @@ def world_grasp_from_pixels(grasps: Grasps, depth: np.ndarray, camera: Camera,
     return out
 
 
-def jaw_pixels(config: GripperConfig, depth_at_center: float, camera: Camera) -> float:
-    """The finger width in pixels at a given depth: the jaw size written with each rectangle."""
-    return float(config.finger_width * camera.intrinsics[0, 0] / max(depth_at_center, 1e-6))

@@ -349,12 +349,6 @@ class World:
         self.client.removeBody(body)
         self.objects = [o for o in self.objects if o.body != body]
 
-    def object(self, body: int) -> PlacedObject:
-        for o in self.objects:
-            if o.body == body:
-                return o
-        raise KeyError(f"no object with body id {body}")
-
     def aabb(self, body: int) -> tuple[np.ndarray, np.ndarray]:
         lo, hi = self.client.getAABB(body)
         return np.array(lo), np.array(hi)
