@@ -26,17 +26,19 @@ import torch.nn.functional as F
 from safetensors.torch import save_file
 
 from graspsam.modeling.sam import Sam
+from graspsam.structures.prompts import clicks_of, prompt_kind
 from graspsam.training.config import PRECISIONS, bf16_cpu_warning
 from graspsam.utils.config import check_keys
 
-POINT_CHOICES = (1, 3, 5, 10)
-PROMPT_MODES = (*(f"{k}point" for k in POINT_CHOICES), "box")
+# The order is part of the seeded draw in training (an index into this tuple): keep it.
+PROMPT_MODES = ("1point", "3points", "5points", "10points", "box")
 
 
 def sample_prompts(
     masks: torch.Tensor, generator: torch.Generator, mode: str
 ) -> tuple[tuple[torch.Tensor, torch.Tensor] | None, torch.Tensor | None]:
     """Points ``([B, k, 2], [B, k])`` or boxes ``[B, 4]`` (input pixels, XY) from ``[B, S, S]`` masks."""
+    mode = prompt_kind(mode)
     if mode not in PROMPT_MODES:
         raise ValueError(f"unknown prompt mode {mode!r}; choose from {PROMPT_MODES}")
     b, size = masks.shape[0], masks.shape[-1]
@@ -56,7 +58,7 @@ def sample_prompts(
             ys, xs = pixels(i)
             boxes[i] = torch.stack([xs.min(), ys.min(), xs.max(), ys.max()]).float()
         return None, boxes
-    k = int(mode.removesuffix("point"))
+    k = clicks_of(mode)
     coords = torch.zeros(b, k, 2)
     for i in range(b):
         ys, xs = pixels(i)
