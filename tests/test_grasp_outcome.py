@@ -371,7 +371,7 @@ def test_training_needs_failed_trials(tmp_path):
     loaded = OutcomeTrainConfig.from_yaml(tmp_path / "ok.yaml", {"epochs": 2})
     assert loaded.train == ["data"] and loaded.prompts == ["points3", "box"] and loaded.epochs == 2
     for bad in (["points0"], ["clicks"], ["text"]):
-        with pytest.raises(ValueError, match="grasp-outcome training: (unknown prompt kind|a 'text')"):
+        with pytest.raises(ValueError, match=r"grasp-outcome training: (unknown prompt kind|a 'text')"):
             OutcomeTrainConfig.from_dict({"train": ["x"], "prompts": bad})
     with pytest.raises(ValueError, match="'prompts' is empty"):
         OutcomeTrainConfig.from_dict({"train": ["x"], "prompts": []})
