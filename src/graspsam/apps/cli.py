@@ -6,27 +6,12 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
-from typing import Any
 
 from graspsam import __version__
 from graspsam.apps.commands import COMMAND_MODULES
+from graspsam.apps.commands.common import UsageError, load_model_for_command
 
-
-class UsageError(Exception):
-    """Raised by a command for bad user input; printed without a traceback, exit code 2."""
-
-
-def load_model_for_command(spec: Any, **kwargs: Any) -> Any:
-    """``inference.predictor.load_model``, with an unknown name or a bad checkpoint / export folder
-    reported as a :class:`UsageError` (exit 2, the reason) instead of a traceback."""
-    from graspsam.inference.predictor import ModelNotFoundError, load_model
-
-    try:
-        return load_model(spec, **kwargs)
-    except ModelNotFoundError as exc:
-        raise UsageError(str(exc)) from None
-    except ValueError as exc:  # CheckpointError (an ONNX ExportError too) and friends
-        raise UsageError(f"cannot load model {spec!r}: {exc}") from None
+__all__ = ["UsageError", "build_parser", "load_model_for_command", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -65,9 +50,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    # Under ``python -m graspsam.apps.cli`` this file is ``__main__``, and the commands' own
-    # ``from graspsam.apps.cli import UsageError`` is another class: run the imported module's main so
-    # that their errors are caught as usage errors.
-    from graspsam.apps.cli import main as _main
-
-    sys.exit(_main())
+    sys.exit(main())

@@ -46,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from graspsam.apps.cli import UsageError
+    from graspsam.apps.commands.common import UsageError
     from graspsam.inference.benchmark import run_benchmark
     from graspsam.utils.io import write_json
 

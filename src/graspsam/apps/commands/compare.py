@@ -33,7 +33,7 @@ def _load(arg: str) -> list[dict]:
     import json
     from pathlib import Path
 
-    from graspsam.apps.cli import UsageError
+    from graspsam.apps.commands.common import UsageError
 
     reports = []
     for name in (s.strip() for s in arg.split(",")):
@@ -56,7 +56,7 @@ def _load(arg: str) -> list[dict]:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from graspsam.apps.cli import UsageError
+    from graspsam.apps.commands.common import UsageError
     from graspsam.evaluation.paired import compare_reports
     from graspsam.utils.io import write_json
 

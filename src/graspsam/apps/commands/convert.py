@@ -39,7 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from graspsam.apps.cli import UsageError
+    from graspsam.apps.commands.common import UsageError
     from graspsam.modeling.official import convert_official_checkpoint
     from graspsam.modeling.weights import CheckpointError
     from graspsam.utils.io import write_json

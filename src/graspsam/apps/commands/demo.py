@@ -1,10 +1,10 @@
-"""``graspsam demo``: the main job on the bundled model and the example scene shipped in the package.
+"""graspsam demo: the main job on the bundled model and the example scene shipped in the package.
 
-For every object of ``graspsam/assets/example_scene.json`` it prompts with a click (one point) and
-with the object's box, all decoded in batched calls on one encoded image, lifts each grasp to a 6-DoF
-pose with the example depth and intrinsics, and writes ``demo_points.png``, ``demo_boxes.png`` and
-``demo.json`` into ``--out``. ``--rerank`` reorders the grasps by the bundled grasp-outcome model on
-the example depth first (:mod:`graspsam.inference.reranker`).
+For every object of graspsam/assets/example_scene.json it prompts with a click (one point) and with
+the object's box, all decoded in batched calls on one encoded image, lifts each grasp to a 6-DoF pose
+with the example depth and intrinsics, and writes demo_points.png, demo_boxes.png and demo.json into
+--out. --rerank reorders the grasps by the bundled grasp-outcome model on the example depth first
+(graspsam.inference.reranker).
 """
 
 from __future__ import annotations
@@ -13,6 +13,8 @@ import argparse
 import json
 import time
 from pathlib import Path
+
+from graspsam.apps.commands.common import UsageError, load_model_for_command
 
 HELP = "run the bundled model on the bundled example scene (overlays + JSON with poses)"
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
@@ -41,9 +43,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from PIL import Image
 
-    from graspsam.apps.cli import UsageError, load_model_for_command
-    from graspsam.apps.commands.predict import load_depth, load_rgb, make_report, overlay
-    from graspsam.inference.predictor import GraspPredictor
+    from graspsam.apps.commands.predict import load_depth, load_rgb, make_report, make_reranker, overlay
+    from graspsam.inference import GraspPredictor
+    from graspsam.inference.pipeline import predict_grasps
     from graspsam.structures.prompts import Prompt
     from graspsam.utils.io import write_json
 
@@ -55,34 +57,27 @@ def run(args: argparse.Namespace) -> int:
     depth = load_depth(ASSETS / meta["depth"])
     model = load_model_for_command(args.model, device=args.device)
     predictor = GraspPredictor(model, device=args.device, precision=args.precision)
+    reranker = make_reranker(args.rerank, args.device) if args.rerank else None
 
-    t0 = time.perf_counter()
-    predictor.set_image(image, depth=depth)
     objects = meta["objects"]
     point_prompts = [
         Prompt(point_coords=[o["point"]], point_labels=[1], meta={"object": o["name"]}) for o in objects
     ]
     box_prompts = [Prompt(box=o["box"], meta={"object": o["name"]}) for o in objects]
-    if args.rerank:
-        from graspsam.inference.poses import depth_to_metres
-        from graspsam.inference.reranker import GraspReranker, detector_top_k
-        from graspsam.modeling.weights import CheckpointError
-
-        try:
-            reranker = GraspReranker(args.rerank, device=args.device)
-        except CheckpointError as exc:
-            raise UsageError(str(exc)) from None
-        results = predictor.predict_batch(point_prompts + box_prompts, top_k=detector_top_k(args.top_k))
-        metres = depth_to_metres(depth, meta["depth_scale"])
-        results = [reranker.rerank_result(r, metres, meta["intrinsics"], top_k=args.top_k) for r in results]
-    else:
-        results = predictor.predict_batch(point_prompts + box_prompts, top_k=args.top_k)
+    t0 = time.perf_counter()
+    predictor.set_image(image, depth=depth)
+    try:
+        prediction = predict_grasps(
+            predictor, point_prompts + box_prompts, top_k=args.top_k, reranker=reranker, depth=depth,
+            intrinsics=meta["intrinsics"], depth_scale=meta["depth_scale"],
+        )
+    except ValueError as exc:  # e.g. --top-k 0
+        raise UsageError(str(exc)) from None
     elapsed = (time.perf_counter() - t0) * 1e3
+    results = prediction.results
 
     args.image = str(ASSETS / meta["image"])
-    report = make_report(
-        args, image, results, depth, depth_scale=meta["depth_scale"], intrinsics=meta["intrinsics"]
-    )
+    report = make_report(args, image, prediction.items)
     for item, o in zip(report["results"], objects + objects):
         item["object"] = o["name"]
     report["end_to_end_ms"] = elapsed

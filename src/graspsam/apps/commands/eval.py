@@ -73,7 +73,7 @@ def register(subparsers: Any) -> None:
 
 
 def _parse_ints(text: str, name: str) -> list[int]:
-    from graspsam.apps.cli import UsageError
+    from graspsam.apps.commands.common import UsageError
 
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
@@ -85,7 +85,7 @@ def _parse_ints(text: str, name: str) -> list[int]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from graspsam.apps.cli import UsageError
+    from graspsam.apps.commands.common import UsageError
 
     prompts = [p.strip() for p in args.prompt.split(",") if p.strip()]
     bad = [p for p in prompts if p not in PROMPTS]

@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from graspsam.apps.cli import UsageError, load_model_for_command
+    from graspsam.apps.commands.common import UsageError, load_model_for_command
     from graspsam.export.onnx import DEFAULT_ATOL, ExportError, export_onnx, is_onnx_export
     from graspsam.utils.io import write_json
 

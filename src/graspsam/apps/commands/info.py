@@ -108,7 +108,7 @@ def models_section(args: argparse.Namespace) -> dict[str, Any]:
     name = getattr(args, "model", None)
     if name is not None:
         if name not in list_graspsam_models():
-            from graspsam.apps.cli import UsageError
+            from graspsam.apps.commands.common import UsageError
 
             raise UsageError(f"unknown --model {name!r}; choose from: {', '.join(list_graspsam_models())}")
         section["model"] = model_report(name)

@@ -1,11 +1,11 @@
-"""``graspsam predict IMAGE``: grasps for points, boxes or text on one image -> overlay PNG + JSON.
+"""graspsam predict IMAGE: grasps for points, boxes or text on one image -> overlay PNG + JSON.
 
-Prompt flags: every ``--point`` / ``--neg-point`` belongs to one point prompt (like clicks on one
-object in SAM); each ``--box`` is its own prompt, except that points plus exactly one box form one
-mixed prompt; ``--text`` grounds a phrase with Grounding DINO; ``--all-objects`` is the
-category-agnostic mode ("A rigid object."). Several prompts share one encoded image and are decoded
-in one batched call. With ``--depth`` and ``--intrinsics`` each grasp also gets a 6-DoF pose, and
-``--rerank`` reorders the grasps by the grasp-outcome model (:mod:`graspsam.inference.reranker`).
+Prompt flags: every --point / --neg-point belongs to one point prompt (like clicks on one object in
+SAM); each --box is its own prompt, except that points plus exactly one box form one mixed prompt;
+--text grounds a phrase with Grounding DINO; --all-objects is the category-agnostic mode ("A rigid
+object."). Several prompts share one encoded image and are decoded in one batched call. With --depth
+and --intrinsics each grasp also gets a 6-DoF pose, and --rerank reorders the grasps by the
+grasp-outcome model (graspsam.inference.reranker).
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from graspsam.apps.commands.common import UsageError, load_model_for_command
 
 HELP = "grasps for point / box / text prompts on one image (overlay PNG + JSON)"
 
@@ -106,20 +108,14 @@ def add_depth_arguments(p: argparse.ArgumentParser) -> None:
 # --- parsing helpers (shared with demo / serve) ---------------------------------------------------
 
 
-def _usage_error() -> type[Exception]:
-    from graspsam.apps.cli import UsageError
-
-    return UsageError
-
-
 def parse_numbers(text: str, n: int | tuple[int, ...], what: str) -> list[float]:
     counts = (n,) if isinstance(n, int) else n
     try:
         values = [float(v) for v in text.replace(";", ",").split(",") if v.strip()]
     except ValueError:
-        raise _usage_error()(f"{what} {text!r}: expected {' or '.join(map(str, counts))} numbers") from None
+        raise UsageError(f"{what} {text!r}: expected {' or '.join(map(str, counts))} numbers") from None
     if len(values) not in counts or not all(np.isfinite(values)):
-        raise _usage_error()(f"{what} {text!r}: expected {' or '.join(map(str, counts))} finite numbers")
+        raise UsageError(f"{what} {text!r}: expected {' or '.join(map(str, counts))} finite numbers")
     return values
 
 
@@ -131,13 +127,13 @@ def load_rgb(path: str | Path) -> np.ndarray:
     try:
         return read_rgb_file(path)
     except (FileNotFoundError, ValueError) as exc:
-        raise _usage_error()(str(exc)) from None
+        raise UsageError(str(exc)) from None
 
 
 def load_depth(path: str | Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
-        raise _usage_error()(f"depth {path} does not exist")
+        raise UsageError(f"depth {path} does not exist")
     if path.suffix == ".npy":
         return np.load(path, allow_pickle=False)
     if path.suffix.lower() in (".tif", ".tiff"):
@@ -153,7 +149,7 @@ def load_depth(path: str | Path) -> np.ndarray:
         with Image.open(path) as im:
             return np.asarray(im).copy()
     except OSError as exc:
-        raise _usage_error()(f"{path} is not a readable depth image: {exc}") from None
+        raise UsageError(f"{path} is not a readable depth image: {exc}") from None
 
 
 def parse_intrinsics(text: str) -> Any:
@@ -162,7 +158,7 @@ def parse_intrinsics(text: str) -> Any:
         try:
             data = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as exc:
-            raise _usage_error()(f"intrinsics file {text}: {exc}") from None
+            raise UsageError(f"intrinsics file {text}: {exc}") from None
         return data.get("intrinsics", data) if isinstance(data, dict) else data
     return parse_numbers(text, (4, 9), "--intrinsics")
 
@@ -170,9 +166,12 @@ def parse_intrinsics(text: str) -> Any:
 def parse_transform(text: str) -> np.ndarray:
     path = Path(text)
     if path.is_file():
-        data = json.loads(path.read_text())
-        data = data.get("T_base_cam", data) if isinstance(data, dict) else data
-        return np.asarray(data, dtype=np.float64).reshape(4, 4)
+        try:
+            data = json.loads(path.read_text())
+            data = data.get("T_base_cam", data) if isinstance(data, dict) else data
+            return np.asarray(data, dtype=np.float64).reshape(4, 4)
+        except (OSError, ValueError, TypeError) as exc:  # JSONDecodeError is a ValueError
+            raise UsageError(f"--camera-to-base file {text}: expected a 4x4 matrix ({exc})") from None
     return np.asarray(parse_numbers(text, 16, "--camera-to-base")).reshape(4, 4)
 
 
@@ -186,7 +185,7 @@ def build_prompts(args: argparse.Namespace) -> list[Any]:
     coords = pts + neg
     labels = [1] * len(pts) + [0] * len(neg)
     if coords and not pts:
-        raise _usage_error()("--neg-point needs at least one --point (a prompt needs a foreground point)")
+        raise UsageError("--neg-point needs at least one --point (a prompt needs a foreground point)")
     if coords and len(boxes) == 1:
         prompts.append(Prompt(point_coords=coords, point_labels=labels, box=boxes[0]))
     else:
@@ -198,10 +197,8 @@ def build_prompts(args: argparse.Namespace) -> list[Any]:
 
 
 def make_predictor(args: argparse.Namespace) -> Any:
-    from graspsam.apps.cli import load_model_for_command
-    from graspsam.inference.predictor import GraspPredictor
+    from graspsam.inference import GraspPredictor
 
-    UsageError = _usage_error()
     model = load_model_for_command(args.model, device=args.device)
     text_detector = None
     if getattr(args, "text", None) or getattr(args, "all_objects", False):
@@ -241,14 +238,25 @@ def overlay(image: np.ndarray, results: list[Any]) -> np.ndarray:
     return out
 
 
+def make_reranker(model: str, device: str) -> Any:
+    """The grasp-outcome reranker ``model`` (a bundled name or a file); a bad file is a UsageError."""
+    from graspsam.inference import GraspReranker
+    from graspsam.modeling.weights import CheckpointError
+
+    try:
+        return GraspReranker(model, device=device)
+    except CheckpointError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def run(args: argparse.Namespace) -> int:
     from PIL import Image
 
     from graspsam.inference.language import NoObjectDetected
+    from graspsam.inference.pipeline import predict_grasps
     from graspsam.structures.prompts import PromptError
     from graspsam.utils.io import write_json
 
-    UsageError = _usage_error()
     if args.top_k < 1:
         raise UsageError(f"--top-k must be >= 1, got {args.top_k}")
     image = load_rgb(args.image)
@@ -260,24 +268,19 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("no prompt: give --point X,Y, --box X1,Y1,X2,Y2, --text TEXT or --all-objects")
     if (args.depth is None) != (args.intrinsics is None):
         raise UsageError("--depth and --intrinsics go together (poses need both)")
-    rerank = getattr(args, "rerank", None)
-    if rerank and args.depth is None:
+    if args.rerank and args.depth is None:
         raise UsageError("--rerank needs --depth and --intrinsics (the outcome model reads metric depth)")
     depth = load_depth(args.depth) if args.depth else None
+    k = parse_intrinsics(args.intrinsics) if args.intrinsics else None
+    t = parse_transform(args.camera_to_base) if args.camera_to_base else None
     predictor = make_predictor(args)
-    if rerank:
-        from graspsam.inference.reranker import detector_top_k
-
-        asked = detector_top_k(args.top_k)
-    else:
-        asked = args.top_k
+    reranker = make_reranker(args.rerank, args.device) if args.rerank else None
     try:
         predictor.set_image(image, depth=depth)
-        results = list(predictor.predict_batch(prompts, top_k=asked)) if prompts else []
-        if args.all_objects:
-            results += predictor.predict_all_objects(top_k=asked)
-        if rerank:
-            results = rerank_results(results, rerank, depth, args)
+        prediction = predict_grasps(
+            predictor, prompts, top_k=args.top_k, all_objects=args.all_objects, reranker=reranker,
+            depth=depth, intrinsics=k, depth_scale=args.depth_scale, T_base_cam=t,
+        )
     except NoObjectDetected as exc:
         report = {"image": str(args.image), "model": str(args.model), "success": False, "error": str(exc)}
         write_json(report, args.json)
@@ -286,7 +289,8 @@ def run(args: argparse.Namespace) -> int:
     except (PromptError, ValueError) as exc:
         raise UsageError(str(exc)) from None
 
-    report = make_report(args, image, results, depth)
+    results = prediction.results
+    report = make_report(args, image, prediction.items)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = Path(args.image).stem
@@ -309,53 +313,8 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def rerank_results(results: list[Any], model: str, depth: np.ndarray, args: argparse.Namespace) -> list[Any]:
-    """Each result's grasps reordered by the grasp-outcome ``model`` (top ``args.top_k`` kept), and its
-    mask as the reranker cut it at depth steps."""
-    from graspsam.inference.poses import depth_to_metres
-    from graspsam.inference.reranker import GraspReranker
-    from graspsam.modeling.weights import CheckpointError
-
-    scale = args.depth_scale
-    if scale is None:
-        scale = 0.001 if np.issubdtype(np.asarray(depth).dtype, np.integer) else 1.0
-    metres = depth_to_metres(depth, scale)
-    try:
-        reranker = GraspReranker(model, device=args.device)
-    except CheckpointError as exc:
-        raise _usage_error()(str(exc)) from None
-    k = parse_intrinsics(args.intrinsics)
-    return [reranker.rerank_result(r, metres, k, top_k=args.top_k) for r in results]
-
-
-def make_report(
-    args: argparse.Namespace,
-    image: np.ndarray,
-    results: list[Any],
-    depth: np.ndarray | None,
-    depth_scale: float | None = None,
-    intrinsics: Any = None,
-) -> dict[str, Any]:
-    poses_for = None
-    if depth is not None:
-        scale = depth_scale if depth_scale is not None else args.depth_scale
-        if scale is None:
-            scale = 0.001 if np.issubdtype(np.asarray(depth).dtype, np.integer) else 1.0
-        k = intrinsics if intrinsics is not None else parse_intrinsics(args.intrinsics)
-        t = parse_transform(args.camera_to_base) if getattr(args, "camera_to_base", None) else None
-
-        def poses_for(r: Any) -> list[dict[str, Any]]:
-            try:
-                return [p.to_dict() for p in r.to_poses(depth, k, depth_scale=scale, T_base_cam=t)]
-            except ValueError as exc:
-                raise _usage_error()(str(exc)) from None
-
-    items = []
-    for r in results:
-        item = r.to_dict()
-        if poses_for is not None:
-            item["poses"] = poses_for(r)
-        items.append(item)
+def make_report(args: argparse.Namespace, image: np.ndarray, items: list[dict[str, Any]]) -> dict[str, Any]:
+    """The JSON report of one image: its results as ``predict_grasps`` gave them."""
     return {
         "image": str(getattr(args, "image", "")),
         "model": str(args.model),

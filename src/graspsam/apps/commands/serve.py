@@ -37,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from graspsam.apps.cli import UsageError, load_model_for_command
+    from graspsam.apps.commands.common import UsageError, load_model_for_command
 
     try:
         import uvicorn

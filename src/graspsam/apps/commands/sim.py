@@ -94,7 +94,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _usage_error(message: str) -> Exception:
-    from graspsam.apps.cli import UsageError
+    from graspsam.apps.commands.common import UsageError
 
     return UsageError(message)
 

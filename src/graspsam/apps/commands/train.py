@@ -58,7 +58,7 @@ def _flag_overrides(args: argparse.Namespace) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from graspsam.apps.cli import UsageError
+    from graspsam.apps.commands.common import UsageError
     from graspsam.training.config import load_config
 
     config_file, overrides = args.config, list(args.overrides)

@@ -106,7 +106,7 @@ def run_list(args: argparse.Namespace) -> int:
 def run_download(args: argparse.Namespace) -> int:
     import sys
 
-    from graspsam.apps.cli import UsageError
+    from graspsam.apps.commands.common import UsageError
     from graspsam.modeling.backbones import checkpoint_path
     from graspsam.modeling.weights import CheckpointError
 
@@ -132,7 +132,7 @@ def run_download(args: argparse.Namespace) -> int:
 def run_path(args: argparse.Namespace) -> int:
     import sys
 
-    from graspsam.apps.cli import UsageError
+    from graspsam.apps.commands.common import UsageError
 
     rows = {r["name"]: r for r in [*official_files(), *bundled_files()]}
     if args.name not in rows:
