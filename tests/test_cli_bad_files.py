@@ -107,7 +107,7 @@ def test_sim_eval_predictor_of_a_damaged_safetensors(saved: Path, tmp_path: Path
     data = (saved / "model.safetensors").read_bytes()
     path = tmp_path / f"{kind}.safetensors"
     path.write_bytes(data[: len(data) // 3] if kind == "truncated" else bytes(range(256)) * 8)
-    _fails(capsys, ["sim-eval", "--predictor", str(path), "--scenes", "1", "--seed", "0", "--quiet"],
+    _fails(capsys, ["sim", "eval", "--model", str(path), "--scenes", "1", "--seed", "0", "--quiet"],
            f"{path} is not a safetensors file")
 
 

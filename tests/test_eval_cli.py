@@ -57,7 +57,7 @@ def test_eval_oracle_on_jacquard_layout(jacquard, tmp_path, capsys):
             "1,3",
             "--json",
             str(out),
-            "--no-progress",
+            "--quiet",
         ]
     )
     assert rc == 0
@@ -88,7 +88,7 @@ def test_eval_test_set_file(jacquard, tmp_path, capsys):
     )
     out = tmp_path / "r.json"
     cmd = ["eval", "--model", "oracle", "--data", str(sets), "--data", f"jacquard:{jacquard}"]
-    cmd.append("--no-progress")
+    cmd.append("--quiet")
     assert main([*cmd, "--json", str(out)]) == 0
     results = {r["dataset"]: r for r in json.loads(out.read_text())["results"]}
     # One root: every seen key is Base (not only the benchmark's last-10 % Base split), every unseen New.
@@ -156,7 +156,7 @@ def test_train_cli_tiny_graspsam_then_export(jacquard, tmp_path, capsys):
             "2",
             "--json",
             str(report),
-            "--no-progress",
+            "--quiet",
         ]
     )
     assert rc == 0
@@ -164,7 +164,7 @@ def test_train_cli_tiny_graspsam_then_export(jacquard, tmp_path, capsys):
     assert 0.0 <= r["h"] <= 1.0 and r["results"][0]["samples"] == {"base": 1, "new": 2}
     # --tta goes to the model factory (GraspSAM takes it, the oracle refuses it) and names the row.
     rc = main(["eval", "--model", str(out / "export"), "--data", f"jacquard:{jacquard}", "--prompt", "box",
-               "--max-samples", "2", "--tta", "--json", str(report), "--no-progress"])
+               "--max-samples", "2", "--tta", "--json", str(report), "--quiet"])
     assert rc == 0 and json.loads(report.read_text())["model"] == f"{out / 'export'} (TTA)"
     capsys.readouterr()
     assert main(["eval", "--model", "oracle", "--data", f"jacquard:{jacquard}", "--tta"]) == 2
@@ -180,7 +180,7 @@ def test_eval_rerank_needs_camera_intrinsics_in_the_data(tmp_path, capsys):
     for obj in root.iterdir():
         if obj.name != "splits":
             tifffile.imwrite(obj / f"0_{obj.name}_perfect_depth.tiff", np.full((96, 96), 0.6, np.float32))
-    base = ["eval", "--model", "oracle", "--data", f"jacquard:{root}", "--depth", "perfect", "--no-progress"]
+    base = ["eval", "--model", "oracle", "--data", f"jacquard:{root}", "--depth", "perfect", "--quiet"]
     assert main(base) == 0  # depth alone is fine
     capsys.readouterr()
     assert main([*base, "--rerank"]) == 2
@@ -191,7 +191,7 @@ def test_eval_rerank_needs_camera_intrinsics_in_the_data(tmp_path, capsys):
 def test_eval_splits_all_prints_the_rates(jacquard, tmp_path, capsys):
     out = tmp_path / "all.json"
     rc = main(["eval", "--model", "oracle", "--data", f"jacquard:{jacquard}", "--splits", "all",
-               "--prompt", "box", "--json", str(out), "--no-progress"])
+               "--prompt", "box", "--json", str(out), "--quiet"])
     assert rc == 0
     table = capsys.readouterr().out
     rate = json.loads(out.read_text())["results"][0]["rates"]["all"]
@@ -206,13 +206,13 @@ def test_eval_cornell_without_splits_names_the_flag(tmp_path, capsys):
     d.mkdir(parents=True)
     Image.fromarray(np.zeros((48, 64, 3), np.uint8)).save(d / "pcd0100r.png")
     (d / "pcd0100cpos.txt").write_text("10 20\n30 20\n30 28\n10 28\n")
-    rc = main(["eval", "--model", "oracle", "--data", f"cornell:{tmp_path / 'cornell'}", "--no-progress"])
+    rc = main(["eval", "--model", "oracle", "--data", f"cornell:{tmp_path / 'cornell'}", "--quiet"])
     assert rc == 2
     err = capsys.readouterr().err
     assert "no Base/New lists: use its 'all' split (graspsam eval --splits all)" in err
     assert "split='all'" not in err
     rc = main(["eval", "--model", "oracle", "--data", f"cornell:{tmp_path / 'cornell'}", "--splits", "all",
-               "--prompt", "box", "--no-progress"])
+               "--prompt", "box", "--quiet"])
     assert rc == 0 and "1.00" in capsys.readouterr().out
 
 
@@ -234,10 +234,10 @@ def test_eval_zoom_reaches_the_predictor(jacquard, tmp_path, monkeypatch, capsys
     for extra in ([], ["--zoom", "2.5"]):
         out = tmp_path / f"r{len(reports)}.json"
         assert main(["eval", "--model", "graspsam", "--data", f"jacquard:{jacquard}", "--prompt", "box",
-                     "--splits", "all", "--json", str(out), "--no-progress", *extra]) == 0
+                     "--splits", "all", "--json", str(out), "--quiet", *extra]) == 0
         reports.append(json.loads(out.read_text()))
     assert built == [0.0, 2.5]
     assert reports[1]["results"][0]["model"] == "graspsam (zoom 2.5)"
     assert main(["eval", "--model", "graspsam", "--data", f"jacquard:{jacquard}", "--splits", "all",
-                 "--zoom", "0.5", "--no-progress"]) == 2
+                 "--zoom", "0.5", "--quiet"]) == 2
     assert "zoom" in capsys.readouterr().err

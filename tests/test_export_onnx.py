@@ -262,7 +262,7 @@ def test_eval_on_the_export_scores_what_the_pytorch_model_scores(
     for name, model in (("torch", "graspsam"), ("onnx", str(bundled_export))):  # graspsam: the bundled
         out = tmp_path / f"{name}.json"
         argv = ["eval", "--model", model, "--data", f"jacquard:{root}", "--prompt", "box", "--seed", "0",
-                "--json", str(out), "--no-progress"]
+                "--json", str(out), "--quiet"]
         assert main(argv) == 0
         reports[name] = json.loads(out.read_text())["results"][0]
     a, b = reports["torch"], reports["onnx"]

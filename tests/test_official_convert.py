@@ -70,7 +70,7 @@ def test_official_checkpoint_converts_tensor_for_tensor(variant: str, tmp_path: 
     state = official_checkpoint(variant, sam)
     ckpt = _save(state, tmp_path / "epoch_03.pth")
     out = tmp_path / "converted"
-    assert main(["convert", str(ckpt), str(out), "--sam-checkpoint", str(sam_path),
+    assert main(["convert", str(ckpt), "--out", str(out), "--sam-checkpoint", str(sam_path),
                  "--json", str(tmp_path / "report.json")]) == 0
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["model"] == f"graspsam_{backbone}_rein"
@@ -139,7 +139,7 @@ def test_files_that_need_code_are_refused(tmp_path: Path, capsys) -> None:
     # A pickle that imports a class (how a pickle runs code): torch.load(weights_only=True) refuses it.
     path = tmp_path / "evil.pth"
     torch.save({"model": {"x": torch.zeros(1)}, "args": argparse.Namespace(lr=1e-5)}, path)
-    assert main(["convert", str(path), str(tmp_path / "out")]) == 2
+    assert main(["convert", str(path), "--out", str(tmp_path / "out")]) == 2
     assert "not a plain tensor checkpoint" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
 

@@ -189,7 +189,7 @@ def test_eval_reranks_with_the_datasets_depth_and_camera(single_root, tmp_path, 
     from graspsam.apps.cli import main
 
     root, summary = single_root
-    base = ["eval", "--model", "oracle", "--data", f"jacquard:{root}", "--splits", "all", "--no-progress"]
+    base = ["eval", "--model", "oracle", "--data", f"jacquard:{root}", "--splits", "all", "--quiet"]
     out = tmp_path / "r.json"
     assert main([*base, "--depth", "perfect", "--rerank", "--json", str(out)]) == 0
     row = json.loads(out.read_text())["results"][0]

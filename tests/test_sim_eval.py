@@ -234,34 +234,34 @@ def test_object_set_and_prompts():
 def test_cli_sim_eval_and_generate(tmp_path, capsys):
     from graspsam.apps.cli import main
 
-    assert main(["sim-eval", "--predictor", "oracle", "--scenes", "1", "--seed", "0", "--image-size", "128",
+    assert main(["sim", "eval", "--model", "oracle", "--scenes", "1", "--seed", "0", "--image-size", "128",
                  "--quiet", "--json", "-"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["attempts"] == 1 and out["success_rate"] in (0.0, 1.0) and out["predictor"] == "oracle"
-    assert main(["sim-eval", "--predictor", "no-such-detector", "--scenes", "1"]) == 2
+    assert main(["sim", "eval", "--model", "no-such-detector", "--scenes", "1"]) == 2
     assert "unknown detector" in capsys.readouterr().err
-    assert main(["sim", "generate", str(tmp_path / "d"), "--kind", "single", "--scenes", "1",
+    assert main(["sim", "generate", "--out", str(tmp_path / "d"), "--kind", "single", "--scenes", "1",
                  "--image-size", "96", "--candidates", "3", "--quiet", "--json", "-"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["scenes_done"] == 1 and (tmp_path / "d" / "splits" / "seen.txt").is_file()
-    assert main(["sim", "generate", str(tmp_path / "e"), "--shard", "1/1"]) == 2
-    assert main(["sim-eval", "--predictor", "oracle", "--predictor-arg", "seed"]) == 2
+    assert main(["sim", "generate", "--out", str(tmp_path / "e"), "--shard", "1/1"]) == 2
+    assert main(["sim", "eval", "--model", "oracle", "--model-arg", "seed"]) == 2
     assert "KEY=VALUE" in capsys.readouterr().err
-    assert main(["sim-eval", "--predictor", "oracle", "--predictor-arg", "sede=1", "--scenes", "1"]) == 2
+    assert main(["sim", "eval", "--model", "oracle", "--model-arg", "sede=1", "--scenes", "1"]) == 2
     assert "no option(s) sede" in capsys.readouterr().err
 
 
-def test_predictor_args_are_parsed():
-    from graspsam.apps.commands.sim import _predictor_kwargs
+def test_model_args_are_parsed():
+    from graspsam.apps.commands.sim import _model_kwargs
 
-    assert _predictor_kwargs(["model=graspsam_tiny_rein", "seed=3", "half=true"]) == {
+    assert _model_kwargs(["model=graspsam_tiny_rein", "seed=3", "half=true"]) == {
         "model": "graspsam_tiny_rein", "seed": 3, "half": True}
 
 
-def test_a_predictor_arg_sets_the_decoding_threshold():
-    from graspsam.apps.commands.sim import _predictor_kwargs
+def test_a_model_arg_sets_the_decoding_threshold():
+    from graspsam.apps.commands.sim import _model_kwargs
 
-    kwargs = _predictor_kwargs(["model=graspsam_tiny_rein", 'postprocess={"threshold": 0.05}'])
+    kwargs = _model_kwargs(["model=graspsam_tiny_rein", 'postprocess={"threshold": 0.05}'])
     detector = build_detector("graspsam", **kwargs)
     assert detector.predictor.postprocess_config.threshold == 0.05
     with pytest.raises(ValueError, match="unknown post-processing setting"):

@@ -125,7 +125,7 @@ def test_malformed_files_are_refused_with_the_reason(single_manifest, tmp_path, 
                                                            '{"index": 0}']))
     with pytest.raises(FileNotFoundError):
         read_manifest(tmp_path / "missing.jsonl.gz")
-    assert main(["sim", "render", str(plain), str(tmp_path / "out")]) == 2
+    assert main(["sim", "render", str(plain), "--out", str(tmp_path / "out")]) == 2
     assert "not a gzip-compressed manifest" in capsys.readouterr().err
 
 
@@ -384,7 +384,7 @@ def test_cli_annotate_then_render(tmp_path, capsys):
                  "--split", "all", "--image-size", "64", "--candidates", "3", "--quiet"]) == 0
     assert "2 scenes (complete)" in capsys.readouterr().out
     out = tmp_path / "data"
-    assert main(["sim", "render", str(manifest), str(out), "--appearance", "randomized", "--seed", "1",
+    assert main(["sim", "render", str(manifest), "--out", str(out), "--appearance", "randomized", "--seed", "1",
                  "--quiet", "--json", str(tmp_path / "r.json")]) == 0
     summary = json.loads((tmp_path / "r.json").read_text())
     assert summary["scenes"] == 2 and summary["appearance"]["light"] is True

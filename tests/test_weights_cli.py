@@ -56,20 +56,20 @@ def test_list_shows_official_files_and_bundled_models(cache: Path, tmp_path: Pat
 def test_download_verifies_then_path_finds_it(cache: Path, served: Path, capsys) -> None:
     assert main(["weights", "path", "mobile_sam"]) == 1
     assert "weights download mobile_sam" in capsys.readouterr().err
-    assert main(["weights", "download", "mobile_sam", "--no-progress"]) == 0
+    assert main(["weights", "download", "mobile_sam", "--quiet"]) == 0
     assert (cache / "mobile_sam.pt").read_bytes() == served.read_bytes()
     assert "SHA-256 checked" in capsys.readouterr().out
     assert main(["weights", "path", "mobile_sam"]) == 0
     assert capsys.readouterr().out.strip() == str(cache / "mobile_sam.pt")
     # A cached file is checked again rather than trusted: damage it and the download refuses it.
     (cache / "mobile_sam.pt").write_bytes(b"x" * served.stat().st_size)
-    assert main(["weights", "download", "mobile_sam", "--no-progress"]) == 1
+    assert main(["weights", "download", "mobile_sam", "--quiet"]) == 1
     assert "corrupt or a different file" in capsys.readouterr().err
 
 
 def test_a_download_that_does_not_match_the_pin_leaves_nothing(cache: Path, served: Path, capsys) -> None:
     served.write_bytes(served.read_bytes().upper())  # same size, other bytes
-    assert main(["weights", "download", "mobile_sam", "--no-progress"]) == 1
+    assert main(["weights", "download", "mobile_sam", "--quiet"]) == 1
     assert "SHA-256" in capsys.readouterr().err
     assert not cache.exists() or not any(cache.iterdir())  # neither the file nor a .part
 
@@ -78,12 +78,12 @@ def test_offline_and_unreachable_say_where_to_put_the_file(
     cache: Path, served: Path, monkeypatch: pytest.MonkeyPatch, capsys
 ) -> None:
     monkeypatch.setenv("GRASPSAM_OFFLINE", "1")
-    assert main(["weights", "download", "mobile_sam", "--no-progress"]) == 1
+    assert main(["weights", "download", "mobile_sam", "--quiet"]) == 1
     err = capsys.readouterr().err
     assert "GRASPSAM_OFFLINE" in err and str(cache / "mobile_sam.pt") in err
     monkeypatch.delenv("GRASPSAM_OFFLINE")
     served.unlink()
-    assert main(["weights", "download", "mobile_sam", "--no-progress"]) == 1
+    assert main(["weights", "download", "mobile_sam", "--quiet"]) == 1
     assert "could not download" in capsys.readouterr().err
 
 

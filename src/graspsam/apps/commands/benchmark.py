@@ -1,14 +1,16 @@
-"""``graspsam benchmark``: encoder / decoder-per-prompt / post-processing / end-to-end milliseconds.
+"""graspsam benchmark: encoder / decoder-per-prompt / post-processing / end-to-end milliseconds.
 
 Random weights (timing does not depend on them), a 1024 x 1024 image, 10-point prompts, 1 and 10
 prompts on one image, float32 and (where the CPU has bfloat16 units) bfloat16 autocast. Only this
 machine's figures are printed; for ratios to the official code, measured side by side on the same
-machine, run ``python benchmarks/official_side_by_side.py --official DIR``.
+machine, run: python benchmarks/official_side_by_side.py --official DIR
 """
 
 from __future__ import annotations
 
 import argparse
+
+from graspsam.apps.commands.common import UsageError
 
 HELP = "time encoder, decoder per prompt, post-processing and end to end (1 and 10 prompts)"
 
@@ -46,7 +48,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from graspsam.apps.commands.common import UsageError
     from graspsam.inference.benchmark import run_benchmark
     from graspsam.utils.io import write_json
 

@@ -1,9 +1,9 @@
-"""``graspsam compare``: is model B better than model A on the same test items? (exact McNemar)
+"""graspsam compare: is model B better than model A on the same test items? (exact McNemar)
 
-Each side is one model's JSON report, or several reports pooled (one ``sim-eval`` report per scenario
-seed, comma-separated): ``graspsam eval --json`` results or ``graspsam sim-eval --json`` reports. The
-items are paired by sample (dataset, prompt, prompt seed, split, index) or by sim-eval attempt
-(scenario seed, scene, target); two reports that do not cover the same items are refused.
+Each side is one model's JSON report, or several reports pooled (one sim eval report per scenario
+seed, comma-separated): graspsam eval --json results or graspsam sim eval --json reports. The items
+are paired by sample (dataset, prompt, prompt seed, split, index) or by sim eval attempt (scenario
+seed, scene, target); two reports that do not cover the same items are refused.
 
     graspsam compare runs/a/eval.json runs/b/eval.json --by split
     graspsam compare a_seed0.json,a_seed1.json b_seed0.json,b_seed1.json
@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import argparse
 
-HELP = "paired comparison of two models' eval / sim-eval reports on the same items (exact McNemar)"
+from graspsam.apps.commands.common import UsageError
+
+HELP = "paired comparison of two models' eval / sim eval reports on the same items (exact McNemar)"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -23,7 +25,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("a", metavar="A.json[,A2.json...]", help="model A's report(s)")
     p.add_argument("b", metavar="B.json[,B2.json...]", help="model B's report(s)")
     p.add_argument("--by", choices=("dataset", "split"), default=None,
-                   help="also compare per dataset (and prompt) or per Base / New split; sim-eval reports "
+                   help="also compare per dataset (and prompt) or per Base / New split; sim eval reports "
                    "per scenario seed")
     p.add_argument("--json", default=None, metavar="OUT", help="write the comparison as JSON ('-' = stdout)")
     p.set_defaults(func=run)
@@ -33,7 +35,6 @@ def _load(arg: str) -> list[dict]:
     import json
     from pathlib import Path
 
-    from graspsam.apps.commands.common import UsageError
 
     reports = []
     for name in (s.strip() for s in arg.split(",")):
@@ -56,7 +57,6 @@ def _load(arg: str) -> list[dict]:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from graspsam.apps.commands.common import UsageError
     from graspsam.evaluation.paired import compare_reports
     from graspsam.utils.io import write_json
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from graspsam.apps.commands.common import UsageError
+
 FORMATS = ("jacquard", "grasp-anything", "grasp-anything-pp", "cornell", "ocid")
 
 
@@ -30,7 +32,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from graspsam.apps.commands.common import UsageError
     from graspsam.data.check import check_dataset
     from graspsam.data.errors import DatasetError
     from graspsam.utils.io import write_json

@@ -1,10 +1,13 @@
-"""``graspsam eval``: success rates on Base / New / H for models, datasets and prompt types."""
+"""graspsam eval: success rates on Base / New / H for models, datasets and prompt types."""
 
 from __future__ import annotations
 
 import argparse
 from typing import Any
 
+from graspsam.apps.commands.common import UsageError, add_deprecated_alias, canonical_prompt_kind
+
+# The prompt kinds (graspsam.structures.prompts.PROMPT_KINDS) the evaluation engine makes from masks.
 PROMPTS = ("1point", "3points", "5points", "10points", "box", "text")
 
 
@@ -68,13 +71,12 @@ def register(subparsers: Any) -> None:
         "(off by default, as in the papers' metric; wrong_object is reported either way)",
     )
     p.add_argument("--json", default=None, metavar="OUT", help="write the results as JSON ('-' = stdout)")
-    p.add_argument("--no-progress", action="store_true")
+    quiet = p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_deprecated_alias(p, "--no-progress", quiet)
     p.set_defaults(func=run)
 
 
 def _parse_ints(text: str, name: str) -> list[int]:
-    from graspsam.apps.commands.common import UsageError
-
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
@@ -85,11 +87,8 @@ def _parse_ints(text: str, name: str) -> list[int]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from graspsam.apps.commands.common import UsageError
-
-    prompts = [p.strip() for p in args.prompt.split(",") if p.strip()]
-    bad = [p for p in prompts if p not in PROMPTS]
-    if bad or not prompts:
+    prompts = [canonical_prompt_kind(p, PROMPTS) for p in args.prompt.split(",") if p.strip()]
+    if not prompts:
         raise UsageError(f"--prompt {args.prompt!r}: choose from {', '.join(PROMPTS)}")
     top_k = _parse_ints(args.top_k, "--top-k")
     if args.mask_iou_threshold is not None and not 0.0 <= args.mask_iou_threshold <= 1.0:
@@ -123,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
 
     from graspsam.data import build_dataset
     from graspsam.evaluation.engine import evaluate, format_table
-    from graspsam.inference.detector import build_detector
+    from graspsam.inference import build_detector
     from graspsam.inference.language import LanguageModelUnavailable
     from graspsam.utils.io import write_json
 
@@ -180,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
                         top_k=top_k,
                         dataset_name=label,
                         max_samples=args.max_samples,
-                        progress=not args.no_progress,
+                        progress=not args.quiet,
                         text_prompts=text_prompts,
                         metric_kwargs={"mask_iou_threshold": args.mask_iou_threshold},
                     )

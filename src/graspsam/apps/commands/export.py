@@ -1,9 +1,9 @@
-"""``graspsam export MODEL --out DIR``: the model as ONNX graphs for onnxruntime, TensorRT and friends.
+"""graspsam export MODEL --out DIR: the model as ONNX graphs for onnxruntime, TensorRT and friends.
 
-Writes ``encoder.onnx`` (once per image), ``decoder.onnx`` (prompts -> mask and grasp maps) and the
-manifest ``graspsam_onnx.json`` (``graspsam.export``). Both graphs are checked against the PyTorch model
-in onnxruntime on seeded random inputs; the largest difference is printed, and above ``--atol`` the
-export fails. The folder is a model like any other:
+Writes encoder.onnx (once per image), decoder.onnx (prompts -> mask and grasp maps) and the manifest
+graspsam_onnx.json (graspsam.export). Both graphs are checked against the PyTorch model in
+onnxruntime on seeded random inputs; the largest difference is printed, and above --atol the export
+fails. The folder is a model like any other:
 
     graspsam export graspsam_default --out export/graspsam_default
     graspsam predict scene.png --point 120,140 --model export/graspsam_default
@@ -15,6 +15,8 @@ Needs the export extra: pip install "graspsam[export]".
 from __future__ import annotations
 
 import argparse
+
+from graspsam.apps.commands.common import UsageError, load_model_for_command
 
 HELP = "export a model as ONNX (image encoder + prompt/grasp decoder), checked against PyTorch"
 
@@ -42,7 +44,6 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from graspsam.apps.commands.common import UsageError, load_model_for_command
     from graspsam.export.onnx import DEFAULT_ATOL, ExportError, export_onnx, is_onnx_export
     from graspsam.utils.io import write_json
 

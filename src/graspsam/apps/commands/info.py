@@ -1,11 +1,10 @@
-"""``graspsam info [--json OUT]``: version, registered backbones and their parameter counts.
+"""graspsam info [--json OUT]: version, registered backbones and their parameter counts.
 
-The counts are measured on the built models (on the ``meta`` device, so no memory is allocated and
-the command takes about a second), never copied from a table.
+The counts are measured on the built models (on the meta device, so no memory is allocated and the
+command takes about a second), never copied from a table.
 
-The report is assembled by ``build_report(args)`` from independent sections (``SECTIONS``); a later
-option (e.g. ``--model NAME``) adds its own section function to the list and its own argument in
-``register``.
+The report is assembled by build_report(args) from independent sections (SECTIONS); a later option
+(e.g. --model NAME) adds its own section function to the list and its own argument in register.
 """
 
 from __future__ import annotations
@@ -13,6 +12,8 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 from typing import Any
+
+from graspsam.apps.commands.common import UsageError
 
 COMPONENTS = ("image_encoder", "prompt_encoder", "mask_decoder")
 
@@ -108,7 +109,6 @@ def models_section(args: argparse.Namespace) -> dict[str, Any]:
     name = getattr(args, "model", None)
     if name is not None:
         if name not in list_graspsam_models():
-            from graspsam.apps.commands.common import UsageError
 
             raise UsageError(f"unknown --model {name!r}; choose from: {', '.join(list_graspsam_models())}")
         section["model"] = model_report(name)

@@ -1,11 +1,13 @@
-"""``graspsam serve``: the HTTP API and the click-to-grasp web page (FastAPI + uvicorn, ``[demo]`` extra).
+"""graspsam serve: the HTTP API and the click-to-grasp web page (FastAPI + uvicorn, the demo extra).
 
-Open ``http://HOST:PORT/`` for the page, ``/docs`` for the interactive OpenAPI documentation.
+Open http://HOST:PORT/ for the page, /docs for the interactive OpenAPI documentation.
 """
 
 from __future__ import annotations
 
 import argparse
+
+from graspsam.apps.commands.common import UsageError, load_model_for_command, warn_deprecated
 
 HELP = "HTTP API + web page: upload an image, click, get grasps as JSON"
 
@@ -31,21 +33,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-upload-mb", type=float, default=20.0, help="largest accepted request body")
     p.add_argument("--cache-mb", type=float, default=512.0,
                    help="memory for encoded images per model (originals + embeddings), least recent dropped")
+    # Earlier releases bounded the cache by a number of images; that bound is kept for one release.
+    p.add_argument("--cache-size", type=int, default=None, metavar="N", help=argparse.SUPPRESS)
     p.add_argument("--precision", choices=("float32", "bfloat16"), default="float32")
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from graspsam.apps.commands.common import UsageError, load_model_for_command
-
+    if args.cache_size is not None:
+        warn_deprecated(f"--cache-size {args.cache_size} (encoded images per model)",
+                        "--cache-mb MB (memory for encoded images per model)")
+        if args.cache_size < 1:
+            raise UsageError(f"--cache-size must be >= 1, got {args.cache_size}")
     try:
         import uvicorn
 
         from graspsam.apps.server import create_app
     except ImportError as exc:
         raise UsageError(f"serve needs the demo extra: pip install 'graspsam[demo]' ({exc})") from None
-    from graspsam.inference.predictor import GraspPredictor
+    from graspsam.inference import GraspPredictor
 
     specs = args.model or ["graspsam_default"]
     if args.max_upload_mb <= 0 or args.cache_mb < 0:
@@ -67,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
         models,
         max_upload_bytes=int(args.max_upload_mb * 1024 * 1024),
         cache_bytes=int(args.cache_mb * 1024 * 1024),
+        cache_items=args.cache_size,
         text_detector_factory=factory,
     )
     print(f"graspsam serve: http://{args.host}:{args.port}/ (API docs at /docs), models: {', '.join(models)}")

@@ -1,10 +1,10 @@
-"""``graspsam sim generate`` (datasets by simulated grasp trials) and ``graspsam sim-eval`` (physical
+"""graspsam sim generate (datasets by simulated grasp trials) and graspsam sim eval (physical
 evaluation of a grasp detector in Bullet).
 
-    graspsam sim generate OUT --kind single|clutter --scenes N --seed S [--workers W] [--shard i/N]
+    graspsam sim generate --out DIR --kind single|clutter --scenes N --seed S [--workers W] [--shard i/N]
     graspsam sim annotate MANIFEST --kind single|clutter --scenes N --seed S   (physics only)
-    graspsam sim render MANIFEST OUT [--image-size N] [--appearance CONFIG] [--seed S]
-    graspsam sim-eval --predictor NAME|CHECKPOINT --scenes N --seed S --json OUT
+    graspsam sim render MANIFEST --out DIR [--image-size N] [--appearance CONFIG] [--seed S]
+    graspsam sim eval --model NAME|CHECKPOINT --scenes N --seed S --json OUT
 """
 
 from __future__ import annotations
@@ -14,19 +14,31 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from graspsam.apps.commands.common import (
+    UsageError,
+    add_deprecated_alias,
+    add_out_argument,
+    deprecated_command,
+    prompt_kind_type,
+    resolve_out,
+)
+
+# The prompt kinds (graspsam.structures.prompts.PROMPT_KINDS) sim eval makes from a target's mask.
+SIM_PROMPTS = ("1point", "3points", "5points", "10points", "box", "text")
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    sim = subparsers.add_parser("sim", help="simulated grasping world: generate datasets",
+    sim = subparsers.add_parser("sim", help="simulated grasping world: generate datasets, evaluate detectors",
                                 description="Simulated grasping world (Bullet).")
     sim_sub = sim.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
     gen = sim_sub.add_parser(
         "generate", help="generate a Jacquard- or Grasp-Anything-layout dataset by grasp trials",
         description="Generate scenes, annotate them by simulated grasp trials and write them in the "
         "Jacquard layout (--kind single) or the Grasp-Anything layout (--kind clutter), with the "
-        "scenes' manifest (OUT/manifest.jsonl.gz). Resumable: rerun the same command to finish an "
+        "scenes' manifest (DIR/manifest.jsonl.gz). Resumable: rerun the same command to finish an "
         "interrupted run. The same as 'sim annotate' followed by 'sim render'.",
     )
-    gen.add_argument("out", metavar="OUT", help="output folder (the dataset root)")
+    add_out_argument(gen, "output folder, the dataset root", metavar="DIR")
     _add_scene_args(gen)
     _add_output_args(gen)
     gen.set_defaults(func=run_generate)
@@ -51,7 +63,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     ren.add_argument("manifest", metavar="MANIFEST",
                      help="a manifest written by 'sim annotate' or 'sim generate'")
-    ren.add_argument("out", metavar="OUT", help="output folder (the dataset root)")
+    add_out_argument(ren, "output folder, the dataset root", metavar="DIR")
     ren.add_argument("--image-size", type=int, default=None,
                      help="square image size in pixels (default: the annotated size)")
     ren.add_argument("--appearance", metavar="CONFIG", default=None,
@@ -62,25 +74,39 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="render only the first N scenes (indices 0..N-1; default all)")
     ren.add_argument("--workers", type=int, default=1, help="parallel processes on this machine")
     ren.add_argument("--overwrite", action="store_true",
-                     help="replace an earlier render in OUT (a folder 'sim render' wrote; never another)")
+                     help="replace an earlier render in --out (a folder 'sim render' wrote; never another)")
     _add_output_args(ren)
     ren.set_defaults(func=run_render)
-    sim.set_defaults(func=lambda args: (sim.print_help(), 2)[1])
 
-    ev = subparsers.add_parser(
-        "sim-eval", help="evaluate a grasp detector by simulated grasps (the paper's robot protocol)",
-        description="The paper's robot protocol in Bullet: 6 cluttered objects from a 20-object set, a "
-        "prompted target, the detector's top grasp executed and lifted 20 cm; wrong object = failure.",
-    )
-    ev.add_argument("--predictor", required=True, metavar="NAME|CHECKPOINT",
-                    help="a registered detector name (e.g. oracle) or a checkpoint path")
-    ev.add_argument("--predictor-arg", action="append", default=[], metavar="KEY=VALUE",
-                    help="keyword argument for the detector factory, repeatable "
-                    "(e.g. model=graspsam_tiny_rein, device=cpu)")
+    ev = sim_sub.add_parser("eval", help=EVAL_HELP, description=EVAL_DESCRIPTION)
+    _add_eval_args(ev)
+    ev.set_defaults(func=run_eval)
+    sim.set_defaults(func=lambda args: (sim.print_help(), 2)[1])
+    # The spelling of earlier releases, kept for one release: a hidden command with the same options.
+    old = subparsers.add_parser("sim-eval", description=EVAL_DESCRIPTION)
+    _add_eval_args(old)
+    old.set_defaults(func=deprecated_command(run_eval, "sim-eval", "sim eval"))
+
+
+EVAL_HELP = "evaluate a grasp detector by simulated grasps (the paper's robot protocol)"
+EVAL_DESCRIPTION = (
+    "The paper's robot protocol in Bullet: 6 cluttered objects from a 20-object set, a prompted "
+    "target, the detector's top grasp executed and lifted 20 cm; wrong object = failure."
+)
+
+
+def _add_eval_args(ev: argparse.ArgumentParser) -> None:
+    model = ev.add_argument("--model", default=None, metavar="NAME|CHECKPOINT",
+                            help="a registered detector name (e.g. oracle) or a checkpoint path (required)")
+    add_deprecated_alias(ev, "--predictor", model)
+    model_arg = ev.add_argument("--model-arg", action="append", default=[], metavar="KEY=VALUE",
+                                help="keyword argument for the detector factory, repeatable "
+                                "(e.g. model=graspsam_tiny_rein, device=cpu)")
+    add_deprecated_alias(ev, "--predictor-arg", model_arg)
     ev.add_argument("--scenes", type=int, default=100, help="scenarios (default 100 = 5 per object)")
     ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--prompt", choices=("points10", "point1", "box", "text"), default="points10",
-                    help="prompt made from the target (default points10: 10 random clicks)")
+    ev.add_argument("--prompt", type=prompt_kind_type(SIM_PROMPTS), choices=SIM_PROMPTS, default="10points",
+                    help="prompt made from the target (default 10points: 10 random clicks)")
     ev.add_argument("--image-size", type=int, default=512)
     ev.add_argument("--opening-margin", type=float, default=0.0, metavar="M",
                     help="metres added to every predicted opening before execution, a robot's pre-grasp "
@@ -90,13 +116,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "--json is a file)")
     ev.add_argument("--quiet", action="store_true", help="no progress lines")
     ev.add_argument("--json", metavar="OUT", default=None, help="write the report as JSON ('-' = stdout)")
-    ev.set_defaults(func=run_eval)
-
-
-def _usage_error(message: str) -> Exception:
-    from graspsam.apps.commands.common import UsageError
-
-    return UsageError(message)
 
 
 def _add_scene_args(parser: argparse.ArgumentParser) -> None:
@@ -143,11 +162,11 @@ def run_annotate(args: argparse.Namespace) -> int:
     try:
         config = _generate_config(args)
     except ValueError as exc:
-        raise _usage_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     try:
         summary = annotate(args.manifest, config, progress=None if args.quiet else print_progress)
     except (ManifestError, FileNotFoundError) as exc:
-        raise _usage_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     if args.json is not None:
         write_json(summary, args.json)
     if args.json != "-":
@@ -173,12 +192,13 @@ def run_render(args: argparse.Namespace) -> int:
         config = RenderConfig(image_size=args.image_size, seed=args.seed, scenes=args.scenes,
                               workers=args.workers, appearance=load_appearance(args.appearance))
     except (ValueError, FileNotFoundError) as exc:
-        raise _usage_error(f"--appearance / options: {exc}") from exc
+        raise UsageError(f"--appearance / options: {exc}") from exc
+    out = resolve_out(args)
     try:
-        summary = render_dataset(args.manifest, args.out, config, progress=None if args.quiet else progress,
+        summary = render_dataset(args.manifest, out, config, progress=None if args.quiet else progress,
                                  overwrite=args.overwrite)
     except (ManifestError, RenderError, FileNotFoundError) as exc:
-        raise _usage_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     if args.json is not None:
         write_json(summary, args.json)
     if args.json != "-":
@@ -191,10 +211,11 @@ def run_generate(args: argparse.Namespace) -> int:
     from graspsam.sim.generate import generate, print_progress
     from graspsam.utils.io import write_json
 
+    out = resolve_out(args)
     try:
-        summary = generate(args.out, _generate_config(args), progress=None if args.quiet else print_progress)
+        summary = generate(out, _generate_config(args), progress=None if args.quiet else print_progress)
     except ValueError as exc:
-        raise _usage_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     if args.json is not None:
         write_json(summary, args.json)
     if args.json != "-":
@@ -204,7 +225,7 @@ def run_generate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _predictor_kwargs(items: list[str]) -> dict[str, Any]:
+def _model_kwargs(items: list[str]) -> dict[str, Any]:
     """``KEY=VALUE`` strings -> kwargs; values that parse as JSON (numbers, true/false) are converted."""
     import json
 
@@ -212,7 +233,7 @@ def _predictor_kwargs(items: list[str]) -> dict[str, Any]:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise ValueError(f"--predictor-arg must be KEY=VALUE, got {item!r}")
+            raise ValueError(f"--model-arg must be KEY=VALUE, got {item!r}")
         try:
             out[key] = json.loads(value)
         except json.JSONDecodeError:
@@ -221,16 +242,18 @@ def _predictor_kwargs(items: list[str]) -> dict[str, Any]:
 
 
 def run_eval(args: argparse.Namespace) -> int:
-    from graspsam.inference.detector import build_detector
+    from graspsam.inference import build_detector
     from graspsam.sim.evaluate import SimEvalConfig, print_progress, sim_eval
     from graspsam.utils.io import write_json
 
+    if args.model is None:
+        raise UsageError("the detector is required: --model NAME|CHECKPOINT")
     try:
         config = SimEvalConfig(scenes=args.scenes, seed=args.seed, prompt=args.prompt,
                                image_size=args.image_size, opening_margin=args.opening_margin)
-        detector: Any = build_detector(args.predictor, **_predictor_kwargs(args.predictor_arg))
+        detector: Any = build_detector(args.model, **_model_kwargs(args.model_arg))
     except ValueError as exc:
-        raise _usage_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     pictures = args.pictures
     if pictures is None and args.json not in (None, "-"):
         pictures = Path(args.json).parent / "sim_eval_pictures"
@@ -243,7 +266,7 @@ def run_eval(args: argparse.Namespace) -> int:
 
     lo_hi = report["interval_95"]
     interval = "" if lo_hi is None else f" [95% CI {pct(lo_hi[0])}-{pct(lo_hi[1])}]"
-    print(f"sim-eval {report['predictor']}: {report['successes']}/{report['attempts']} = "
+    print(f"sim eval {report['predictor']}: {report['successes']}/{report['attempts']} = "
           f"{pct(report['success_rate'])}{interval} (base {pct(b['success_rate'])}, new "
           f"{pct(n['success_rate'])})", file=sys.stderr)
     if report["failure_modes"]:

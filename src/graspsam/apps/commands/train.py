@@ -1,9 +1,14 @@
-"""``graspsam train [CONFIG.yaml] [key=value ...]``: train GraspSAM or a baseline with Lightning."""
+"""graspsam train [CONFIG.yaml] [key=value ...]: train GraspSAM or a baseline with Lightning."""
 
 from __future__ import annotations
 
 import argparse
 from typing import Any
+
+from graspsam.apps.commands.common import UsageError, add_deprecated_alias, prompt_kind_type
+
+# The prompt kinds (graspsam.structures.prompts.PROMPT_KINDS) training samples from masks.
+TRAIN_PROMPTS = ("1point", "3points", "5points", "10points", "box", "mixed")
 
 
 def register(subparsers: Any) -> None:
@@ -20,13 +25,16 @@ def register(subparsers: Any) -> None:
     p.add_argument("--backbone")
     p.add_argument("--adapter", choices=("rein", "lora", "none"))
     p.add_argument("--arch", choices=("graspsam", "ggcnn", "grconvnet"))
-    p.add_argument("--prompt", choices=("1point", "3points", "5points", "10points", "box", "mixed"))
-    p.add_argument("--img-size", type=int)
+    p.add_argument("--prompt", type=prompt_kind_type(TRAIN_PROMPTS), choices=TRAIN_PROMPTS,
+                   help="prompt kind the model is trained with")
+    image_size = p.add_argument("--image-size", type=int, help="square input size in pixels")
+    add_deprecated_alias(p, "--img-size", image_size)
     p.add_argument("--batch-size", type=int)
     p.add_argument("--epochs", type=int)
     p.add_argument("--precision", choices=("32", "bf16-mixed"))
     p.add_argument("--seed", type=int)
-    p.add_argument("--output-dir")
+    out = p.add_argument("--out", metavar="DIR", help="folder for the run folders (trainer.output_dir)")
+    add_deprecated_alias(p, "--output-dir", out)
     p.add_argument("--devices")
     p.add_argument("--strategy")
     p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
@@ -42,12 +50,12 @@ def _flag_overrides(args: argparse.Namespace) -> list[str]:
         ("adapter", "model.adapter"),
         ("arch", "model.arch"),
         ("prompt", "prompt.train"),
-        ("img_size", "model.img_size"),
+        ("image_size", "model.img_size"),
         ("batch_size", "trainer.batch_size"),
         ("epochs", "trainer.epochs"),
         ("precision", "trainer.precision"),
         ("seed", "trainer.seed"),
-        ("output_dir", "trainer.output_dir"),
+        ("out", "trainer.output_dir"),
         ("devices", "trainer.devices"),
         ("strategy", "trainer.strategy"),
     ):
@@ -58,7 +66,6 @@ def _flag_overrides(args: argparse.Namespace) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from graspsam.apps.commands.common import UsageError
     from graspsam.training.config import load_config
 
     config_file, overrides = args.config, list(args.overrides)

@@ -1,16 +1,16 @@
-"""``graspsam weights list|download|path``: the weight files graspsam uses, and where they are.
+"""graspsam weights list|download|path: the weight files graspsam uses, and where they are.
 
-* ``list``: the official SAM checkpoints (URL, size, SHA-256 pin, whether the cache holds them)
-  and the models shipped inside the package.
-* ``download NAME [NAME ...]`` (or ``--all``): fetch official checkpoints into the cache
-  (``graspsam.modeling.weights``: a temporary name, checked against the registered size and SHA-256
+* list: the official SAM checkpoints (URL, size, SHA-256 pin, whether the cache holds them) and the
+  models shipped inside the package.
+* download NAME [NAME ...] (or --all): fetch official checkpoints into the cache
+  (graspsam.modeling.weights: a temporary name, checked against the registered size and SHA-256
   before it is moved into place). A file the cache already holds is checked again, not fetched.
-* ``path NAME``: print the cached file's path. It exits 1, saying where to put the file, when the
-  cache does not hold it.
+* path NAME: print the cached file's path. It exits 1, saying where to put the file, when the cache
+  does not hold it.
 
-The cache is ``$GRASPSAM_HOME/checkpoints``, or torch hub's ``checkpoints`` folder. With
-``GRASPSAM_OFFLINE=1`` nothing is fetched. On a machine without internet access, download the URL
-elsewhere and put the file at the path ``list`` shows.
+The cache is $GRASPSAM_HOME/checkpoints, or torch hub's checkpoints folder. With GRASPSAM_OFFLINE=1
+nothing is fetched. On a machine without internet access, download the URL elsewhere and put the
+file at the path that list shows.
 
     graspsam weights list
     graspsam weights download mobile_sam
@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import argparse
 from typing import Any
+
+from graspsam.apps.commands.common import UsageError, add_deprecated_alias
 
 HELP = "list, download and locate weight files (official SAM checkpoints, bundled models)"
 
@@ -36,9 +38,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     listing.set_defaults(func=run_list)
     fetch = actions.add_parser("download", help="fetch official checkpoints into the cache, verified")
     fetch.add_argument("names", nargs="*", metavar="NAME",
-                       help="backbone names (see `graspsam weights list`)")
+                       help="backbone names (see: graspsam weights list)")
     fetch.add_argument("--all", action="store_true", help="every official checkpoint")
-    fetch.add_argument("--no-progress", action="store_true", help="no progress bar")
+    quiet = fetch.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_deprecated_alias(fetch, "--no-progress", quiet)
     fetch.set_defaults(func=run_download)
     path = actions.add_parser("path", help="print the path of a cached or bundled weight file")
     path.add_argument("name", metavar="NAME")
@@ -64,7 +67,8 @@ def official_files() -> list[dict[str, Any]]:
 
 def bundled_files() -> list[dict[str, Any]]:
     """The models shipped inside the package (GraspSAM and the grasp-outcome reranker)."""
-    from graspsam.inference.predictor import bundled_model_path, list_models
+    from graspsam.inference import list_models
+    from graspsam.inference.predictor import bundled_model_path
     from graspsam.modeling.grasp_outcome import DEFAULT_OUTCOME_MODEL, bundled_outcome_path
 
     rows = []
@@ -106,7 +110,6 @@ def run_list(args: argparse.Namespace) -> int:
 def run_download(args: argparse.Namespace) -> int:
     import sys
 
-    from graspsam.apps.commands.common import UsageError
     from graspsam.modeling.backbones import checkpoint_path
     from graspsam.modeling.weights import CheckpointError
 
@@ -120,7 +123,7 @@ def run_download(args: argparse.Namespace) -> int:
     failed = 0
     for name in names:
         try:
-            path = checkpoint_path(name, progress=not args.no_progress)
+            path = checkpoint_path(name, progress=not args.quiet)
         except CheckpointError as exc:
             print(f"{name}: {exc}", file=sys.stderr)
             failed += 1
@@ -132,15 +135,14 @@ def run_download(args: argparse.Namespace) -> int:
 def run_path(args: argparse.Namespace) -> int:
     import sys
 
-    from graspsam.apps.commands.common import UsageError
 
     rows = {r["name"]: r for r in [*official_files(), *bundled_files()]}
     if args.name not in rows:
         raise UsageError(f"unknown weight file {args.name!r}; choose from {sorted(rows)}")
     row = rows[args.name]
     if not row["present"]:
-        print(f"{args.name}: {row['file']} is not in the cache; download it with `graspsam weights download "
-              f"{args.name}`, or fetch {row['url']} elsewhere and put it at {row['path']}", file=sys.stderr)
+        print(f"{args.name}: {row['file']} is not in the cache; download it with 'graspsam weights download "
+              f"{args.name}', or fetch {row['url']} elsewhere and put it at {row['path']}", file=sys.stderr)
         return 1
     print(row["path"])
     return 0
