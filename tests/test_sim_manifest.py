@@ -384,8 +384,8 @@ def test_cli_annotate_then_render(tmp_path, capsys):
                  "--split", "all", "--image-size", "64", "--candidates", "3", "--quiet"]) == 0
     assert "2 scenes (complete)" in capsys.readouterr().out
     out = tmp_path / "data"
-    assert main(["sim", "render", str(manifest), "--out", str(out), "--appearance", "randomized", "--seed", "1",
-                 "--quiet", "--json", str(tmp_path / "r.json")]) == 0
+    assert main(["sim", "render", str(manifest), "--out", str(out), "--appearance", "randomized",
+                 "--seed", "1", "--quiet", "--json", str(tmp_path / "r.json")]) == 0
     summary = json.loads((tmp_path / "r.json").read_text())
     assert summary["scenes"] == 2 and summary["appearance"]["light"] is True
     assert (out / "splits" / "seen.txt").is_file()
