@@ -65,7 +65,8 @@ def test_predictor_arg_is_model_arg(capsys) -> None:
 
 def test_sim_eval_without_a_model_is_a_usage_error(capsys) -> None:
     assert main(["sim", "eval", "--scenes", "1"]) == 2
-    assert "--model NAME|CHECKPOINT" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.startswith("graspsam sim eval: error:") and "--model NAME|CHECKPOINT" in err
 
 
 def test_img_size_is_image_size(capsys) -> None:

@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
 
     args.image = str(ASSETS / meta["image"])
     report = make_report(args, image, prediction.items)
-    for item, o in zip(report["results"], objects + objects):
+    for item, o in zip(report["results"], objects + objects, strict=True):
         item["object"] = o["name"]
     report["end_to_end_ms"] = elapsed
     report["reranked_by"] = args.rerank
