@@ -124,5 +124,4 @@ def prompt_kind_type(allowed: Iterable[str], flag: str = "--prompt") -> Callable
         except UsageError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
 
-    read.__name__ = "prompt kind"  # argparse names the type in its error message
     return read

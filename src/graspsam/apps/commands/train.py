@@ -16,7 +16,7 @@ def register(subparsers: Any) -> None:
         "train",
         help="train GraspSAM or a baseline (YAML config + key=value overrides)",
         description="Train with the paper's recipe by default. Overrides are dotted keys (optim.lr=3e-5) "
-        "or aliases: dataset, backbone, adapter, prompt, img_size, batch_size, epochs, precision, seed, "
+        "or aliases: dataset, backbone, adapter, prompt, image_size, batch_size, epochs, precision, seed, "
         "arch, devices, strategy, num_nodes, output_dir.",
     )
     p.add_argument("config", nargs="?", help="YAML config file (see configs/)")
