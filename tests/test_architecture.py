@@ -104,6 +104,11 @@ def _graph() -> tuple[dict[str, list[tuple[str, int, bool]]], dict[str, list[tup
 
 
 EDGES, EXTERNAL = _graph()
+# Packages whose __init__ resolves names on first use (a module-level __getattr__).
+LAZY_PACKAGES = {
+    _module_name(p) for p in SRC.rglob("__init__.py")
+    if any(isinstance(n, ast.FunctionDef) and n.name == "__getattr__" for n in ast.parse(p.read_text()).body)
+}
 
 
 def _package(module: str) -> str:
@@ -171,13 +176,18 @@ def test_no_import_circles() -> None:
     assert not cycles, "import circles:\n" + "\n".join(" <-> ".join(c) for c in cycles)
 
 
-def _pulls_heavy(module: str, seen: set[str] | None = None) -> bool:
+def _pulls_heavy(module: str, seen: set[str] | None = None, as_parent: bool = False) -> bool:
     """Whether importing ``module`` imports a heavy third-party package at module level."""
     seen = set() if seen is None else seen
-    if module in seen:
+    if (module, as_parent) in seen:
         return False
-    seen.add(module)
+    seen.add((module, as_parent))
+    if module in LAZY_PACKAGES and not as_parent:  # ``from pkg import Name`` may load any of its modules
+        return True
     if any(name in HEAVY for name, lazy in EXTERNAL.get(module, []) if not lazy):
+        return True
+    parent = module.rpartition(".")[0]
+    if parent and _pulls_heavy(parent, seen, as_parent=True):  # Python imports the enclosing packages first
         return True
     return any(_pulls_heavy(t, seen) for t, _line, lazy in EDGES.get(module, []) if not lazy)
 
@@ -222,3 +232,17 @@ def test_top_level_names_are_lazy_and_resolve() -> None:
         assert "NotAName" in str(exc)
     else:
         raise AssertionError("an unknown attribute of graspsam must raise AttributeError")
+
+
+def test_building_the_command_line_imports_no_torch() -> None:
+    import subprocess
+
+    code = (
+        "import sys\n"
+        "from graspsam.apps.cli import build_parser\n"
+        "build_parser()\n"
+        "heavy = sorted(m for m in ('torch', 'lightning', 'pybullet', 'fastapi') if m in sys.modules)\n"
+        "assert not heavy, f'graspsam --help imports {heavy}'\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr

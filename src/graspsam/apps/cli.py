@@ -6,27 +6,12 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
-from typing import Any
 
 from graspsam import __version__
 from graspsam.apps.commands import COMMAND_MODULES
+from graspsam.apps.commands.common import UsageError, load_model_for_command
 
-
-class UsageError(Exception):
-    """Raised by a command for bad user input; printed without a traceback, exit code 2."""
-
-
-def load_model_for_command(spec: Any, **kwargs: Any) -> Any:
-    """``inference.predictor.load_model``, with an unknown name or a bad checkpoint / export folder
-    reported as a :class:`UsageError` (exit 2, the reason) instead of a traceback."""
-    from graspsam.inference.loading import ModelNotFoundError, load_model
-
-    try:
-        return load_model(spec, **kwargs)
-    except ModelNotFoundError as exc:
-        raise UsageError(str(exc)) from None
-    except ValueError as exc:  # CheckpointError (an ONNX ExportError too) and friends
-        raise UsageError(f"cannot load model {spec!r}: {exc}") from None
+__all__ = ["UsageError", "build_parser", "load_model_for_command", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -38,7 +23,18 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(f"graspsam.apps.commands.{name}").register(subparsers)
+    _name_commands(parser)
     return parser
+
+
+def _name_commands(parser: argparse.ArgumentParser) -> None:
+    """Give every (sub)command's namespace its full name ("graspsam sim eval"), for error messages:
+    the deepest parser's default wins."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                sub.set_defaults(command_prog=sub.prog)
+                _name_commands(sub)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -57,7 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except UsageError as exc:
-        print(f"graspsam {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{getattr(args, 'command_prog', 'graspsam')}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
@@ -65,9 +61,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    # Under ``python -m graspsam.apps.cli`` this file is ``__main__``, and the commands' own
-    # ``from graspsam.apps.cli import UsageError`` is another class: run the imported module's main so
-    # that their errors are caught as usage errors.
-    from graspsam.apps.cli import main as _main
-
-    sys.exit(_main())
+    sys.exit(main())

@@ -1,14 +1,17 @@
-"""``graspsam benchmark``: encoder / decoder-per-prompt / post-processing / end-to-end milliseconds.
+"""graspsam benchmark: encoder / decoder-per-prompt / post-processing / end-to-end milliseconds.
 
 Random weights (timing does not depend on them), a 1024 x 1024 image, 10-point prompts, 1 and 10
 prompts on one image, float32 and (where the CPU has bfloat16 units) bfloat16 autocast. Only this
 machine's figures are printed; for ratios to the official code, measured side by side on the same
-machine, run ``python benchmarks/official_side_by_side.py --official DIR``.
+machine, run: python benchmarks/official_side_by_side.py --official DIR
 """
 
 from __future__ import annotations
 
 import argparse
+
+from graspsam.apps.commands.common import UsageError
+from graspsam.utils.io import write_json
 
 HELP = "time encoder, decoder per prompt, post-processing and end to end (1 and 10 prompts)"
 
@@ -46,9 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from graspsam.apps.cli import UsageError
     from graspsam.inference.benchmark import run_benchmark
-    from graspsam.utils.io import write_json
 
     if min(args.threads, args.image_size, args.prompts, args.points, args.repeats) < 1 or args.warmup < 0:
         raise UsageError("--threads, --image-size, --prompts, --points and --repeats must be >= 1")

@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
+from graspsam.apps.commands.common import UsageError
+from graspsam.data.errors import DatasetError
+from graspsam.utils.io import write_json
+
 FORMATS = ("jacquard", "grasp-anything", "grasp-anything-pp", "cornell", "ocid")
 
 
@@ -30,10 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from graspsam.apps.cli import UsageError
     from graspsam.data.check import check_dataset
-    from graspsam.data.errors import DatasetError
-    from graspsam.utils.io import write_json
 
     if args.limit is not None and args.limit < 1:
         raise UsageError(f"--limit must be >= 1, got {args.limit}")
