@@ -1,7 +1,7 @@
 """CPU speed of the GraspSAM model code, fast paths off (reference code) vs on.
 
 Per backbone (with the Rein adapter, random weights: speed does not depend on the values), at
-``--img-size`` (default 1024), float32 unless ``--bf16``:
+``--image-size`` (default 1024), float32 unless ``--bf16``:
 
 * ``encode``: ``GraspSAM.encode_image`` (SAM image encoder + Rein + prompt-independent decoder half),
 * ``decode``: ``GraspSAM.decode`` for one 10-point prompt,
@@ -15,7 +15,7 @@ process, so ``peak GB`` (ru_maxrss) is its own. The primary figure is **CPU seco
 ``--reps`` repetitions after one warm-up.
 
     python benchmarks/model_speed.py --threads 1 --reps 2
-    python benchmarks/model_speed.py --backbones mobile_sam --tasks infer --img-size 512
+    python benchmarks/model_speed.py --backbones mobile_sam --tasks infer --image-size 512
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ def main() -> None:
         help="comma list of ab (inference, plain and fast alternating in one process), infer, train",
     )
     ap.add_argument("--modes", default="off,on", help="fast paths for infer/train: comma list of off, on")
-    ap.add_argument("--img-size", type=int, default=1024)
+    ap.add_argument("--image-size", dest="img_size", type=int, default=1024)
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--bf16", action="store_true", help="bfloat16 autocast")
@@ -161,7 +161,7 @@ def main() -> None:
                     __file__,
                     "--_child",
                     f"{backbone}:{task}:{mode}",
-                    "--img-size",
+                    "--image-size",
                     str(a.img_size),
                     "--reps",
                     str(a.reps),

@@ -13,8 +13,8 @@ steps is pulled up by any step a shared machine disturbs. Every step's wall and 
 the JSON. Only this machine's figures are printed: ratios to the official code come from
 ``benchmarks/official_side_by_side.py --official DIR``, which measures both here.
 
-    python benchmarks/train_throughput.py --img-size 1024 --batch 1 --steps 3
-    python benchmarks/train_throughput.py --img-size 512 --backbones mobile_sam --json out.json
+    python benchmarks/train_throughput.py --image-size 1024 --batch 1 --steps 3
+    python benchmarks/train_throughput.py --image-size 512 --backbones mobile_sam --json out.json
 """
 
 from __future__ import annotations
@@ -149,7 +149,7 @@ def _one(
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--img-size", type=int, default=1024)
+    ap.add_argument("--image-size", dest="img_size", type=int, default=1024)
     ap.add_argument("--batch", type=int, default=1)
     ap.add_argument("--steps", type=int, default=3, help="timed steps (the median is reported)")
     ap.add_argument("--warmup", type=int, default=2, help="untimed steps first (default 2)")
@@ -193,7 +193,7 @@ def main() -> None:
                 __file__,
                 "--_child",
                 f"{backbone}:{adapter}",
-                "--img-size",
+                "--image-size",
                 str(a.img_size),
                 "--batch",
                 str(a.batch),

@@ -6,7 +6,7 @@
     python scripts/default_model.py train       # stage 2: GraspSAM on the frozen stage-1 SAM
     python scripts/default_model.py baselines   # two-stage GG-CNN and GR-ConvNet, same data and budget
     python scripts/default_model.py outcome     # the grasp-outcome model that reranks grasps (trials)
-    python scripts/default_model.py eval        # grasp success (Base/New/H) + physical sim-eval, one table
+    python scripts/default_model.py eval        # grasp success (Base/New/H) + physical sim eval, one table
     python scripts/default_model.py real        # grasp success on the real validation photographs
     python scripts/default_model.py bundle      # copy the trained model into src/graspsam/weights/
     python scripts/default_model.py card        # write weights/MODEL_CARD.md from the recorded results
@@ -159,7 +159,7 @@ def _models(cfg: dict[str, Any]) -> dict[str, tuple[str, dict[str, Any]]]:
 
 
 def stage_eval(args: argparse.Namespace) -> None:
-    """Per model: grasp success on the test sets and the sim-eval report, each saved as JSON under
+    """Per model: grasp success on the test sets and the sim eval report, each saved as JSON under
     ``runs/default_model/eval``; then the table of every model that has both (``results.md``)."""
     from graspsam.evaluation.engine import evaluate, format_table
     from graspsam.evaluation.test_sets import build_test_set, read_test_sets
@@ -198,11 +198,11 @@ def stage_eval(args: argparse.Namespace) -> None:
         for seed, margin, sim_file in _sim_runs(cfg, key):
             if args.skip_sim or (args.reuse and sim_file.is_file()):
                 continue
-            cmd = [*_graspsam_cli(), "sim-eval", "--predictor", spec, "--scenes", str(cfg["sim_scenes"]),
+            cmd = [*_graspsam_cli(), "sim", "eval", "--model", spec, "--scenes", str(cfg["sim_scenes"]),
                    "--seed", str(seed), "--image-size", str(cfg["sim_image_size"]), "--quiet",
                    "--opening-margin", str(margin), "--json", str(sim_file)]
             for name, value in kwargs.items():
-                cmd += ["--predictor-arg", f"{name}={json.dumps(value)}"]
+                cmd += ["--model-arg", f"{name}={json.dumps(value)}"]
             _run(cmd, args.dry_run)
     if args.dry_run:
         return
@@ -241,7 +241,7 @@ PAIRED = (("graspsam", "ggcnn"), ("graspsam", "grconvnet"),
 
 
 def _paired(cfg: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """Per pair of rows (``PAIRED``) and test set, and for sim-eval (the ``sim_seeds`` pooled, openings
+    """Per pair of rows (``PAIRED``) and test set, and for sim eval (the ``sim_seeds`` pooled, openings
     as predicted): the exact McNemar comparison on the same samples / attempts. A set is left out where
     either row's results are missing or older than per-sample outcomes."""
     from graspsam.evaluation.paired import compare_reports
@@ -304,7 +304,7 @@ def stage_real(args: argparse.Namespace) -> None:
             cmd += ["--data", spec]
         cmd += ["--splits", "all", "--prompt", ",".join(cfg["real_prompts"]),
                 "--top-k", ",".join(map(str, cfg["real_top_k"])), "--seed", str(cfg["seed"]),
-                "--no-progress", "--json", str(report)]
+                "--quiet", "--json", str(report)]
         if not args.dry_run:
             out.mkdir(parents=True, exist_ok=True)
         _run(cmd, args.dry_run)
@@ -356,7 +356,7 @@ settings (the zoom), never to train; 49 scenes make 2 scenes a difference of 4 p
 
 
 def _sim_runs(cfg: dict[str, Any], key: str) -> list[tuple[int, float, Path]]:
-    """(scenario seed, opening margin in m, report file) of each sim-eval run of one model: every seed
+    """(scenario seed, opening margin in m, report file) of each sim eval run of one model: every seed
     of ``eval.yaml``'s ``sim_seeds``, as predicted and with its ``sim_clearance`` when that is set."""
     margins = [("", 0.0)]
     if cfg.get("sim_clearance"):
@@ -366,7 +366,7 @@ def _sim_runs(cfg: dict[str, Any], key: str) -> list[tuple[int, float, Path]]:
 
 
 def _pooled(reports: list[dict[str, Any]]) -> dict[str, Any]:
-    """The pooled summary of one model's sim-eval reports (``pool_reports``) without the per-object rows."""
+    """The pooled summary of one model's sim eval reports (``pool_reports``) without the per-object rows."""
     from graspsam.sim.evaluate import pool_reports
 
     pooled = pool_reports(reports)
@@ -388,10 +388,10 @@ def _markdown(grasp: dict[str, Any], sim: dict[str, Any], clearance: dict[str, A
     sets = list(cfg["test_sets"])
     seeds = ", ".join(str(s) for s in cfg["sim_seeds"])
     head = ("| model | " + " | ".join(f"{s} Base | {s} New | {s} H" for s in sets)
-            + f" | sim-eval physical (seeds {seeds}) |")
+            + f" | sim eval physical (seeds {seeds}) |")
     extra = bool(clearance)
     if extra:
-        head += f" sim-eval, +{100 * float(cfg['sim_clearance']):g} cm opening |"
+        head += f" sim eval, +{100 * float(cfg['sim_clearance']):g} cm opening |"
     lines = [head, "|" + "---|" * (2 + 3 * len(sets) + extra)]
     rows = [row for row in ROWS.values() if row in grasp or row in sim]
     for row in rows:
@@ -486,7 +486,7 @@ def _outcome_text() -> str:
 
 
 def _near_horizontal(sim_files: list[Path]) -> str:
-    """Share of sim-eval reports' executed grasps within 30 deg of horizontal, as text."""
+    """Share of sim eval reports' executed grasps within 30 deg of horizontal, as text."""
     if not all(f.is_file() for f in sim_files):
         return "n/a"
     logs = [json.loads(f.read_text())["attempt_log"] for f in sim_files]
@@ -516,7 +516,7 @@ def stage_card(args: argparse.Namespace) -> None:
     paired_file = RUNS / "eval" / "paired.md"
     paired_text = ("Paired on the same samples and attempts (`graspsam compare`): per test set, how many "
                    "only GraspSAM's row got right / how many only the baseline's did, and the exact "
-                   "McNemar p-value (sim-eval: the sets of scenarios pooled, openings as predicted). A "
+                   "McNemar p-value (sim eval: the sets of scenarios pooled, openings as predicted). A "
                    "difference with p above 0.05 is within noise.\n\n"
                    + paired_file.read_text().strip()) if paired_file.is_file() else ""
     results = json.loads((RUNS / "eval" / "results.json").read_text())
@@ -578,7 +578,7 @@ def stage_card(args: argparse.Namespace) -> None:
     cfg = _eval_config()
     lean = {key: _near_horizontal([f for _, margin, f in _sim_runs(cfg, key) if margin == 0.0])
             for key in ("graspsam", "oracle")}
-    lean_text = (f"{lean['graspsam']} of GraspSAM's executed sim-eval grasps lie within 30 deg of "
+    lean_text = (f"{lean['graspsam']} of GraspSAM's executed sim eval grasps lie within 30 deg of "
                  f"horizontal, against {lean['oracle']} of the oracle's (trial-verified) ones")
     trainers = {name: yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())["trainer"]
                 for name in ("graspsam", *BASELINES)}
@@ -676,7 +676,7 @@ objects whose 8 candidates gave no positive are in it too).
 
 Grasp success rate, top-1, 10 positive clicks on the ground-truth mask (IoU > 0.25 and angle < 30 deg
 against any ground-truth rectangle, prompt seed 0), through the `graspsam eval` engine; physical
-success through `graspsam sim-eval` (6 cluttered objects from a 20-object set, 10 clicks, top grasp
+success through `graspsam sim eval` (6 cluttered objects from a 20-object set, 10 clicks, top grasp
 executed with its pose on a 0.1 mm / 1e-4 rad grid, lift 20 cm, wrong object = failure) on
 {len(seeds)} sets of {cfg['sim_scenes']} scenarios
 (`--seed` {seeds_text}): the pooled rate, its 95 % (Wilson) interval, then each set's count.
@@ -687,18 +687,18 @@ augmentation ({budget}), segmenting with the stage-1 SAM. n = samples.
 
 {paired_text}
 
-| sim-eval | success [95 % interval] (per set) | attempts | Base objects | New objects | \
+| sim eval | success [95 % interval] (per set) | attempts | Base objects | New objects | \
 success, openings +{clearance_cm:g} cm |
 |---|---|---|---|---|---|
 {sim_rows}
 
 The last column is a second run of the same scenes with {clearance_cm:g} cm added to every predicted
-opening before execution (`graspsam sim-eval --opening-margin`, a robot's pre-grasp clearance); the
+opening before execution (`graspsam sim eval --opening-margin`, a robot's pre-grasp clearance); the
 other columns execute the openings as predicted, the protocol's default.
 
 {outcome_text}
 
-Failed attempts by what the simulated trial recorded (`failure_modes` of the sim-eval report; openings
+Failed attempts by what the simulated trial recorded (`failure_modes` of the sim eval report; openings
 as predicted): `slipped`, the target was between both fingers once they closed but did not rise;
 `approach_blocked`, a finger came down on something before reaching the grasp depth and the target
 was not gripped; `missed`, the fingers closed without the target between them; `wrong_object`,
@@ -713,7 +713,7 @@ image or the depth.
 Masks (a diagnostic; the rectangle metric does not use them): mean IoU of the predicted mask with the
 prompted object's, and the predictions whose mask has IoU < 0.5 with it ("wrong object"). The
 two-stage baselines' masks are the stage-1 SAM's; the reranked rows' are their detector's, cut where the
-depth jumps. sim-eval renders at {_eval_config()['sim_image_size']} px, the training resolution.
+depth jumps. sim eval renders at {_eval_config()['sim_image_size']} px, the training resolution.
 
 {mask_head}
 {mask_rows}
@@ -728,7 +728,7 @@ Goals: {goals}.
   checkpoints with `graspsam train` (`configs/graspsam_paper.yaml`).
 * Objects are small at 256 px (2-3 % of the image) and the grasp maps are 64 x 64: thin objects and
   parts narrower than ~8 px are where masks and grasps fail first.
-* Physical success in clutter (sim-eval, {100 * phys:.0f} % pooled for the top grasp) is below the
+* Physical success in clutter (sim eval, {100 * phys:.0f} % pooled for the top grasp) is below the
   paper's robot (86 %);
   the failure table above says how its attempts failed. Angles: {lean_text}. The grasp features
   come from a 16 x 16 SAM embedding at this resolution; a finer S/4 encoder feature in the decoder
@@ -744,20 +744,20 @@ Goals: {goals}.
 * Grasp success in clutter depends on how densely the test objects are labelled: with 8 candidate
   grasps tried per object (`clutter`) a grasp on a part of the object no trial covered counts as a
   miss, for every model; `clutter_dense` judges the same scenes against 24 candidates per object.
-  The rectangle metric is a proxy either way; sim-eval executes the grasp.
+  The rectangle metric is a proxy either way; sim eval executes the grasp.
 * Deviations from the paper: our own SAM instead of SA-1B weights; lr 1e-3 instead of 1e-5; the
   official code's Dice + BCE mask loss instead of MSE; few epochs; angle and width supervised on the
   ground-truth grasp pixels only, the narrowest grasp kept where rectangles overlap, seeded dihedral
   augmentation, the width term of the grasp loss weighted 10 and too-narrow openings counted 4x in
   it (see `docs/default_model.md`).
 * The stage-2 variants (target options, width weight, epochs, object zoom, the width expectile's
-  weight) were compared on the seed-0 sim-eval scenarios, so GraspSAM's seed-0 count is optimistic.
+  weight) were compared on the seed-0 sim eval scenarios, so GraspSAM's seed-0 count is optimistic.
   Until the width-expectile variants (2026-12-14) no variant had been run on the seed-1 scenarios
   before a choice; those variants were, although the choice among them followed seed 0 and grasp success
   (`docs/default_model.md`), so the seed-1 count is no longer strictly unseen. The adapter choice
   (Rein against none and LoRA) followed the validation split and the grasp success on
   the enlarged test sets, so GraspSAM's grasp success is optimistic too.
-* The test sets are a few hundred samples (n above; sim-eval {sim_attempts} attempts per model): a
+* The test sets are a few hundred samples (n above; sim eval {sim_attempts} attempts per model): a
   difference of a point or two in grasp success, or of a few attempts, is within noise.
 """
     (WEIGHTS / "MODEL_CARD.md").write_text(text)
@@ -788,7 +788,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=None, help="annotate / data: parallel workers")
     parser.add_argument("--appearance", default=None,
                         help="data: appearance of the training renders (preset or YAML; default data.yaml's)")
-    parser.add_argument("--skip-sim", action="store_true", help="eval: grasp success only, no sim-eval")
+    parser.add_argument("--skip-sim", action="store_true", help="eval: grasp success only, no sim eval")
     parser.add_argument("--models", default=None, help="eval: comma-separated subset of " + ",".join(ROWS))
     parser.add_argument("--reuse", action="store_true",
                         help="eval: keep finished reports (deterministic for a seed) instead of rerunning")

@@ -141,7 +141,7 @@ def test_recipe_eval_dry_run_prints_and_writes_nothing(tmp_path, monkeypatch, ca
     args = argparse.Namespace(dry_run=True, models="oracle", reuse=False, skip_sim=False)
     recipe.stage_eval(args)
     printed = capsys.readouterr().out
-    assert "grasp success of oracle" in printed and "sim-eval --predictor oracle" in printed
+    assert "grasp success of oracle" in printed and "sim eval --model oracle" in printed
     assert [p for p in tmp_path.rglob("*") if p.is_file()] == []
 
 
@@ -153,7 +153,7 @@ def test_recipe_eval_dry_run_of_a_reranked_row_uses_depth(tmp_path, monkeypatch,
     recipe.stage_eval(argparse.Namespace(dry_run=True, models="graspsam_rerank", reuse=False, skip_sim=False))
     printed = capsys.readouterr().out
     assert "grasp success of graspsam_rerank on single, clutter, clutter_dense (with depth)" in printed
-    assert printed.count("sim-eval --predictor graspsam") == 4  # 2 seeds, as predicted and +2 cm
+    assert printed.count("sim eval --model graspsam") == 4  # 2 seeds, as predicted and +2 cm
     assert "rerank=" in printed and "grasp_outcome_default" in printed
 
 

@@ -1,6 +1,6 @@
 # Evaluation of the bundled model against the two-stage baselines and the ground-truth oracle.
 # Grasp success: the `graspsam eval` engine (top-1, IoU > 0.25 and angle < 30 deg), 10 positive clicks.
-# Physical: `graspsam sim-eval` (paper protocol: 6 cluttered objects, 10 clicks, lift 20 cm), per seed.
+# Physical: `graspsam sim eval` (paper protocol: 6 cluttered objects, 10 clicks, lift 20 cm), per seed.
 # Run: python scripts/default_model.py eval
 prompt: 10points
 seed: 0
@@ -25,8 +25,8 @@ sim_scenes: 100  # the paper: 100 scenarios (5 attempts per object of the 20)
 # on (2026-12-14) seed 1's were looked at before some choices too (docs/default_model_experiments.md).
 sim_seeds: [0, 1]
 sim_image_size: 256
-# A second sim-eval per model with this many metres added to every predicted opening (a robot's
-# pre-grasp clearance, `graspsam sim-eval --opening-margin`); the first run executes the openings as
+# A second sim eval per model with this many metres added to every predicted opening (a robot's
+# pre-grasp clearance, `graspsam sim eval --opening-margin`); the first run executes the openings as
 # predicted.
 sim_clearance: 0.02
 # Real photographs, to measure and choose on (never trained on): `python scripts/default_model.py real`

@@ -1,4 +1,4 @@
-"""Paired comparison of two models scored on the same items: test samples or sim-eval attempts.
+"""Paired comparison of two models scored on the same items: test samples or sim eval attempts.
 
 Two models evaluated on one test set are not two independent samples. Most items are passed, or
 failed, by both; only the items where they disagree say which model is better. Comparing the two
@@ -12,7 +12,7 @@ The items are keyed so that only the same item is paired:
 * grasp success (:func:`graspsam.evaluation.engine.evaluate`, whose results carry ``per_sample``):
   ``(dataset, prompt, seed, split, index)``. The prompt and its seed are part of the key because a
   sample prompted with other clicks is another item.
-* ``graspsam sim-eval`` reports: ``(scenario seed, scene, target)``. Several seeds' reports are pooled.
+* ``graspsam sim eval`` reports: ``(scenario seed, scene, target)``. Several seeds' reports are pooled.
 
     >>> from graspsam.evaluation.paired import compare_reports
     >>> c = compare_reports([report_a], [report_b])  # doctest: +SKIP
@@ -113,7 +113,7 @@ def _eval_cells(report: Mapping[str, Any]) -> list[Mapping[str, Any]]:
 
 
 def outcomes(report: Mapping[str, Any]) -> Outcomes:
-    """Item -> success of one model's report (a sim-eval report or grasp-success results; see the module
+    """Item -> success of one model's report (a sim eval report or grasp-success results; see the module
     docstring for the keys). Grasp success is taken at each result's headline k (its first top-k)."""
     try:
         return _outcomes(report)
@@ -129,12 +129,12 @@ def _outcomes(report: Mapping[str, Any]) -> Outcomes:
         for a in report["attempt_log"]:
             key = (seed, a["scene"], a["target"])
             if key in out:
-                raise ValueError(f"sim-eval report lists attempt {key} twice")
+                raise ValueError(f"sim eval report lists attempt {key} twice")
             out[key] = bool(a["success"])
         return out
     cells = _eval_cells(report)
     if not cells:
-        raise ValueError("not a sim-eval report (no 'attempt_log') nor grasp-success results "
+        raise ValueError("not a sim eval report (no 'attempt_log') nor grasp-success results "
                          "(no 'per_sample')")
     models = {c.get("model") for c in cells}
     if len(models) > 1:
@@ -151,7 +151,7 @@ def _outcomes(report: Mapping[str, Any]) -> Outcomes:
 
 def compare_reports(a: Sequence[Mapping[str, Any]], b: Sequence[Mapping[str, Any]],
                     by: str | None = None) -> dict[str, PairedComparison]:
-    """Pool each side's reports (e.g. one sim-eval report per scenario seed) and pair them.
+    """Pool each side's reports (e.g. one sim eval report per scenario seed) and pair them.
 
     Returns ``{"all": comparison}``, plus one comparison per group when ``by`` is ``"dataset"`` (grasp
     success per dataset and prompt) or ``"split"`` (per dataset, prompt and Base / New split). Sim-eval
@@ -182,7 +182,7 @@ def compare_reports(a: Sequence[Mapping[str, Any]], b: Sequence[Mapping[str, Any
 def _group(key: Hashable, by: str) -> str:
     if not isinstance(key, tuple):
         return str(key)
-    if len(key) == 3:  # sim-eval (seed, scene, target)
+    if len(key) == 3:  # sim eval (seed, scene, target)
         return f"seed {key[0]}"
     dataset, prompt, _, split, _ = key
     return f"{dataset} {prompt}" if by == "dataset" else f"{dataset} {prompt} {split}"

@@ -48,7 +48,7 @@ class GraspDetector(Protocol):
         top_k: int = 1,
     ) -> list[GraspPrediction]:
         """One :class:`GraspPrediction` per prompt. ``image`` is HWC uint8 RGB; ``depth`` (metres) and
-        ``intrinsics`` (the 3 x 3 camera matrix) are given where the caller has them (``sim-eval``
+        ``intrinsics`` (the 3 x 3 camera matrix) are given where the caller has them (``sim eval``
         always does); a detector that needs them says so when they are missing."""
         ...
 

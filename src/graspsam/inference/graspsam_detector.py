@@ -2,7 +2,7 @@
 
 Registers the ``graspsam`` detector (``build_detector("graspsam", model="graspsam_default")``) and a
 checkpoint loader, so ``build_detector("runs/x/checkpoint")`` on a folder or ``model.safetensors``
-written by ``save_graspsam`` gives a GraspSAM detector. ``graspsam eval`` and ``graspsam sim-eval``
+written by ``save_graspsam`` gives a GraspSAM detector. ``graspsam eval`` and ``graspsam sim eval``
 use it through that registry. The image is encoded once per ``predict`` call and all its prompts
 are decoded in one batched call.
 """

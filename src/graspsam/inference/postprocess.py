@@ -55,7 +55,7 @@ class PostprocessConfig:
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> PostprocessConfig:
-        """From a mapping of field values (e.g. JSON from ``--predictor-arg 'postprocess={...}'``); an
+        """From a mapping of field values (e.g. JSON from ``--model-arg 'postprocess={...}'``); an
         unknown key is an error that names the fields."""
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - names)

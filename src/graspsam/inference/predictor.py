@@ -81,7 +81,7 @@ class GraspPredictor:
         text_detector: a text -> boxes grounder (e.g. :class:`graspsam.inference.language.GroundingDINO`)
             for ``text=`` prompts; built lazily with default weights on the first text prompt if None.
         postprocess: :class:`PostprocessConfig`, a mapping of its fields (for configs and the CLI's
-            ``--predictor-arg 'postprocess={"threshold": 0.1}'``), or a preset name:
+            ``--model-arg 'postprocess={"threshold": 0.1}'``), or a preset name:
             ``"default"`` or ``"paper"`` (the official eval.py decoding, :data:`POSTPROCESS_PRESETS`).
         mask_threshold: mask logit threshold (SAM: 0.0).
         mask_gate: keep only grasp peaks inside the predicted mask.

@@ -13,8 +13,8 @@ probability of a :class:`~graspsam.modeling.grasp_outcome.GraspOutcomeNet`::
     res = predictor.predict(point_coords=[[x, y]], point_labels=[1], top_k=10)
     best = reranker.rerank(res.grasps, res.mask, depth_m, K, prompt=res.prompt)  # quality = P(lift)
 
-:class:`RerankedDetector` does the same behind the ``GraspDetector`` protocol, so ``graspsam sim-eval
---predictor-arg rerank=grasp_outcome_default`` reranks any detector (GraspSAM, the baselines).
+:class:`RerankedDetector` does the same behind the ``GraspDetector`` protocol, so ``graspsam sim eval
+--model-arg rerank=grasp_outcome_default`` reranks any detector (GraspSAM, the baselines).
 Sampling is seeded: the same inputs give the same grasps.
 """
 

@@ -1,4 +1,4 @@
-"""``sim-eval``: the paper's robot protocol (§ "Prompt-driven grasping in the real-world") in Bullet.
+"""``sim eval``: the paper's robot protocol (§ "Prompt-driven grasping in the real-world") in Bullet.
 
 The paper placed 6 of 20 household objects in clutter, prompted GraspSAM with 10 random GUI clicks on
 the target, executed the top grasp with a Robotiq 2F-140 and counted a failure when the wrong object
@@ -130,7 +130,7 @@ def prompt_clicks(kind: str) -> int:
 
 
 def mask_prompt(mask: np.ndarray, kind: str, rng: np.random.Generator) -> Prompt:
-    """The prompt sim-eval makes from an object's mask: N positive clicks on it (pixel centres, drawn
+    """The prompt sim eval makes from an object's mask: N positive clicks on it (pixel centres, drawn
     from ``rng``) or its box (``x1``, ``y1`` exclusive); ``kind`` as :func:`prompt_clicks` reads it."""
     n = prompt_clicks(kind)
     ys, xs = np.nonzero(mask)
@@ -230,7 +230,7 @@ def sim_eval(
 
 # A simulated trial is chaotic near the edge of success: the same weights run with one thread and with
 # two predicted yaws 1e-7 rad apart, and 3 of 100 attempts flipped (measured, docs/sim.md). So
-# that float noise in a prediction cannot change a sim-eval figure, the executed pose is snapped to a
+# that float noise in a prediction cannot change a sim eval figure, the executed pose is snapped to a
 # grid far finer than any robot's repeatability; two poses then differ only when the prediction does.
 POSE_GRID_M = 1e-4  # 0.1 mm, for x, y, surface height and opening
 POSE_GRID_RAD = 1e-4  # 0.006 deg, for the yaw
@@ -248,7 +248,7 @@ def on_pose_grid(grasp: WorldGrasp) -> WorldGrasp:
 
 @dataclass
 class Scenario:
-    """One sim-eval attempt before the detector sees it: the settled scene, its target and prompt."""
+    """One sim eval attempt before the detector sees it: the settled scene, its target and prompt."""
 
     index: int
     scene: Scene

@@ -124,7 +124,7 @@ def collect_trials(root: str | Path, split: str, config: GraspOutcomeConfig, *,
                    seed: int = 0) -> Trials:
     """The trials of one Grasp-Anything-layout root's ``split`` as crops and outcomes.
 
-    Each object gets a seeded prompt of one of the ``prompts`` kinds, drawn as sim-eval draws it
+    Each object gets a seeded prompt of one of the ``prompts`` kinds, drawn as sim eval draws it
     (:func:`graspsam.sim.evaluate.mask_prompt`); the prompt channel shows it. Every trial is cropped
     with the object's true mask. With ``predictor`` (a ``GraspPredictor``) every trial is cropped a
     second time with the mask it predicts for that prompt, cut at ``depth_step`` as the reranker cuts
