@@ -18,8 +18,8 @@ import numpy as np
 
 from graspsam.apps.server.decoding import ApiError
 from graspsam.apps.server.slots import ModelSlot
+from graspsam.inference import language
 from graspsam.inference.language import (
-    GroundingDINO,
     LanguageModelUnavailable,
     NoObjectDetected,
     PickleWeightsRefused,
@@ -60,8 +60,8 @@ class ServerState:
         if default not in models:
             raise ValueError(f"default_model {default!r} is not among {sorted(models)}")
         if text_detector_factory is None and text_detector is None:
-
-            text_detector_factory = GroundingDINO
+            # Looked up when the app is made, so a replaced GroundingDINO (tests, plugins) is used.
+            text_detector_factory = language.GroundingDINO
         self.default = default
         self.max_upload_bytes = max_upload_bytes
         self.slots = {name: ModelSlot(name, spec, cache_bytes, cache_items) for name, spec in models.items()}
