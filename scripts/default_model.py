@@ -526,17 +526,6 @@ def stage_card(args: argparse.Namespace) -> None:
     adapter = header["config"]["adapter"]
     adapter_name = {"rein": "Rein", "lora": "LoRA"}.get(adapter, adapter)
     parts = "grasp decoder" if adapter == "none" else f"{adapter_name} adapter + grasp decoder"
-    conf = header["config"]
-    # The decoder options that are not the paper's, so the card says what the weights are.
-    options = [text for on, text in (
-        (conf.get("mask_shape"), "`mask_shape` (the grasp maps also see the prompt's predicted mask)"),
-        (conf.get("angle_bins") and not conf.get("angle_quality"),
-         f"`angle_bins` {conf.get('angle_bins')} (the angle classified over bins)"),
-        (conf.get("angle_quality"),
-         f"`angle_bins` {conf.get('angle_bins')} with `angle_quality` (a quality and an opening per bin)"),
-        (list(conf.get("early_strides") or [16]) != [16], f"`early_strides` {conf.get('early_strides')}"),
-    ) if on]
-    decoder_options = (" Not the paper's: " + "; ".join(options) + ".") if options else ""
     sets = {name: {**data["sets"].get(spec.get("manifest", name), {}), **spec}  # a prefix set: its source's
             for name, spec in data["sets"].items()}
     data_rows = "\n".join(
@@ -645,7 +634,7 @@ float32, self-contained: frozen SAM + {parts}; config in `config.json`). Built b
 * SAM backbone `{pre['backbone']}` (MobileSAM family, TinyViT 32/64/96/128) at {pre['img_size']} px,
   trained by us from random initialisation (stage 1, promptable segmentation).
 * GraspSAM `{header['config']['name']}`: adapter `{header['config']['adapter']}`, SAM frozen; {parts}
-  trained in stage 2. `width_scale` {header['config']['width_scale']}.{decoder_options}
+  trained in stage 2. `width_scale` {header['config']['width_scale']}.
 
 ## Data
 
@@ -732,9 +721,9 @@ Goals: {goals}.
   paper's robot (86 %);
   the failure table above says how its attempts failed. Angles: {lean_text}. The grasp features
   come from a 16 x 16 SAM embedding at this resolution; a finer S/4 encoder feature in the decoder
-  (`model.early_strides`) gave better masks and single-object grasps but not better clutter or
-  physical results (`docs/default_model.md`); neither did three times the trials per cluttered
-  training object, and twice the cluttered training scenes (900, the recipe's since 2026-12-14)
+  (an experiment, not kept) gave better masks and single-object grasps but not better clutter or
+  physical results (`docs/default_model_experiments.md`); neither did three times the trials per
+  cluttered training object, and twice the cluttered training scenes (900, the recipe's since 2026-12-14)
   raised grasp success on every test set for two training seeds but not the physical
   count. The annotator's grasp sampler given the target's true mask and a collision
   check on the rendered height map, with no model and no trial, also stays below 86 % on the same

@@ -43,18 +43,6 @@ def tiny_export(tmp_path_factory) -> tuple[Path, Path]:
     return out, report
 
 
-# The options the bundled recipe's candidate uses (docs/default_model.md): TinyViT's stride-4 stage-0
-# features through a hook, and the mask-shape branch on the predicted mask.
-CANDIDATE_OPTIONS = {"backbone": "mobile_sam_tiny", "early_strides": (16, 4), "mask_shape": True}
-
-
-@pytest.fixture(scope="module")
-def candidate_export(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("onnx_candidate")
-    export_onnx(build_graspsam("graspsam_tiny_rein", **CANDIDATE_OPTIONS), out)
-    return out
-
-
 @pytest.fixture(scope="module")
 def scene() -> np.ndarray:
     return np.asarray(Image.open(files("graspsam") / "assets/example_scene.png").convert("RGB"))
@@ -90,16 +78,13 @@ def test_manifest_records_files_and_the_measured_difference(bundled_export: Path
     assert is_onnx_export(bundled_export) and is_onnx_export(bundled_export / MANIFEST_NAME)
 
 
-@pytest.mark.parametrize("which", ["bundled", "tiny", "candidate"])
+@pytest.mark.parametrize("which", ["bundled", "tiny"])
 def test_onnx_model_matches_pytorch_for_every_prompt_kind(which, request) -> None:
     # Random models come from the registry's seeded weights, the same as the exported ones.
     if which == "bundled":
         folder, torch_model = request.getfixturevalue("bundled_export"), load_model("graspsam_default")
-    elif which == "tiny":
-        folder, torch_model = request.getfixturevalue("tiny_export")[0], build_graspsam("graspsam_tiny_rein")
     else:
-        folder = request.getfixturevalue("candidate_export")
-        torch_model = build_graspsam("graspsam_tiny_rein", **CANDIDATE_OPTIONS)
+        folder, torch_model = request.getfixturevalue("tiny_export")[0], build_graspsam("graspsam_tiny_rein")
     torch_model.eval()
     onnx_model = OnnxGraspModel(folder)
     s = onnx_model.img_size

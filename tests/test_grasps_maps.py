@@ -235,8 +235,8 @@ def test_dihedral_index_out_of_range_is_an_error():
         dihedral_sample({"image": np.zeros((4, 4, 3)), "grasps": Grasps.empty()}, 8)
 
 
-def test_object_crop_box_and_zoom_sample():
-    from graspsam.data.transforms import object_crop_box, zoom_sample
+def test_object_crop_box():
+    from graspsam.data.transforms import object_crop_box
 
     mask = np.zeros((100, 120), bool)
     mask[40:50, 100:120] = True  # a 20 x 10 object at the right edge
@@ -249,9 +249,3 @@ def test_object_crop_box_and_zoom_sample():
     assert x0 <= 60 < x1 and (x1 - x0) == 60
     with pytest.raises(ValueError, match="empty mask"):
         object_crop_box(np.zeros((8, 8), bool), 2.0)
-    g = Grasps([[110, 45], [5, 5]], [0.2, 0.0], [18, 10], [6, 4], 1)
-    image = np.random.default_rng(0).integers(0, 255, (100, 120, 3), dtype=np.uint8)
-    out = zoom_sample({"image": image, "mask": mask, "depth": None, "grasps": g}, 2.0, 8)
-    assert np.array_equal(out["image"], image[25:65, 80:120]) and out["mask"].sum() == mask.sum()
-    # The grasp moves with the crop; the one outside it is dropped and counted.
-    assert np.allclose(out["grasps"].center, [[30, 20]]) and out["meta"]["cropped_out"] == 1

@@ -67,6 +67,27 @@ def test_registry_names_and_overrides() -> None:
     assert GraspSAMConfig.from_dict(cfg.to_dict()) == cfg
 
 
+# Saved configs of earlier versions hold these keys; each at its off value, and at one value it refuses.
+REMOVED_OFF = {"early_strides": [16], "angle_bins": 0, "angle_quality": False, "mask_shape": False,
+               "zoom": 0.0, "zoom_min_side": 64}
+REMOVED_ON = {"early_strides": [16, 4], "angle_bins": 18, "angle_quality": True, "mask_shape": True,
+              "zoom": 3.3, "zoom_min_side": True}
+
+
+def test_removed_config_keys_are_dropped_at_their_off_values_and_refused_otherwise() -> None:
+    cfg = get_graspsam_config("graspsam_tiny_rein")
+    data = cfg.to_dict()
+    assert not set(REMOVED_OFF) & set(data)
+    old = GraspSAMConfig.from_dict({**data, **REMOVED_OFF, "early_strides": (16,), "zoom": 0,
+                                    "zoom_min_side": 32})
+    assert old == cfg and GraspSAMConfig.from_dict({**data, **REMOVED_OFF}) == cfg
+    for key, value in REMOVED_ON.items():
+        with pytest.raises(ValueError, match=rf"'{key}' is .*option was removed.*default_model_experiments"):
+            GraspSAMConfig.from_dict({**data, key: value})
+    with pytest.raises(ValueError, match="'angle_bins' is 18"):
+        build_graspsam("graspsam_tiny_none", angle_bins=18)
+
+
 @pytest.mark.parametrize("backbone", BACKBONES)
 @pytest.mark.parametrize("adapter", ADAPTERS)
 def test_shapes_for_every_prompt_kind(backbone: str, adapter: str) -> None:
@@ -270,9 +291,9 @@ def test_full_size_adapter_and_decoder_parameter_counts() -> None:
     assert n(Rein(12, 384, 100)) == 1_051_905 - 295_424  # ViT-s with 384-wide tokens
     tinyvit = sum(n(Rein(layers, dim, 100, rank=16)) for layers, dim in ((2, 128), (6, 160), (2, 320)))
     assert tinyvit == 1_082_691 - 747_008
-    assert n(GraspDecoder([160], 128)) == 1_119_846 - 2
-    assert n(GraspDecoder([192], 128)) == 1_152_614 - 2
-    assert n(GraspDecoder([384], 256)) == 1_775_974 - 2
+    assert n(GraspDecoder(160, 128)) == 1_119_846 - 2
+    assert n(GraspDecoder(192, 128)) == 1_152_614 - 2
+    assert n(GraspDecoder(384, 256)) == 1_775_974 - 2
 
 
 def test_adapter_sites() -> None:
@@ -337,66 +358,26 @@ def test_full_size_sam_keys_are_the_official_checkpoint_keys(
     assert ours == official
 
 
-def test_early_stride_4_fuses_tinyvit_stage0_output_at_the_maps_resolution() -> None:
-    """``early_strides=(4,)``: the G.S. block fuses TinyViT's stage-0 map (S/4), taken ahead of its
-    merge, which no adapter reaches; the outputs keep their shapes and every new weight trains."""
+@pytest.mark.parametrize("backbone", BACKBONES)
+def test_gs_block_fuses_the_encoders_interm0_with_the_embedding(backbone: str) -> None:
+    """The paper's G.S. block: ``F_grasp = embedding_encoder_grasp(E) + compress_vit_feat_g(V)`` with
+    ``V`` the encoder's ``interm[0]`` at S/16, and every one of its weights trains."""
     torch.manual_seed(0)
-    model = build_graspsam("graspsam_tiny_rein", backbone="mobile_sam_tiny", early_strides=(4,))
-    enc = model.sam.image_encoder
-    x = images(model, 2)
+    model = build_graspsam("graspsam_tiny_none", backbone=backbone)
+    x = images(model, 1)
     with torch.no_grad():
-        for r in model.adapter.reins:
-            r.scale.fill_(1.0)  # a non-zero adapter, so an adapted feature would differ
-        stage0 = enc.patch_embed(x)
-        for blk in enc.layers[0].blocks:
-            stage0 = blk(stage0)
-        feats = model.encode_image(x)
-    s4 = model.img_size // 4
-    assert len(feats.interm) == 1
-    assert feats.interm[0].shape == (2, s4, s4, enc.layers[0].downsample.conv1.c.in_channels)
-    assert torch.allclose(feats.interm[0].permute(0, 3, 1, 2), stage0, atol=1e-6)
-    assert feats.grasp_features.shape == (2, 32, s4, s4)
-    assert not hasattr(model.decoder, "compress_vit_feat")
-
-    out = model(x, **prompts("point", 2, 3, model.img_size))
-    assert out.quality.shape == (2, 3, s4, s4)
-    loss = sum(getattr(out, f).square().mean() for f in FIELDS)
-    loss.backward()
-    compress = [p for n, p in model.named_parameters() if "compress_stage0_feat" in n]
-    assert compress and all(p.grad is not None and p.grad.abs().sum() > 0 for p in compress)
-    # The paper's stride-16 model has other compress layers: its weights cannot be loaded into this.
-    paper = build_graspsam("graspsam_tiny_rein", backbone="mobile_sam_tiny")
-    with pytest.raises(RuntimeError, match="compress_"):
-        model.load_state_dict(paper.state_dict())
-
-
-@pytest.mark.parametrize("adapter", ["rein", "none"])
-def test_early_strides_16_and_4_add_both_features(adapter: str) -> None:
-    """``(16, 4)``: the paper's interm[0] path is kept as is and the stage-0 projection added to it."""
-    torch.manual_seed(0)
-    both = build_graspsam(f"graspsam_tiny_{adapter}", backbone="mobile_sam_tiny", early_strides=[4, 16])
-    assert both.config.early_strides == (16, 4)  # canonical order, whatever order it was given in
-    x = images(both, 1)
-    with torch.no_grad():
-        embedding, early = both.encode_backbone(x)
-        _, interm = both.sam.image_encoder(x)
-        feats = both.complete_backbone_features(embedding, early)
-        dec = both.decoder
-        paper_part = dec.embedding_encoder_grasp(embedding) + dec.compress_vit_feat_g(early[0])
-        stage0_part = dec.compress_stage0_feat_g(early[1])
-    assert torch.equal(early[0], interm[0].permute(0, 3, 1, 2))
-    assert early[1].shape[-1] == both.img_size // 4
-    assert torch.allclose(feats.grasp_features, paper_part + stage0_part, atol=1e-6)
-    out = both(x, **prompts("box", 1, 2, both.img_size))
+        embedding, early = model.encode_backbone(x)
+        _, interm = model.sam.image_encoder(x)
+        feats = model.complete_backbone_features(embedding, early)
+        dec = model.decoder
+        expected = dec.embedding_encoder_grasp(embedding) + dec.compress_vit_feat_g(early)
+    assert torch.equal(early, interm[0].permute(0, 3, 1, 2))
+    assert early.shape[-1] == model.img_size // 16
+    assert len(feats.interm) == 1 and torch.equal(feats.interm[0], interm[0])
+    assert torch.allclose(feats.grasp_features, expected, atol=1e-6)
+    out = model(x, **prompts("box", 1, 2, model.img_size))
     out.width.sum().backward()
-    for name in ("compress_vit_feat_g", "compress_stage0_feat_g"):
-        grads = [p.grad for n, p in both.decoder.named_parameters() if n.startswith(name)]
-        assert grads and all(g is not None and g.abs().sum() > 0 for g in grads)
-
-
-def test_early_strides_need_a_tinyvit_encoder_and_known_strides() -> None:
-    with pytest.raises(ValueError, match="early stride 4 needs a MobileSAM"):
-        build_graspsam("graspsam_tiny_none", backbone="efficient_sam_tiny", early_strides=(4,))
-    for bad in ((8,), (), (16, 16)):
-        with pytest.raises(ValueError, match="early_strides must be distinct values"):
-            GraspSAMConfig(early_strides=bad)
+    grads = [p.grad for n, p in model.decoder.named_parameters() if n.startswith("compress_vit_feat_g")]
+    assert grads and all(g is not None and g.abs().sum() > 0 for g in grads)
+    with pytest.raises(ValueError, match="early feature must be"):
+        dec.image_features(embedding, early[:, :, :-1])

@@ -151,12 +151,18 @@ def test_recorded_sam_source_is_the_default(tmp_path: Path) -> None:
         load_graspsam(out)
 
 
-def test_early_strides_travel_in_the_file_header(tmp_path: Path) -> None:
-    built = build_graspsam("graspsam_tiny_rein", backbone="mobile_sam_tiny", early_strides=(16, 4))
-    model = perturbed(built, seed=1)
+def test_files_with_removed_options_load_when_off_and_are_refused_when_on(tmp_path: Path) -> None:
+    """Checkpoints of earlier versions (the bundled one too) carry removed decoder and zoom keys."""
+    model = perturbed(build_graspsam("graspsam_tiny_rein", backbone="mobile_sam_tiny"), seed=1)
     out = save_graspsam(model, tmp_path / "export", self_contained=True)
     header = json.loads((out / CONFIG_NAME).read_text())
-    assert header["config"]["early_strides"] == [16, 4]
-    loaded = load_graspsam(out / WEIGHTS_NAME)
-    assert loaded.config.early_strides == (16, 4) and loaded.decoder.early_strides == (16, 4)
+    off = {"early_strides": [16], "angle_bins": 0, "angle_quality": False, "mask_shape": False,
+           "zoom": 0.0, "zoom_min_side": 64}
+    (out / CONFIG_NAME).write_text(json.dumps({**header, "config": {**header["config"], **off}}))
+    loaded = load_graspsam(out)
+    assert loaded.config == model.config
     assert_same_outputs(model, loaded)
+    for key, value in {"early_strides": [16, 4], "angle_bins": 18, "mask_shape": True, "zoom": 3.3}.items():
+        (out / CONFIG_NAME).write_text(json.dumps({**header, "config": {**header["config"], key: value}}))
+        with pytest.raises(CheckpointError, match=rf"bad config: .*'{key}' is .*option was removed"):
+            load_graspsam(out)

@@ -374,7 +374,7 @@ def test_object_zoom_refines_on_a_crop_around_the_first_mask() -> None:
     assert q.shape == (100, 200) and q[int(y), int(x)] > 0.5 and not q[:, :x0].any()
     back = GraspResult.from_json(b.to_json(include_maps=True))
     assert back.zoom_box == b.zoom_box and np.array_equal(back.map_at_image_size("quality"), q)
-    # zoom=0 switches it off for a model trained with it; a crop that is the whole image is skipped.
+    # zoom=0 switches it off; a crop that is the whole image is skipped.
     assert GraspPredictor(StandInGraspSAM(), zoom=0).zoom == 0
     whole = GraspPredictor(StandInGraspSAM(), zoom=50.0)
     whole.set_image(_image(100, 100))
@@ -383,12 +383,20 @@ def test_object_zoom_refines_on_a_crop_around_the_first_mask() -> None:
         GraspPredictor(StandInGraspSAM(), zoom=0.5)
 
 
-def test_zoom_is_read_from_the_model_config() -> None:
+def test_zoom_is_off_unless_asked_and_its_min_side_is_the_predictors() -> None:
     from graspsam.modeling.registry import build_graspsam
 
-    model = build_graspsam("graspsam_tiny_none", zoom=2.5, zoom_min_side=32)
-    pred = GraspPredictor(model)
-    assert (pred.zoom, pred.zoom_min_side) == (2.5, 32)
-    assert GraspPredictor(build_graspsam("graspsam_tiny_none")).zoom == 0
-    with pytest.raises(ValueError, match="zoom"):
-        build_graspsam("graspsam_tiny_none", zoom=0.5)
+    pred = GraspPredictor(build_graspsam("graspsam_tiny_none"))
+    assert (pred.zoom, pred.zoom_min_side) == (0, 64)
+    assert GraspPredictor(StandInGraspSAM(), zoom=None).zoom == 0
+    sides = []
+    for min_side in (1, 90):
+        zoomed = GraspPredictor(StandInGraspSAM(), zoom=1.0, zoom_min_side=min_side)
+        zoomed.set_image(_image(100, 200))
+        x0, _, x1, _ = zoomed.predict(point_coords=[[120.0, 40.0]], top_k=1).zoom_box
+        sides.append(x1 - x0)
+    # The first-pass disc's box is ~50 px: zoom 1 keeps that side unless the minimum is larger.
+    assert sides[0] < 90 and sides[1] == 90
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="zoom_min_side"):
+            GraspPredictor(StandInGraspSAM(), zoom=2.0, zoom_min_side=bad)

@@ -255,22 +255,46 @@ def test_validation_success_of_target_maps_is_one_and_of_shifted_maps_zero():
     assert module.validation_success(shifted, batch) == 0.0
 
 
-def test_early_strides_reach_the_built_model_and_are_checked():
-    from graspsam.training.module import build_model
+# Keys of options earlier versions had, at the defaults their run configs and checkpoints hold.
+REMOVED_DEFAULTS = {
+    "model": {"early_strides": [16], "angle_bins": 0, "angle_quality": False, "mask_shape": False},
+    "data": {"zoom": 0.0, "zoom_min_side": 64, "zoom_prob": 0.5},
+    "loss": {"angle_bin_weight": 1.0},
+}
+REMOVED_SET = [("model", "early_strides", [16, 4]), ("model", "angle_bins", 18),
+               ("model", "angle_quality", True), ("model", "mask_shape", True), ("data", "zoom", 2.0),
+               ("data", "zoom_min_side", 32), ("data", "zoom_prob", 0.7), ("loss", "angle_bin_weight", 2.0)]
 
-    c = load_config(None, ["model.backbone=mobile_sam_sim", "model.adapter=none", "model.sam_checkpoint=null",
-                           "model.early_strides=[16,4]"])
-    model = build_model(c.model)
-    assert model.config.early_strides == (16, 4) and model.decoder.early_strides == (16, 4)
-    assert model.decoder.compress_stage0_feat[0].in_channels == 32  # mobile_sam_sim's stage-0 width
-    assert model.decoder.compress_vit_feat[0].in_channels == 96  # its stage-1 output, the paper's
-    paper = build_model(load_config(None, ["model.backbone=mobile_sam_sim", "model.adapter=none",
-                                           "model.sam_checkpoint=null"]).model)
-    assert paper.config.early_strides == (16,) and not hasattr(paper.decoder, "compress_stage0_feat")
-    with pytest.raises(ValueError, match=r"model\.early_strides"):
-        load_config(None, ["model.early_strides=[8]"])
-    with pytest.raises(ValueError, match=r"model\.early_strides"):
-        load_config(None, ["model.arch=ggcnn", "model.early_strides=[4]"])
+
+def test_removed_keys_are_read_at_their_defaults(tmp_path):
+    import yaml
+
+    default = load_config(None)
+    path = tmp_path / "old.yaml"
+    path.write_text(yaml.safe_dump({**REMOVED_DEFAULTS, "model": {**REMOVED_DEFAULTS["model"],
+                                                                  "early_strides": None}}))
+    assert load_config(path) == default
+    saved = TrainConfig().to_dict()  # a training checkpoint's config, as an earlier version wrote it
+    for section, keys in REMOVED_DEFAULTS.items():
+        saved[section].update(keys)
+    assert TrainConfig.from_dict(saved) == TrainConfig()
+    assert load_config(None, ["data.zoom=0", "model.angle_bins=0", "model.early_strides=[16]"]) == default
+
+
+@pytest.mark.parametrize(("section", "key", "value"), REMOVED_SET,
+                         ids=[f"{s}.{k}" for s, k, _ in REMOVED_SET])
+def test_removed_keys_set_to_another_value_are_refused(tmp_path, section, key, value):
+    import re
+
+    import yaml
+
+    message = re.escape(f"'{section}.{key}' is {value!r}") + ".*option was removed.*default_model_experiments"
+    path = tmp_path / "old.yaml"
+    path.write_text(yaml.safe_dump({section: {key: value}}))
+    with pytest.raises(ValueError, match=message):
+        load_config(path)
+    with pytest.raises(ValueError, match=message):
+        load_config(None, [f"{section}.{key}={yaml.safe_dump(value, default_flow_style=True).strip()}"])
 
 
 def test_bf16_on_a_cpu_without_bf16_units_is_warned(monkeypatch):

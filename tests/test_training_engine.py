@@ -305,39 +305,6 @@ def test_dihedral_augmentation_keys_the_feature_cache_by_symmetry(tmp_path):
     assert a["dihedral"] == b["dihedral"] and np.array_equal(a["image"], b["image"])
 
 
-def test_object_zoom_trains_on_crops_keys_the_cache_and_reaches_the_export(tmp_path):
-    import json
-
-    from graspsam.training.datamodule import PromptedView
-    from graspsam.training.module import build_model
-
-    cfg = _config(tmp_path / "run", "backbone=tiny", "adapter=none", "epochs=2", "data.zoom=2.0",
-                  "data.zoom_min_side=16", "trainer.checkpoint_every_n_steps=0")
-    model = build_model(cfg.model, cfg.data.zoom, cfg.data.zoom_min_side)
-    assert (model.config.zoom, model.config.zoom_min_side) == (2.0, 16)
-    data = _image_samples(8, 0)
-    keys = list(_trained_cache(cfg, model, data)._memory)
-    # Training sees whole and zoomed images (seeded per sample and epoch), validation only zoomed.
-    assert {k.rsplit("_z", 1)[1] for k in keys if k.startswith("train_")} == {"0", "1"}
-    assert sorted(k for k in keys if k.startswith("val_")) == ["val_0_z1", "val_1_z1"]
-    exported = json.loads((tmp_path / "run" / "export" / "config.json").read_text())
-    assert json.dumps(exported).count('"zoom": 2.0') == 1
-    # A zoomed sample is the 32-px object in a 64-px crop, resized up to the model's input.
-    view = PromptedView(data, None, seed=0, prompt="10points", zoom=2.0, zoom_min_side=16, fixed=True)
-    item = view[0]
-    assert item["zoomed"] == 1 and item["image"].shape == (64, 64, 3) and item["mask"].sum() == 32 * 32
-
-
-@pytest.mark.parametrize("override, message", [
-    (["data.zoom=0.5"], "data.zoom"),
-    (["data.zoom=2", "data.zoom_prob=2"], "zoom_prob"),
-    (["data.zoom=2", "model.arch=ggcnn"], "GraspSAM option"),
-])
-def test_zoom_config_errors(tmp_path, override, message):
-    with pytest.raises(ValueError, match=message):
-        _config(tmp_path, *override)
-
-
 @pytest.mark.parametrize("flag", [True, False])
 def test_cpu_runs_switch_malloc_to_reuse_freed_memory(tmp_path, monkeypatch, flag):
     import graspsam.utils.cpu_memory as cpu_memory
@@ -372,13 +339,13 @@ def test_a_platform_without_glibc_is_reported(tmp_path, monkeypatch):
         train(cfg, model=TinyGraspNet(), datamodule=_data(cfg))
 
 
-def test_cached_frozen_features_equal_encode_image_with_the_stage0_feature(tmp_path):
-    """Without an adapter the cache keeps the encoder's outputs, here TinyViT's S/4 stage-0 map:
-    decoding from the cache must see exactly what ``encode_image`` computes."""
+def test_cached_frozen_features_equal_encode_image(tmp_path):
+    """Without an adapter the cache keeps the encoder's outputs (the embedding and TinyViT's S/16
+    early feature): decoding from the cache must see exactly what ``encode_image`` computes."""
     from graspsam.modeling.registry import build_graspsam
 
     cfg = _config(tmp_path / "run", "backbone=tiny", "adapter=none")
-    model = build_graspsam("graspsam_tiny_none", backbone="mobile_sam_tiny", early_strides=(4,)).eval()
+    model = build_graspsam("graspsam_tiny_none", backbone="mobile_sam_tiny").eval()
     module = GraspModule(cfg, model)
     assert module.cache is not None
     x = torch.randn(2, 3, model.img_size, model.img_size, generator=torch.Generator().manual_seed(0))
@@ -387,7 +354,7 @@ def test_cached_frozen_features_equal_encode_image_with_the_stage0_feature(tmp_p
         missed = module._encode(x, ["train_0", "train_1"])
         hit = module._encode(x, ["train_0", "train_1"])
     assert module.cache.misses == 2 and module.cache.hits == 2
-    assert direct.interm[0].shape[1] == model.img_size // 4
+    assert direct.interm[0].shape[1] == model.img_size // 16
     for feats in (missed, hit):
         assert len(feats.interm) == 1 and torch.allclose(feats.interm[0], direct.interm[0])
         assert torch.allclose(feats.grasp_features, direct.grasp_features, atol=1e-6)

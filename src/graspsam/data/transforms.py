@@ -23,7 +23,7 @@ from torch.utils.data import Dataset
 
 from graspsam.data.prompts import PromptSampler
 from graspsam.structures.dihedral import DIHEDRAL
-from graspsam.structures.grasp_maps import draw_angle_bin_maps, draw_grasp_maps
+from graspsam.structures.grasp_maps import draw_grasp_maps
 from graspsam.structures.grasps import Grasps
 
 # SAM's ImageNet statistics on the 0-255 scale; EfficientSAM's (0-1 scale) are the same numbers.
@@ -83,8 +83,8 @@ def object_crop_box(
 
     Centred on the bounding box of ``mask`` (and of the ``include`` points, (N, 2) xy, e.g. the prompt,
     which must stay inside), side ``scale`` times the box's longer side, at least ``min_side`` and
-    at most the image's shorter side; shifted, never shrunk, to fit the image. Training crops from the
-    ground-truth mask and the predictor from its first-pass mask, so both zoom the same way.
+    at most the image's shorter side; shifted, never shrunk, to fit the image. The predictor's object
+    zoom crops around its first-pass mask with it.
     """
     mask = np.asarray(mask, dtype=bool)
     if mask.ndim != 2:
@@ -105,11 +105,6 @@ def object_crop_box(
     x0 = int(np.clip(round(c[0] - side / 2), 0, w - side))
     y0 = int(np.clip(round(c[1] - side / 2), 0, h - side))
     return x0, y0, x0 + side, y0 + side
-
-
-def zoom_sample(sample: dict[str, Any], scale: float, min_side: int = 64) -> dict[str, Any]:
-    """The sample cropped to :func:`object_crop_box` of its mask (the model then resizes it up)."""
-    return crop_sample(sample, object_crop_box(sample["mask"], scale, min_side))
 
 
 def _resize_image(image: np.ndarray, size: tuple[int, int], nearest: bool) -> np.ndarray:
@@ -213,8 +208,6 @@ class GraspSampleTransform:
     (S, S) float {0, 1}; ``mask_lowres`` (S/4, S/4); ``quality``, ``angle_cos``, ``angle_sin``,
     ``width`` (S/4, S/4); ``point_coords`` (N, 2) / ``point_labels`` (N,) and/or ``box`` (4,) in
     input pixels; plus ``grasps`` (input pixels), ``geometry``, ``key``, ``id``, ``split``, ``text``.
-    ``angle_bins = A > 0`` adds the per-angle targets ``bin_quality`` and ``bin_width`` (A, S/4, S/4)
-    of :func:`graspsam.structures.grasp_maps.draw_angle_bin_maps`.
     """
 
     def __init__(
@@ -229,7 +222,6 @@ class GraspSampleTransform:
         crop: str | None = None,
         mask_targets: bool = False,
         map_overlap: str = "last",
-        angle_bins: int = 0,
     ) -> None:
         if size % stride:
             raise ValueError(f"input size {size} must be a multiple of the output stride {stride}")
@@ -244,7 +236,6 @@ class GraspSampleTransform:
         self.crop = crop
         self.mask_targets = mask_targets
         self.map_overlap = map_overlap
-        self.angle_bins = int(angle_bins)
 
     def __call__(self, sample: dict[str, Any], index: int) -> dict[str, Any]:
         h, w = sample["image"].shape[:2]
@@ -268,12 +259,6 @@ class GraspSampleTransform:
         out["mask"] = torch.from_numpy(s["mask"].astype(np.float32))
         out["mask_lowres"] = torch.from_numpy(mask_low.astype(np.float32))
         out.update(maps.as_tensors())
-        if self.angle_bins:
-            bin_q, bin_w = draw_angle_bin_maps(
-                s["grasps"], (low, low), self.angle_bins, width_scale=self.width_scale, stride=self.stride,
-                mask=mask_low if self.mask_targets else None, overlap=self.map_overlap,
-            )
-            out["bin_quality"], out["bin_width"] = torch.from_numpy(bin_q), torch.from_numpy(bin_w)
         prompt = self.prompt(s["mask"], index)
         if prompt.point_coords is not None:
             out["point_coords"] = torch.from_numpy(prompt.point_coords)

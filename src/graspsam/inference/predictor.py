@@ -96,12 +96,12 @@ class GraspPredictor:
             other devices). The decoder's per-prompt work does not shrink with batching; on a CPU
             the 64 x 256 x 256 activations of a batch of 10 prompts overflow the caches, so small
             chunks are faster (docs/inference.md has the measurements); on a GPU batching wins.
-        zoom: object zoom (None: the model's ``config.zoom``, which a model trained with
-            ``data.zoom`` carries; 0: off). Each prompt is first answered on the whole image; the image
-            is then cropped to a square ``zoom`` times the longer side of that mask's box (containing
-            the prompt, at least ``config.zoom_min_side`` pixels), and the crop, which the model
-            resizes to its input size, gives the returned grasps and mask. It costs one more encode
-            per prompt; the first-pass answer is kept when its mask is empty.
+        zoom: object zoom, ``k >= 1`` (0 or None: off). Each prompt is first answered on the whole
+            image; the image is then cropped to a square ``zoom`` times the longer side of that mask's
+            box (containing the prompt, at least ``zoom_min_side`` pixels), and the crop, which the
+            model resizes to its input size, gives the returned grasps and mask. It costs one more
+            encode per prompt; the first-pass answer is kept when its mask is empty.
+        zoom_min_side: the smallest side of a zoom crop, in original pixels.
     """
 
     def __init__(
@@ -117,6 +117,7 @@ class GraspPredictor:
         channels_last: bool = True,
         decoder_batch_size: int | str | None = "auto",
         zoom: float | None = None,
+        zoom_min_side: int = 64,
         tta: bool = False,
     ) -> None:
         for attr in ("preprocess", "encode_image", "decode"):
@@ -156,11 +157,12 @@ class GraspPredictor:
         ):
             raise ValueError(f"decoder_batch_size must be >= 1, None or 'auto', got {decoder_batch_size!r}")
         self.decoder_batch_size = decoder_batch_size
-        config = getattr(model, "config", None)
-        self.zoom = float(getattr(config, "zoom", 0.0) if zoom is None else zoom)
+        self.zoom = 0.0 if zoom is None else float(zoom)
         if self.zoom < 0 or (self.zoom and self.zoom < 1):
             raise ValueError(f"zoom must be 0 (off) or >= 1, got {self.zoom}")
-        self.zoom_min_side = int(getattr(config, "zoom_min_side", 64))
+        if isinstance(zoom_min_side, bool) or not isinstance(zoom_min_side, int) or zoom_min_side < 1:
+            raise ValueError(f"zoom_min_side must be an integer >= 1, got {zoom_min_side!r}")
+        self.zoom_min_side = zoom_min_side
         self.tta = bool(tta)
         if channels_last:
             self.model.to(memory_format=torch.channels_last)

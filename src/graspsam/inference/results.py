@@ -8,9 +8,9 @@ Maps are kept at the model's output resolution (1/4 of the model input), cropped
 covers the image; ``maps_scale`` = original pixels per map pixel in (x, y). ``quality`` is in [0, 1],
 ``angle`` in radians (package convention, measured in the model-input frame, which differs from the
 image's only when the model stretched a non-square image), ``width`` is the opening in original pixels
-along x. :meth:`GraspResult.map_at_image_size` resizes one to the image. A model with object zoom
-predicts on a crop (``zoom_box``, original pixels): its maps cover that crop, starting at
-``maps_origin``.
+along x. :meth:`GraspResult.map_at_image_size` resizes one to the image. With object zoom
+(``GraspPredictor(zoom=k)``) the answer comes from a crop (``zoom_box``, original pixels): its maps
+cover that crop, starting at ``maps_origin``.
 """
 
 from __future__ import annotations

@@ -34,10 +34,10 @@ import torch
 from torch import nn
 
 from graspsam.modeling.prompt_encoder import labelled_prompts
-from graspsam.utils.config import check_keys
+from graspsam.utils.config import RemovedKeys, check_keys, drop_removed_keys, is_number
 
 from .adapters import ADAPTER_KINDS, EncoderAdapter, block_width, build_adapter, encoder_block_groups
-from .grasp_decoder import GraspDecoder, check_angle_bins, check_angle_quality, check_early_strides
+from .grasp_decoder import GraspDecoder
 
 __all__ = [
     "GraspOutput",
@@ -54,6 +54,17 @@ OUTPUT_FIELDS = ("mask", "quality", "angle_cos", "angle_sin", "width")
 # fusion); far above any useful model, far below what would exhaust memory.
 _SIZE_LIMITS = {"rein_rank": 1024, "rein_tokens": 4096, "lora_rank": 1024, "fusion_dim": 4096}
 
+# Decoder and object-zoom options of earlier versions (not the paper's). Saved configs, the bundled
+# model's included, carry their keys at the values that turned them off.
+REMOVED_CONFIG_KEYS: RemovedKeys = {
+    "early_strides": (lambda v: isinstance(v, (list, tuple)) and list(v) == [16], "[16]"),
+    "angle_bins": (lambda v: is_number(v, 0), "0"),
+    "angle_quality": (lambda v: v is False, "false"),
+    "mask_shape": (lambda v: v is False, "false"),
+    "zoom": (lambda v: is_number(v, 0), "0"),
+    "zoom_min_side": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
+}
+
 
 @dataclass
 class GraspSAMConfig:
@@ -62,17 +73,9 @@ class GraspSAMConfig:
     ``width_scale``: predicted ``width`` = opening in input pixels / ``width_scale``; ``None`` at
     build time means ``img_size / 2`` (512 at 1024, as in the official code). ``img_size`` is filled
     in from the backbone. ``fusion_dim`` is the middle width of the early-feature upsamplers.
-    ``early_strides``: which early encoder features the G.S. block adds: 16, the paper's
-    ``interm[0]`` at S/16; 4, TinyViT's convolutional stage-0 output at S/4 (MobileSAM family only;
-    :mod:`graspsam.modeling.grasp_decoder` says why a small input wants it); ``(16, 4)``: both.
-    ``angle_bins`` (0: the paper's regression of cos 2θ, sin 2θ): classify the grasp angle over that many
-    bins instead (:mod:`graspsam.modeling.grasp_decoder` says why); with ``angle_quality`` each bin
-    carries its own grasp quality and opening (same module). ``mask_shape``: the grasp branch also
-    sees the prompt's predicted mask (same module).
     ``sam_overrides`` go to ``build_sam`` (used by the tiny test configurations).
-    ``zoom`` (0: off): the model was trained on crops around the prompted object (``data.zoom``), and
-    :class:`graspsam.inference.predictor.GraspPredictor` refines each prompt on such a crop, a square
-    ``zoom`` times the first-pass mask's longer side, at least ``zoom_min_side`` original pixels.
+    Keys of removed options that saved configs carry (:data:`REMOVED_CONFIG_KEYS`) are read when
+    they hold their off value and refused otherwise.
     """
 
     backbone: str = "efficient_sam_vitt"
@@ -83,30 +86,16 @@ class GraspSAMConfig:
     lora_rank: int = 4
     lora_alpha: float = 4.0
     fusion_dim: int = 128
-    early_strides: tuple[int, ...] = (16,)
-    angle_bins: int = 0
-    angle_quality: bool = False
-    mask_shape: bool = False
     width_scale: float | None = None
     img_size: int | None = None
     sam_overrides: dict[str, Any] = field(default_factory=dict)
     name: str | None = None
-    zoom: float = 0.0
-    zoom_min_side: int = 64
 
     def __post_init__(self) -> None:
         if self.adapter not in ADAPTER_KINDS:
             raise ValueError(f"adapter must be one of {ADAPTER_KINDS}, got {self.adapter!r}")
         if self.width_scale is not None and not self.width_scale > 0:
             raise ValueError(f"width_scale must be > 0, got {self.width_scale}")
-        if self.zoom < 0 or (self.zoom and self.zoom < 1) or self.zoom_min_side < 1:
-            raise ValueError(f"zoom must be 0 (off) or >= 1 and zoom_min_side >= 1, got "
-                             f"{self.zoom}, {self.zoom_min_side}")
-        self.early_strides = check_early_strides(self.early_strides)  # JSON gives a list
-        check_angle_bins(self.angle_bins)
-        if not isinstance(self.mask_shape, bool):
-            raise ValueError(f"mask_shape must be true or false, got {self.mask_shape!r}")
-        check_angle_quality(self.angle_quality, self.angle_bins)
         for key, most in _SIZE_LIMITS.items():
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -117,8 +106,6 @@ class GraspSAMConfig:
                 raise ValueError(f"{key} is {value}; at most {most} is supported")
         if self.img_size is not None and not (isinstance(self.img_size, int) and 16 <= self.img_size <= 4096):
             raise ValueError(f"img_size must be an integer in [16, 4096], got {self.img_size!r}")
-        if not 1 <= self.zoom_min_side <= 100_000:
-            raise ValueError(f"zoom_min_side must be in [1, 100000], got {self.zoom_min_side}")
         if not isinstance(self.sam_overrides, dict):
             raise ValueError(f"sam_overrides must be a mapping, got {type(self.sam_overrides).__name__}")
         stack: list[Any] = [self.sam_overrides]
@@ -136,6 +123,8 @@ class GraspSAMConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> GraspSAMConfig:
+        if isinstance(data, dict):
+            data = drop_removed_keys(data, REMOVED_CONFIG_KEYS, "GraspSAMConfig")
         check_keys(cls, data, "GraspSAMConfig")
         return cls(**data)
 
@@ -147,10 +136,9 @@ class GraspSAMConfig:
 class ImageFeatures:
     """What the decoder needs from an image, computed once and shared by all its prompts.
 
-    ``embedding [B, 256, S/16, S/16]``; ``interm``: the encoder's early features fused by the G.S.
-    block, one per ``early_strides`` entry, channels-last (``[B, S/16, S/16, Cv]`` for the paper's
-    ``interm[0]``, ``[B, S/4, S/4, Cv4]`` for stride 4; the encoder's other intermediate features
-    are not kept);
+    ``embedding [B, 256, S/16, S/16]``; ``interm``: ``[interm[0]]``, the encoder's early feature that
+    the G.S. block fuses, channels-last ``[B, S/16, S/16, Cv]`` (the encoder's other intermediate
+    features are not kept);
     ``mask_features``/``grasp_features [B, 32, S/4, S/4]``: the prompt-independent half of the G.S.
     block.
     """
@@ -167,18 +155,13 @@ class ImageFeatures:
 @dataclass
 class GraspOutput:
     """Model outputs, each ``[B, P, S/4, S/4]``: mask logits, quality (>= 0), cos 2θ, sin 2θ, and
-    width (opening / ``width_scale``, >= 0). A model with ``angle_bins = A`` also gives the bin logits
-    ``angle_logits`` ``[B, P, A, S/4, S/4]`` (the loss trains them), and cos 2θ, sin 2θ are the
-    unit vector of the angle they pick. With ``angle_quality`` also ``width_bins`` ``[B, P, A, S/4, S/4]``,
-    the opening per angle bin; ``angle_logits`` are then per-angle quality logits (sigmoid)."""
+    width (opening / ``width_scale``, >= 0)."""
 
     mask: torch.Tensor
     quality: torch.Tensor
     angle_cos: torch.Tensor
     angle_sin: torch.Tensor
     width: torch.Tensor
-    angle_logits: torch.Tensor | None = None
-    width_bins: torch.Tensor | None = None
 
     def as_dict(self) -> dict[str, torch.Tensor]:
         return {k: getattr(self, k) for k in OUTPUT_FIELDS}
@@ -188,11 +171,9 @@ class GraspOutput:
         return 0.5 * torch.atan2(self.angle_sin, self.angle_cos)
 
 
-def early_feature_dim(sam: nn.Module, stride: int = 16) -> int:
+def early_feature_dim(sam: nn.Module) -> int:
     """Channels ``Cv`` of the early feature, read from the module structure (no forward pass)."""
     encoder = sam.image_encoder
-    if stride == 4:
-        return int(_stage0_merge(sam).conv1.c.in_channels)
     declared = getattr(encoder, "interm_dim", None)
     if isinstance(declared, int):
         return declared
@@ -203,16 +184,6 @@ def early_feature_dim(sam: nn.Module, stride: int = 16) -> int:
     if len(groups) < 2:
         raise ValueError("MobileSAM encoder needs at least two attention stages for the early feature")
     return block_width(groups[1][0][1])
-
-
-def _stage0_merge(sam: nn.Module) -> nn.Module:
-    """TinyViT's merge after its convolutional stage 0, whose input is the S/4 stage-0 output."""
-    layers = getattr(sam.image_encoder, "layers", None)
-    merge = getattr(layers[0], "downsample", None) if layers is not None and len(layers) else None
-    if sam.family != "mobile_sam" or merge is None:
-        raise ValueError("early stride 4 needs a MobileSAM (TinyViT) encoder, whose convolutional "
-                         f"stage 0 gives an S/4 feature; this backbone is {sam.family!r}")
-    return merge
 
 
 class GraspSAM(nn.Module):
@@ -243,36 +214,22 @@ class GraspSAM(nn.Module):
             lora_alpha=config.lora_alpha,
         )
         transformer_dim = sam.mask_decoder.iou_token.weight.shape[1]
-        strides = self.config.early_strides
-        early_dims = [early_feature_dim(sam, stride) for stride in strides]
-        self.decoder = GraspDecoder(
-            early_dims, config.fusion_dim, transformer_dim, strides, config.angle_bins, config.mask_shape,
-            config.angle_quality,
-        )
+        self.decoder = GraspDecoder(early_feature_dim(sam), config.fusion_dim, transformer_dim)
 
         self.sam_source: str | None = None  # set by the builders: where SAM's weights came from
-        # Early features the encoder does not return are taken by hooks, per stride, only while
-        # encode_backbone runs (direct encoder calls keep nothing alive).
-        self._captured: dict[int, torch.Tensor] = {}
+        # An early feature the encoder does not return is taken by a hook, only while encode_backbone
+        # runs (direct encoder calls keep nothing alive).
+        self._captured: torch.Tensor | None = None
         self._capturing = False
-        self._hooked: set[int] = set()
-        if 4 in strides:
-            # The stage-0 output is the input of its merge, [B, Cv4, S/4, S/4]; no adapter reaches it.
-            _stage0_merge(sam).register_forward_pre_hook(self._capture_stage0)
-            self._hooked.add(4)
-        if 16 in strides and sam.family == "efficient_sam" and self.adapter is not None:
+        self._hooked = sam.family == "efficient_sam" and self.adapter is not None
+        if self._hooked:
             # EfficientSAM: the official code records interm[0] before block 0's adapter runs, so the
             # early feature is the frozen block-0 output. A hook placed ahead of the adapter's keeps that.
             sam.image_encoder.blocks[0].register_forward_hook(self._capture_block0, prepend=True)
-            self._hooked.add(16)
 
     def _capture_block0(self, module: nn.Module, inputs: Any, output: torch.Tensor) -> None:
         if self._capturing:
-            self._captured[16] = output
-
-    def _capture_stage0(self, module: nn.Module, inputs: tuple[torch.Tensor, ...]) -> None:
-        if self._capturing:
-            self._captured[4] = inputs[0]
+            self._captured = output
 
     # -- properties ---------------------------------------------------------------------------
     @property
@@ -305,37 +262,31 @@ class GraspSAM(nn.Module):
         return [(n, p) for n, p in self.named_parameters() if p.requires_grad]
 
     # -- forward ------------------------------------------------------------------------------
-    def encode_backbone(self, images: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """The SAM image encoder (and adapter): ``(embedding [B, 256, S/16, S/16], early features)``,
-        one ``[B, C, h, h]`` map per ``early_strides`` entry. Frozen without an adapter."""
+    def encode_backbone(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The SAM image encoder (and adapter): ``(embedding [B, 256, S/16, S/16], early feature
+        [B, Cv, S/16, S/16])``. Frozen without an adapter."""
         s = self.img_size
         if images.ndim != 4 or images.shape[1] != 3 or tuple(images.shape[2:]) != (s, s):
             raise ValueError(f"images must be [B, 3, {s}, {s}] (preprocessed), got {tuple(images.shape)}")
-        self._captured, self._capturing = {}, True
+        self._captured, self._capturing = None, True
         try:
             embedding, interm = self.sam.image_encoder(images)
         finally:
             self._capturing = False
-        captured, self._captured = self._captured, {}
-        missing = sorted(self._hooked - set(captured))
-        if missing:
-            raise RuntimeError(f"the image encoder's early-feature hooks for strides {missing} did not run")
-        early = []
-        for stride in self.config.early_strides:
-            if stride == 4:  # TinyViT's stage-0 output, a [B, C, S/4, S/4] map already
-                early.append(captured[4])
-            elif 16 in captured:  # EfficientSAM's block-0 output, tokens [B, h*h, C]
-                early.append(captured[16].reshape(interm[0].shape).permute(0, 3, 1, 2))
-            else:
-                early.append(interm[0].permute(0, 3, 1, 2))
-        return embedding, early
+        captured, self._captured = self._captured, None
+        if self._hooked:
+            if captured is None:
+                raise RuntimeError("the image encoder's early-feature hook (block 0) did not run")
+            # EfficientSAM's block-0 output, tokens [B, h*h, C]
+            return embedding, captured.reshape(interm[0].shape).permute(0, 3, 1, 2)
+        return embedding, interm[0].permute(0, 3, 1, 2)
 
-    def complete_backbone_features(self, embedding: torch.Tensor, early: list[torch.Tensor]) -> ImageFeatures:
+    def complete_backbone_features(self, embedding: torch.Tensor, early: torch.Tensor) -> ImageFeatures:
         """``encode_backbone``'s output -> :class:`ImageFeatures` (runs the trainable G.S. half)."""
         mask_features, grasp_features = self.decoder.image_features(embedding, early)
-        # Only the fused early features are kept; dropping ViT's other 11 block outputs frees ~37 MB
+        # Only the fused early feature is kept; dropping ViT's other 11 block outputs frees ~37 MB
         # per image at 1024.
-        return ImageFeatures(embedding, [e.permute(0, 2, 3, 1) for e in early], mask_features, grasp_features)
+        return ImageFeatures(embedding, [early.permute(0, 2, 3, 1)], mask_features, grasp_features)
 
     def encode_image(self, images: torch.Tensor) -> ImageFeatures:
         """Encode preprocessed images ``[B, 3, S, S]`` once; reuse the result for any prompts."""
@@ -378,11 +329,7 @@ class GraspSAM(nn.Module):
         out = self.decoder(
             self.sam.mask_decoder, src, encoder.get_dense_pe(), sparse, mask_features, grasp_features
         )
-        fields = {k: out[k].view(b, p, *out[k].shape[-2:]) for k in OUTPUT_FIELDS}
-        for key in ("angle_logits", "width_bins"):
-            if key in out:
-                fields[key] = out[key].view(b, p, *out[key].shape[-3:])
-        return GraspOutput(**fields)
+        return GraspOutput(**{k: out[k].view(b, p, *out[k].shape[-2:]) for k in OUTPUT_FIELDS})
 
     def forward(
         self,

@@ -14,11 +14,6 @@ An object usually has positives across its short axis *and* wide ones along its 
 mixes the two at random, and a regression trained on that mix predicts their average: an angle and
 opening that neither positive had.
 
-**Per-angle targets** (:func:`draw_angle_bin_maps`, for a model whose angle bins carry their own
-quality, ``GraspSAMConfig.angle_quality``): the same centre thirds, drawn into every angle bin within a
-tolerance of the rectangle's angle, so a pixel that rectangles at several angles cover keeps all of
-them, each with its own opening.
-
 **Decoding** (:func:`decode_grasp_maps`) follows the field's post-processing (GG-CNN's
 ``post_process_output`` + ``detect_grasps``, used by GraspSAM's ``eval.py``), in torch and batched:
 Gaussian smoothing (σ 2 on quality, 2 on the angle, 1 on the width; ``scipy.ndimage`` 'nearest'
@@ -81,8 +76,7 @@ def _filled_regions(
 ) -> Iterator[tuple[int, tuple[slice, slice], np.ndarray]]:
     """``(index, slices, inside)`` of each rectangle's filled part on the map, in drawing order (later
     ones overwrite earlier ones; ``overlap``, module docstring); rectangles off the map are skipped.
-    ``inside`` is a boolean mask over the bounding box ``slices``. Checks the arguments both target
-    drawers share."""
+    ``inside`` is a boolean mask over the bounding box ``slices``. Checks the arguments."""
     h, w = int(shape[0]), int(shape[1])
     if h <= 0 or w <= 0:
         raise ValueError(f"map shape must be positive, got {shape}")
@@ -162,53 +156,6 @@ def draw_grasp_maps(
         maps.width[outside] = 0.0
     return maps
 
-
-ANGLE_BIN_TOLERANCE = 1.0  # in bins: a positive labels every bin whose centre lies this close to its angle
-
-
-def draw_angle_bin_maps(
-    grasps: Grasps,
-    shape: tuple[int, int],
-    bins: int,
-    *,
-    width_scale: float,
-    stride: float = 1.0,
-    mask: np.ndarray | None = None,
-    fraction: float = 1.0 / 3.0,
-    overlap: str = "last",
-    tolerance: float = ANGLE_BIN_TOLERANCE,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per-angle targets ``(quality, width)``, each ``(bins, H, W)`` float32, for a model whose angle bins
-    carry their own grasp quality (``GraspSAMConfig.angle_quality``).
-
-    Bin ``k`` covers angles around ``-pi/2 + (k + 0.5) * pi / bins`` (the decoder's bins). Each rectangle
-    fills its centre third (as :func:`draw_grasp_maps`) in every bin whose centre is within
-    ``tolerance`` bins of its angle, modulo pi: 2 or 3 bins at tolerance 1. Where rectangles of one bin
-    overlap, ``overlap`` picks the opening as in :func:`draw_grasp_maps`. A pixel that two positives at
-    different angles cover keeps both: the target is a set of valid angles, not one of them.
-    """
-    h, w = int(shape[0]), int(shape[1])
-    if isinstance(bins, bool) or not isinstance(bins, int) or bins < 2:
-        raise ValueError(f"bins must be an integer >= 2, got {bins!r}")
-    if not tolerance >= 0.5:
-        # Below half a bin an angle midway between two centres would label no bin at all.
-        raise ValueError(f"tolerance must be >= 0.5 bins, got {tolerance}")
-    regions = list(_filled_regions(grasps, (h, w), width_scale, stride, fraction, overlap))
-    outside = _outside(mask, (h, w))
-    q = np.zeros((bins, h, w), np.float32)
-    wid = np.zeros((bins, h, w), np.float32)
-    bin_pos = (np.asarray(grasps.angle, np.float64) + np.pi / 2) / (np.pi / bins) - 0.5
-    k = np.arange(bins)
-    opening = np.clip(grasps.width, 0.0, width_scale) / width_scale
-    for i, (sy, sx), inside in regions:
-        near = np.abs(np.remainder(k - bin_pos[i] + bins / 2, bins) - bins / 2) <= tolerance + 1e-9
-        for b in np.flatnonzero(near):
-            q[b, sy, sx][inside] = 1.0
-            wid[b, sy, sx][inside] = opening[i]
-    if outside is not None:
-        q[:, outside] = 0.0
-        wid[:, outside] = 0.0
-    return q, wid
 
 # --- decoding -----------------------------------------------------------------------------------
 

@@ -17,6 +17,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 from graspsam.structures.grasp_maps import MAP_OVERLAPS
 from graspsam.structures.prompts import PROMPT_KINDS
+from graspsam.utils.config import RemovedKeys, drop_removed_keys, is_number
 
 PROMPT_TYPES = tuple(k for k in PROMPT_KINDS if k != "text")  # training prompts come from masks
 PRECISIONS = ("32", "32-true", "bf16-mixed", "bf16-true", "16-mixed")
@@ -41,6 +42,28 @@ def bf16_cpu_warning(precision: str, accelerator: str) -> str | None:
             "emulated and trains many times slower than float32; use precision 32 on this machine")
 
 
+def _is_paper_strides(value: Any) -> bool:
+    return value is None or (isinstance(value, (list, tuple)) and list(value) == [16])
+
+
+# Decoder and object-zoom options of earlier versions (not the paper's), by section. Saved run configs
+# and training checkpoints carry their keys at the defaults, which are what this version does.
+REMOVED_KEYS: dict[str, RemovedKeys] = {
+    "model.": {
+        "early_strides": (_is_paper_strides, "null or [16]"),
+        "angle_bins": (lambda v: is_number(v, 0), "0"),
+        "angle_quality": (lambda v: v is False, "false"),
+        "mask_shape": (lambda v: v is False, "false"),
+    },
+    "data.": {
+        "zoom": (lambda v: is_number(v, 0), "0"),
+        "zoom_min_side": (lambda v: is_number(v, 64), "64"),
+        "zoom_prob": (lambda v: is_number(v, 0.5), "0.5"),
+    },
+    "loss.": {"angle_bin_weight": (lambda v: is_number(v, 1), "1.0")},
+}
+
+
 @dataclass
 class ModelConfig:
     arch: str = "graspsam"  # graspsam | ggcnn | grconvnet (the baselines train on masked images)
@@ -57,17 +80,6 @@ class ModelConfig:
     # GraspSAM only: the middle width of the grasp decoder's early-feature upsamplers (None: the
     # registered model's, e.g. 128 for MobileSAM). The exported config carries it.
     fusion_dim: int | None = None
-    # GraspSAM only: the strides of the early features the decoder adds, [16] (the paper), [4] (TinyViT's
-    # stage-0 map) or [16, 4] (None: the registered model's, [16]). The exported config carries it.
-    early_strides: list[int] | None = None
-    # GraspSAM only: classify the grasp angle over this many bins instead of regressing cos 2t, sin 2t
-    # (0: the paper; modeling/grasp_decoder.py). The loss then trains the bins with loss.angle_bin_weight.
-    angle_bins: int = 0
-    # GraspSAM only, with angle_bins: each angle bin carries its own grasp quality and opening, trained on
-    # per-angle targets (modeling/grasp_decoder.py; the loss: losses.angle_quality_loss).
-    angle_quality: bool = False
-    # GraspSAM only: the grasp branch also sees the prompt's predicted mask (modeling/grasp_decoder.py).
-    mask_shape: bool = False
     # Baselines only: their published input resolution (GG-CNN 300, GR-ConvNet 224) and channels.
     baseline_input_size: int | None = None
     baseline_modality: str = "rgb"  # rgb | depth | rgbd
@@ -94,14 +106,6 @@ class DataConfig:
     # Training images only: "none" (the paper) or "dihedral" (a seeded one of the 8 quarter-turn /
     # mirror symmetries per sample and epoch; cached encoder features are kept per symmetry).
     augment: str = "none"
-    # Object zoom (0: off, the paper): train on crops around the prompted object as well as on whole
-    # images. A crop is a square ``zoom`` times the object's longer side (at least ``zoom_min_side``
-    # pixels), taken with probability ``zoom_prob`` per training sample and epoch and always for
-    # validation; the exported model's predictor then refines each prompt on such a crop
-    # (docs/training.md). Deterministic per sample, so cached encoder outputs stay valid.
-    zoom: float = 0.0
-    zoom_min_side: int = 64
-    zoom_prob: float = 0.5
 
 
 @dataclass
@@ -141,10 +145,6 @@ class LossConfig:
     # quality / rank_temperature over the whole map.
     quality_rank_weight: float = 0.0
     quality_rank_temperature: float = 0.1
-    # Models with model.angle_bins: weight of the angle-bin cross-entropy on the ground-truth grasp pixels,
-    # which replaces the cos and sin terms (losses.angle_bin_loss); with model.angle_quality, of the
-    # per-angle quality BCE, which replaces the quality and angle terms (losses.angle_quality_loss).
-    angle_bin_weight: float = 1.0
 
 
 @dataclass
@@ -185,18 +185,6 @@ class TrainerConfig:
     reuse_cpu_memory: bool = True
 
 
-def _check_graspsam_option(m: ModelConfig, name: str, check: Any = None) -> None:
-    """A set ``model.<name>``: refused for the baselines, and checked by the modeling's own ``check``
-    with the error named as the config key."""
-    if m.arch != "graspsam":
-        raise ValueError(f"model.{name} is a GraspSAM option")
-    if check is not None:
-        try:
-            check(getattr(m, name))
-        except ValueError as err:
-            raise ValueError(f"model.{err}") from None
-
-
 @dataclass
 class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -225,22 +213,12 @@ class TrainConfig:
             raise ValueError(f"loss.mask_loss must be mse or dice_bce, got {self.loss.mask_loss!r}")
         if self.data.augment not in AUGMENTS:
             raise ValueError(f"data.augment must be one of {AUGMENTS}, got {self.data.augment!r}")
-        if self.data.zoom < 0 or (self.data.zoom and self.data.zoom < 1):
-            raise ValueError(f"data.zoom must be 0 (off) or >= 1, got {self.data.zoom}")
-        if self.data.zoom_min_side < 1 or not 0 <= self.data.zoom_prob <= 1:
-            raise ValueError("data.zoom_min_side must be >= 1 and data.zoom_prob in [0, 1]")
         if m.fusion_dim is not None and (m.arch != "graspsam" or m.fusion_dim < 1):
             raise ValueError(f"model.fusion_dim is a GraspSAM option and must be >= 1, got {m.fusion_dim}")
         if m.fusion_dim is not None and m.fusion_dim > 4096:  # checked here, before any data is read
             raise ValueError(f"model.fusion_dim is {m.fusion_dim}; at most 4096 is supported")
         if m.img_size is not None and not 16 <= m.img_size <= 4096:
             raise ValueError(f"model.img_size must be in [16, 4096], got {m.img_size}")
-        from graspsam.modeling.grasp_decoder import check_angle_bins, check_angle_quality, check_early_strides
-
-        if m.early_strides is not None:
-            _check_graspsam_option(m, "early_strides", check_early_strides)
-        if self.data.zoom and m.arch != "graspsam":
-            raise ValueError("data.zoom is a GraspSAM option (its predictor refines on the crop)")
         if self.data.map_overlap not in MAP_OVERLAPS:
             raise ValueError(f"data.map_overlap must be one of {MAP_OVERLAPS}, got {self.data.map_overlap!r}")
         if self.loss.width_under_weight <= 0:
@@ -248,14 +226,6 @@ class TrainConfig:
         if self.loss.geometry_region not in GEOMETRY_REGIONS:
             raise ValueError(f"loss.geometry_region must be one of {GEOMETRY_REGIONS}, "
                              f"got {self.loss.geometry_region!r}")
-        if m.angle_bins:
-            _check_graspsam_option(m, "angle_bins", check_angle_bins)
-        if m.mask_shape:
-            _check_graspsam_option(m, "mask_shape")
-        if m.angle_quality:
-            _check_graspsam_option(m, "angle_quality", lambda v: check_angle_quality(v, m.angle_bins))
-        if self.loss.angle_bin_weight < 0:
-            raise ValueError(f"loss.angle_bin_weight must be >= 0, got {self.loss.angle_bin_weight}")
         if self.loss.quality_rank_weight < 0 or self.loss.quality_rank_temperature <= 0:
             raise ValueError("loss.quality_rank_weight must be >= 0 and loss.quality_rank_temperature > 0, "
                              f"got {self.loss.quality_rank_weight} and {self.loss.quality_rank_temperature}")
@@ -310,6 +280,8 @@ ALIASES = {
 def _from_dict(cls: type, data: dict[str, Any], where: str) -> Any:
     if not isinstance(data, dict):
         raise ValueError(f"config section {where or '<root>'!r} must be a mapping, got {type(data).__name__}")
+    if where in REMOVED_KEYS:
+        data = drop_removed_keys(data, REMOVED_KEYS[where], "config", where)
     hints = get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(data) - names
@@ -403,7 +375,8 @@ def apply_overrides(config: TrainConfig, overrides: list[str]) -> TrainConfig:
             if not isinstance(section, dict) or part not in section:
                 raise ValueError(f"override {item!r}: unknown config section {part!r}")
             section = section[part]
-        if not isinstance(section, dict) or parts[-1] not in section:
+        removed = REMOVED_KEYS.get(".".join(parts[:-1]) + ".", {})
+        if not isinstance(section, dict) or (parts[-1] not in section and parts[-1] not in removed):
             raise ValueError(f"override {item!r}: unknown config key {key!r}")
         section[parts[-1]] = _yaml_scalar(value)
     return TrainConfig.from_dict(data)

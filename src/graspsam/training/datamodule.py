@@ -130,13 +130,9 @@ class PromptedView(Dataset):
         prompt: str,
         fixed: bool = False,
         augment: str = "none",
-        zoom: float = 0.0,
-        zoom_min_side: int = 64,
-        zoom_prob: float = 0.5,
     ) -> None:
         self.dataset = dataset
         self.augment = augment
-        self.zoom, self.zoom_min_side, self.zoom_prob = float(zoom), int(zoom_min_side), float(zoom_prob)
         self.fixed = fixed  # validation: the same prompts every epoch
         self.transform = transform
         self.seed = seed
@@ -165,16 +161,6 @@ class PromptedView(Dataset):
             # Its own stream: the transform's draws (the prompt) keep theirs.
             dihedral = int(np.random.default_rng([self.seed, epoch, index, 3]).integers(DIHEDRAL))
             sample = dihedral_sample(sample, dihedral)
-        zoomed = None
-        if self.zoom:
-            from graspsam.data.transforms import zoom_sample
-
-            # Validation always scores the zoomed pass: the one the predictor takes its grasps from.
-            zoomed = self.fixed or bool(
-                np.random.default_rng([self.seed, epoch, index, 5]).random() < self.zoom_prob
-            )
-            if zoomed:
-                sample = zoom_sample(sample, self.zoom, self.zoom_min_side)
         if self.transform is not None:
             sample = self.transform(
                 sample, rng=np.random.default_rng([self.seed, epoch, index]), prompt=prompt
@@ -183,8 +169,6 @@ class PromptedView(Dataset):
         sample["index"] = index
         if dihedral is not None:
             sample["dihedral"] = dihedral
-        if zoomed is not None:
-            sample["zoomed"] = int(zoomed)
         return sample
 
 
@@ -276,8 +260,7 @@ class GraspDataModule(L.LightningDataModule):
         t, d = self.config.trainer, self.config.data
         data = _limit(self._train, d.max_train_samples)
         view = PromptedView(data, self._transform, t.seed, self.config.prompt.train,
-                            augment=d.augment, zoom=d.zoom, zoom_min_side=d.zoom_min_side,
-                            zoom_prob=d.zoom_prob)
+                            augment=d.augment)
         rank, world = self._rank()
         self.train_sampler = ResumableSampler(len(view), t.batch_size, t.seed, True, rank, world)
         return ResumableDataLoader(
@@ -294,8 +277,7 @@ class GraspDataModule(L.LightningDataModule):
             return []
         t, d = self.config.trainer, self.config.data
         data = _limit(self._val, d.max_val_samples)
-        view = PromptedView(data, self._transform, t.seed + 1, self.config.prompt.val, fixed=True,
-                            zoom=d.zoom, zoom_min_side=d.zoom_min_side)
+        view = PromptedView(data, self._transform, t.seed + 1, self.config.prompt.val, fixed=True)
         rank, world = self._rank()
         # Fixed order and fixed prompts: the validation loss is comparable from epoch to epoch.
         sampler = ResumableSampler(len(view), t.batch_size, t.seed + 1, False, rank, world)
@@ -318,14 +300,13 @@ def default_transform(config: TrainConfig, model: Any = None) -> Callable[..., d
         return baseline_transform(config)
     if model is None:
         raise ValueError("the GraspSAM transform needs the model (input size, family, width_scale)")
-    cfg = getattr(model, "config", None)
-    bins = int(cfg.angle_bins) if cfg is not None and getattr(cfg, "angle_quality", False) else 0
     return graspsam_transform(int(model.img_size), str(model.family), float(model.width_scale),
-                              map_overlap=config.data.map_overlap, angle_quality_bins=bins)
+                              map_overlap=config.data.map_overlap)
 
 
-def graspsam_transform(img_size: int, family: str, width_scale: float, map_overlap: str = "last",
-                       angle_quality_bins: int = 0) -> Callable[..., dict[str, Any]]:
+def graspsam_transform(
+    img_size: int, family: str, width_scale: float, map_overlap: str = "last"
+) -> Callable[..., dict[str, Any]]:
     from graspsam.data.transforms import GraspSampleTransform
 
     mode = "longest" if family == "mobile_sam" else "stretch"
@@ -333,7 +314,6 @@ def graspsam_transform(img_size: int, family: str, width_scale: float, map_overl
         kind: GraspSampleTransform(
             img_size, mode=mode, stride=4, width_scale=width_scale,
             prompt=PromptSampler(kind, seed=0), map_overlap=map_overlap,
-            angle_bins=angle_quality_bins,
         )
         for kind in ("1point", "3points", "5points", "10points", "box")
     }
@@ -344,9 +324,8 @@ def graspsam_transform(img_size: int, family: str, width_scale: float, map_overl
         # The PromptSampler seeds from an index: draw that index from our (seed, epoch, sample) stream.
         t = per_kind[prompt](sample, int(rng.integers(0, 2**31 - 1)))
         out = {"image": t["image"], "mask": t["mask_lowres"][None]}
-        for k in ("quality", "angle_cos", "angle_sin", "width", "bin_quality", "bin_width"):
-            if k in t:
-                out[k] = t[k][None]  # one prompt per image: [P=1, (A,) h, w]
+        for k in ("quality", "angle_cos", "angle_sin", "width"):
+            out[k] = t[k][None]  # one prompt per image: [P=1, h, w]
         if "point_coords" in t:
             out["point_coords"] = t["point_coords"][None]
             out["point_labels"] = t["point_labels"][None]

@@ -213,7 +213,7 @@ def export_checkpoint(
     out.mkdir(parents=True, exist_ok=True)
     state = {k.removeprefix("model."): v.contiguous() for k, v in ckpt["state_dict"].items()}
     if model is None:
-        model = build_model(config.model, config.data.zoom, config.data.zoom_min_side)
+        model = build_model(config.model)
     result = model.load_state_dict(state, strict=False)
     trainable = {n for n, p in model.named_parameters() if p.requires_grad}
     if result.unexpected_keys or trainable & set(result.missing_keys):

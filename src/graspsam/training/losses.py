@@ -10,12 +10,6 @@ ground-truth grasp fills (quality target >= 0.5), weighted lambda_3; quality kee
 opening is narrower than the target's.
 ``loss.quality_rank_weight=r`` (not the paper's) adds ``r * L_rank``, a listwise ranking term on the
 quality map (:func:`quality_rank_loss`).
-A model with ``model.angle_bins`` (not the paper's) has its angle trained by
-``loss.angle_bin_weight * L_bins`` (:func:`angle_bin_loss`) on the ground-truth grasp pixels whatever
-``geometry_region`` says, in place of the cos and sin terms. With ``model.angle_quality`` the bins are
-per-angle grasps: ``loss.angle_bin_weight * L_bin_quality`` (:func:`angle_quality_loss`, against the
-``bin_quality`` targets) replaces the quality, cos and sin terms, and the width term is taken per bin
-on the (pixel, bin) pairs a ground-truth grasp fills (``bin_width`` targets).
 
 Deviations from the official code, on purpose: the weights follow the paper (the code put 2 on the grasp
 term and 1 on the mask term); ``L_mask`` is MSE between sigmoid(logits) and the mask as the paper says,
@@ -65,49 +59,6 @@ def quality_rank_loss(quality: torch.Tensor, positive: torch.Tensor, temperature
     log_all = torch.logsumexp(scores, dim=1)
     log_pos = torch.logsumexp(scores.masked_fill(~pos, float("-inf")), dim=1)
     return log_all - log_pos
-
-
-ANGLE_BIN_SIGMA = 1.0  # target spread, in bins: a 9° label error near a bin edge costs little
-
-
-def angle_bin_loss(
-    logits: torch.Tensor, angle_cos: torch.Tensor, angle_sin: torch.Tensor, weight: torch.Tensor
-) -> torch.Tensor:
-    """Per-item cross-entropy of angle-bin logits ``[N, A, H, W]`` against the target angle, on the
-    pixels where ``weight`` ``[N, H, W]`` is 1; 0 for an item with none. Returns ``[N]``.
-
-    The target angle ``t = atan2(sin, cos) / 2`` becomes a circular Gaussian over the bins (σ
-    :data:`ANGLE_BIN_SIGMA` bins around its continuous bin position), so neighbouring bins share the
-    label and a 1° change never flips it from one bin to the next; bins follow
-    :func:`graspsam.modeling.grasp_decoder.angle_bin_centers`.
-    """
-    bins = logits.shape[1]
-    theta = 0.5 * torch.atan2(angle_sin.float(), angle_cos.float())  # [N, H, W] in (-pi/2, pi/2]
-    pos = (theta + torch.pi / 2) / (torch.pi / bins) - 0.5  # continuous bin index
-    k = torch.arange(bins, device=logits.device, dtype=torch.float32).view(1, bins, 1, 1)
-    d = torch.remainder(k - pos[:, None] + bins / 2, bins) - bins / 2  # circular distance in bins
-    target = torch.softmax(-0.5 * (d / ANGLE_BIN_SIGMA) ** 2, dim=1)
-    ce = -(target * torch.log_softmax(logits.float(), dim=1)).sum(1)  # [N, H, W]
-    w = weight.float()
-    return (ce * w).flatten(1).sum(1) / w.flatten(1).sum(1).clamp_min(1.0)
-
-
-def angle_quality_loss(
-    logits: torch.Tensor, target: torch.Tensor, fg: torch.Tensor, fg_weight: float, bg_weight: float
-) -> torch.Tensor:
-    """Per-item binary cross-entropy of per-angle quality logits ``[N, A, H, W]`` against the per-angle
-    targets ``[N, A, H, W]`` in [0, 1], summed over the bins, averaged over the object pixels ``fg``
-    ``[N, H, W]`` (weight ``fg_weight``) and the other pixels (``bg_weight``), as the paper weighs its
-    quality map. Returns ``[N]``; an item without object pixels has only the background term.
-    """
-    bce = F.binary_cross_entropy_with_logits(logits.float(), target.float(), reduction="none").sum(1)
-    fgf = fg.float()
-    bgf = 1.0 - fgf
-
-    def mean(w: torch.Tensor) -> torch.Tensor:
-        return (bce * w).flatten(1).sum(1) / w.flatten(1).sum(1).clamp_min(1.0)
-
-    return fg_weight * mean(fgf) + bg_weight * mean(bgf)
 
 
 def dice_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -176,20 +127,13 @@ class GraspLoss(torch.nn.Module):
         grasp = quality.new_zeros(())
         on_grasp = None
         grasp_pixels = None
-        angle_logits = getattr(pred, "angle_logits", None)
-        width_bins = getattr(pred, "width_bins", None)
-        if width_bins is not None:
-            grasp = self._angle_quality_terms(angle_logits, width_bins, target, fg, terms)
-        if cfg.geometry_region == "grasp" or cfg.quality_rank_weight > 0 or angle_logits is not None:
+        if cfg.geometry_region == "grasp" or cfg.quality_rank_weight > 0:
             # >= 0.5: where targets come resized, edge pixels blend a grasp's angle with the fill value
             # (angle 0, width 0); only pixels mostly inside a grasp teach its geometry or its rank.
             grasp_pixels = flat(target["quality"], "bilinear").float() >= 0.5
         if cfg.geometry_region == "grasp":
             on_grasp = grasp_pixels.float()
-        # Per-angle bins carry quality, angle and width themselves (_angle_quality_terms).
-        for key in GRASP_KEYS if width_bins is None else ():
-            if angle_logits is not None and key in ("angle_cos", "angle_sin"):
-                continue  # the bins carry the angle (below)
+        for key in GRASP_KEYS:
             p = getattr(pred, key).reshape(-1, *size).float()
             t = flat(target[key], "bilinear").float()
             under = cfg.width_under_weight if key == "width" else 1.0
@@ -202,15 +146,6 @@ class GraspLoss(torch.nn.Module):
             term = per_item.mean()
             terms[f"grasp_{key}"] = term.detach()
             grasp = grasp + weights[key] * term
-        if angle_logits is not None and width_bins is None:
-            bins = angle_bin_loss(
-                angle_logits.reshape(-1, angle_logits.shape[-3], *size),
-                flat(target["angle_cos"], "bilinear"),
-                flat(target["angle_sin"], "bilinear"),
-                grasp_pixels.float(),
-            ).mean()
-            terms["grasp_angle_bins"] = bins.detach()
-            grasp = grasp + cfg.angle_bin_weight * bins
         if cfg.quality_rank_weight > 0:
             rank = quality_rank_loss(quality.reshape(-1, *size), grasp_pixels, cfg.quality_rank_temperature)
             terms["grasp_rank"] = rank.mean().detach()
@@ -232,37 +167,3 @@ class GraspLoss(torch.nn.Module):
             total = total + cfg.mask_weight * mask
         terms["total"] = total.detach()
         return LossOutput(total=total, terms=terms)
-
-    def _angle_quality_terms(
-        self,
-        logits: torch.Tensor,
-        widths: torch.Tensor,
-        target: dict[str, torch.Tensor],
-        fg: torch.Tensor,
-        terms: dict[str, torch.Tensor],
-    ) -> torch.Tensor:
-        """The grasp loss of a model whose angle bins carry their own quality and opening."""
-        cfg = self.config
-        missing = [k for k in ("bin_quality", "bin_width") if k not in target]
-        if missing:
-            raise ValueError(f"a model with angle_quality needs the per-angle targets {missing} in the batch "
-                             "(GraspSampleTransform(angle_bins=A); the training datamodule adds them)")
-        bins, size = logits.shape[-3], tuple(logits.shape[-2:])
-        n = fg.shape[0]
-
-        def per_bin(x: torch.Tensor, name: str) -> torch.Tensor:
-            if tuple(x.shape[-3:]) != (bins, *size) or x.numel() != n * bins * size[0] * size[1]:
-                raise ValueError(f"target {name!r} must be [..., {bins}, {size[0]}, {size[1]}] like the "
-                                 f"model's bins, got {tuple(x.shape)}")
-            return x.reshape(n, bins, *size).float()
-
-        t_q = per_bin(target["bin_quality"], "bin_quality")
-        t_w = per_bin(target["bin_width"], "bin_width")
-        q = angle_quality_loss(logits.reshape(n, bins, *size), t_q, fg, cfg.fg_weight, cfg.bg_weight).mean()
-        on = (t_q >= 0.5).float()
-        w = masked_mse(widths.reshape(n, bins * size[0], size[1]).float(), t_w.reshape(n, -1, size[1]),
-                       on.reshape(n, -1, size[1]), cfg.width_under_weight)
-        w = cfg.fg_weight * w.mean()
-        terms["grasp_bin_quality"] = q.detach()
-        terms["grasp_width"] = w.detach()
-        return cfg.angle_bin_weight * q + cfg.width_weight * w

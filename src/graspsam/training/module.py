@@ -26,23 +26,10 @@ from graspsam.training.config import ModelConfig, TrainConfig
 from graspsam.training.losses import GraspLoss
 
 
-def build_model(config: ModelConfig, zoom: float = 0.0, zoom_min_side: int = 64) -> nn.Module:
-    """The network a :class:`ModelConfig` names: GraspSAM from the model registry, or a baseline.
-
-    ``zoom`` / ``zoom_min_side`` (``data.zoom``) go into GraspSAM's config, so that its exported
-    checkpoint tells the predictor to refine on object crops as it was trained to."""
+def build_model(config: ModelConfig) -> nn.Module:
+    """The network a :class:`ModelConfig` names: GraspSAM from the model registry, or a baseline."""
     if config.arch == "graspsam":
-        extra = {"zoom": float(zoom), "zoom_min_side": int(zoom_min_side)} if zoom else {}
-        if config.fusion_dim is not None:
-            extra["fusion_dim"] = int(config.fusion_dim)
-        if config.early_strides is not None:
-            extra["early_strides"] = tuple(int(v) for v in config.early_strides)
-        if config.angle_bins:
-            extra["angle_bins"] = int(config.angle_bins)
-        if config.mask_shape:
-            extra["mask_shape"] = True
-        if config.angle_quality:
-            extra["angle_quality"] = True
+        extra = {} if config.fusion_dim is None else {"fusion_dim": int(config.fusion_dim)}
         if config.init_weights:
             model = build_graspsam_at(config.graspsam_name, config.img_size, None, **extra)
             return init_from_saved(model, config.init_weights)
@@ -93,8 +80,8 @@ class FeatureCache:
     """Frozen-encoder outputs per sample, so that without an adapter only the first epoch pays for the
     image encoder. In memory by default; with ``directory``, one safetensors file per sample.
 
-    Keyed by sample index and, with ``data.augment=dihedral`` / ``data.zoom``, by the symmetry applied
-    and whether the sample was zoomed: a key always names the same input image.
+    Keyed by sample index and, with ``data.augment=dihedral``, by the symmetry applied: a key always
+    names the same input image.
     """
 
     def __init__(self, directory: str | None = None) -> None:
@@ -178,7 +165,7 @@ class GraspModule(L.LightningModule):
         super().__init__()
         self.config = config
         if model is None:
-            model = build_model(config.model, config.data.zoom, config.data.zoom_min_side)
+            model = build_model(config.model)
         self.model = model
         self.criterion = GraspLoss(config.loss)
         # Checkpoints hold trainable weights only; on_load_checkpoint checks the keys itself.
@@ -261,8 +248,6 @@ class GraspModule(L.LightningModule):
             keys = [f"{stage}_{int(i)}" for i in batch["index"]]
             if "dihedral" in batch:
                 keys = [f"{k}_d{int(d)}" for k, d in zip(keys, batch["dihedral"])]
-            if "zoomed" in batch:
-                keys = [f"{k}_z{int(z)}" for k, z in zip(keys, batch["zoomed"])]
         features = self._encode(images, keys)
         return self.model.decode(features, coords, labels, boxes)
 
