@@ -58,8 +58,8 @@ def register(subparsers: Any) -> None:
                    "simulator's camera files)")
     p.add_argument("--zoom", type=float, default=None, metavar="K",
                    help="object zoom: answer each prompt again on a square crop K times the longer side of "
-                   "the first answer's mask (K >= 1; 0 off; default: the model's own, off for the bundled "
-                   "model); for objects that are small in the image (docs/inference.md)")
+                   "the first answer's mask (K >= 1; default: off); for objects that are small in the "
+                   "image (docs/inference.md)")
     p.add_argument("--tta", action="store_true",
                    help="test-time augmentation: every model's grasp maps averaged over the 8 flips / "
                    "quarter turns of its input (GraspSAM and the two-stage baselines alike)")

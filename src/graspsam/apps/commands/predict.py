@@ -91,8 +91,8 @@ def add_model_arguments(p: argparse.ArgumentParser) -> None:
                    "the input (8x the encoder and decoder time)")
     g.add_argument("--zoom", type=float, default=None, metavar="K",
                    help="object zoom: answer each prompt again on a square crop K times the longer side of "
-                   "the first answer's mask (K >= 1; 0 off; default: the model's own, off for the bundled "
-                   "model); for objects that are small in the image (docs/inference.md)")
+                   "the first answer's mask (K >= 1; default: off); for objects that are small in the "
+                   "image (docs/inference.md)")
 
 
 def add_depth_arguments(p: argparse.ArgumentParser) -> None:
