@@ -1,7 +1,7 @@
 """Speed levers on the image encoder, one variant per process (run each variant separately, alternating):
 
     python benchmarks/encoder_levers.py eager          # the default: eager, fast paths on
-    python benchmarks/encoder_levers.py sdpa           # TinyViT window attention via scaled_dot_product_attention
+    python benchmarks/encoder_levers.py sdpa           # TinyViT window attention through SDPA
     python benchmarks/encoder_levers.py compile        # torch.compile (inductor), fast paths on
     python benchmarks/encoder_levers.py compile-plain  # torch.compile, fast paths off
     python benchmarks/encoder_levers.py plain          # eager, fast paths off (the reference computation)
