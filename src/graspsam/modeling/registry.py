@@ -45,8 +45,6 @@ DEFAULT_MODEL = "graspsam_default"
 
 _REGISTRY: dict[str, GraspSAMConfig] = {}
 
-_REGISTRY: dict[str, GraspSAMConfig] = {}
-
 # Middle width of the early-feature upsamplers: 128 for TinyViT and ViT-t, 256 for ViT-s. The
 # official code picks 128 for EfficientSAM ViT-t by a substring accident ('vit_t' in 'eff_vit_t');
 # kept, because the paper's trainable-parameter figures were measured with it.
