@@ -211,10 +211,16 @@ def test_product_files_stay_small() -> None:
     assert not big, "files over 500 lines:\n" + "\n".join(big)
 
 
-def test_top_level_names_are_lazy_and_resolve() -> None:
+def _run_fresh(code: str) -> None:
+    """Run ``code`` in a fresh interpreter (nothing imported yet); fail with its stderr."""
     import subprocess
 
-    code = (
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+
+
+def test_top_level_names_are_lazy_and_resolve() -> None:
+    _run_fresh(
         "import sys, graspsam\n"
         "assert 'torch' not in sys.modules, 'import graspsam pulled torch'\n"
         "from graspsam import GraspPredictor, GraspResult, Grasps, Prompt\n"
@@ -222,8 +228,6 @@ def test_top_level_names_are_lazy_and_resolve() -> None:
         "from graspsam.inference.predictor import GraspPredictor as P\n"
         "assert GraspPredictor is P and callable(load_model) and 'graspsam_default' in list_models()\n"
     )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
     import graspsam
 
     try:
@@ -235,14 +239,10 @@ def test_top_level_names_are_lazy_and_resolve() -> None:
 
 
 def test_building_the_command_line_imports_no_torch() -> None:
-    import subprocess
-
-    code = (
+    _run_fresh(
         "import sys\n"
         "from graspsam.apps.cli import build_parser\n"
         "build_parser()\n"
         "heavy = sorted(m for m in ('torch', 'lightning', 'pybullet', 'fastapi') if m in sys.modules)\n"
         "assert not heavy, f'graspsam --help imports {heavy}'\n"
     )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
