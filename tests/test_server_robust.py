@@ -17,7 +17,7 @@ pytest.importorskip("httpx")
 from fastapi.testclient import TestClient
 from PIL import Image
 
-from graspsam.apps.server import _ModelSlot, create_app
+from graspsam.apps.server import ModelSlot, create_app
 from graspsam.inference.language import LanguageModelUnavailable, TextDetections
 from graspsam.inference.predictor import GraspPredictor
 from inference_standin import LiveServer, StandInGraspSAM
@@ -198,13 +198,13 @@ def test_grey_images_are_accepted_with_channels_replicated(client: TestClient) -
 
 
 def test_image_cache_is_bounded_in_bytes() -> None:
-    slot = _ModelSlot("s", lambda: GraspPredictor(StandInGraspSAM()), cache_bytes=0)
+    slot = ModelSlot("s", lambda: GraspPredictor(StandInGraspSAM()), cache_bytes=0)
     big = np.random.default_rng(1).integers(0, 256, (600, 800, 3), dtype=np.uint8)  # 1.44 MB each
     with slot.lock:
         slot.encode("a", big)
         one = slot.cached_bytes
     assert one >= big.nbytes  # the original pixels are counted, as well as the embedding
-    slot = _ModelSlot("s", lambda: GraspPredictor(StandInGraspSAM()), cache_bytes=int(2.5 * one))
+    slot = ModelSlot("s", lambda: GraspPredictor(StandInGraspSAM()), cache_bytes=int(2.5 * one))
     with slot.lock:
         for i in range(6):
             slot.encode(str(i), np.roll(big, i, axis=0))

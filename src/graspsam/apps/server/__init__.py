@@ -47,9 +47,6 @@ from graspsam.apps.server.schema import ERROR_STATUSES, INTRINSICS_SCHEMA, PROMP
 from graspsam.apps.server.slots import ModelSlot
 from graspsam.apps.server.state import DEFAULT_CACHE_BYTES, DEFAULT_MAX_UPLOAD, ServerState
 
-# The name earlier releases (and their tests) used for ModelSlot.
-_ModelSlot = ModelSlot
-
 __all__ = [
     "DEFAULT_CACHE_BYTES",
     "DEFAULT_MAX_UPLOAD",
