@@ -273,6 +273,31 @@ def test_a_moved_camera_keeps_each_grasp_on_its_world_anchor(single_manifest):
         np.testing.assert_allclose(ends[:, :2], expect, atol=1e-6)
 
 
+def test_distance_scale_backs_the_camera_off_with_the_same_draws(single_manifest):
+    """distance_scale widens the annotated distance range by scaling it: the draws stay the same, the
+    camera sits further from the same target, so objects shrink; (1, 1) is the annotated range."""
+    from graspsam.sim.appearance import _table_target
+
+    record = read_manifest(single_manifest).scenes[0]
+    old = camera_from_record(record["camera"])
+    target = _table_target(old)
+
+    def look(scale):
+        cfg = AppearanceConfig(camera=True, distance_scale=scale)
+        return sample_look(cfg, record, old, np.random.default_rng(3), "single").camera
+
+    near, unit, far = look((1.0, 1.0)), AppearanceConfig(camera=True), look((2.0, 2.0))
+    same = sample_look(unit, record, old, np.random.default_rng(3), "single").camera
+    np.testing.assert_array_equal(near.pose, same.pose)
+    d_near = np.linalg.norm(near.position - target)
+    d_far = np.linalg.norm(far.position - target)
+    np.testing.assert_allclose(d_far, 2 * d_near, rtol=1e-6)
+    np.testing.assert_allclose(near.pose[:3, 2], far.pose[:3, 2], atol=1e-9)  # same view direction
+    for bad in [(0.0, 1.0), (2.0, 1.0), (1.0,)]:
+        with pytest.raises(ValueError, match="distance_scale"):
+            AppearanceConfig(distance_scale=bad)
+
+
 def test_rendering_at_another_size_scales_the_rectangles(single_manifest, tmp_path):
     small, large = tmp_path / "s", tmp_path / "l"
     render_dataset(single_manifest, small, RenderConfig(scenes=1))

@@ -14,8 +14,8 @@ Each randomisation has its own switch in :class:`AppearanceConfig`:
   texture, as in lab photographs;
 * light: direction, colour, ambient, diffuse and specular levels, shadows;
 * camera: distance and tilt redrawn within the annotated limits (the ranges the scene's camera was
-  drawn from), the field of view jittered around the annotated 45 deg, looking at the same point of
-  the table;
+  drawn from, optionally scaled by ``distance_scale``), the field of view jittered around the
+  annotated 45 deg, looking at the same point of the table;
 * sensor: exposure (gain and gamma), white balance, blur, noise and JPEG artefacts;
 * depth: the stereo-like noise model of the written stereo depth (holes at depth edges, dropouts,
   quantisation; :class:`graspsam.sim.writers.StereoDepthModel`).
@@ -71,6 +71,9 @@ class AppearanceConfig:
     # camera
     camera: bool = False
     fov_jitter_deg: float = 4.0
+    # Multipliers of the annotated distance limits: above 1 the camera also backs off, so objects
+    # cover less of the image (real photographs show them smaller than the annotated views do).
+    distance_scale: tuple[float, float] = (1.0, 1.0)
     # sensor
     exposure: bool = False
     gain_range: tuple[float, float] = (0.75, 1.35)
@@ -100,7 +103,7 @@ class AppearanceConfig:
             if not 0.0 <= p <= 1.0:
                 raise ValueError(f"appearance {name} must be a probability in [0, 1], got {p}")
         for name in ("saturation_range", "value_range", "object_texture_strength", "board_size",
-                     "gain_range", "gamma_range", "blur_sigma", "jpeg_quality"):
+                     "gain_range", "gamma_range", "blur_sigma", "jpeg_quality", "distance_scale"):
             value = getattr(self, name)
             if (not isinstance(value, (list, tuple)) or len(value) != 2
                     or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in value)
@@ -110,6 +113,8 @@ class AppearanceConfig:
             setattr(self, name, (value[0], value[1]))
         if not 1 <= self.jpeg_quality[0] <= self.jpeg_quality[1] <= 100:
             raise ValueError(f"appearance jpeg_quality must lie in [1, 100], got {list(self.jpeg_quality)}")
+        if self.distance_scale[0] <= 0:
+            raise ValueError(f"appearance distance_scale must be above 0, got {list(self.distance_scale)}")
         if self.gamma_range[0] <= 0:
             raise ValueError(f"appearance gamma_range must be above 0, got {list(self.gamma_range)}")
         if min(self.hue_jitter, self.noise_sigma, self.fov_jitter_deg) < 0:
@@ -251,7 +256,9 @@ def _jitter_camera(camera: Camera, kind: str, cfg: AppearanceConfig, u: np.ndarr
     image up direction. ``u``: four uniform draws in [0, 1)."""
     limits = CameraRandomization(distance=CAMERA_DISTANCE[kind])
     target = _table_target(camera)
-    dist = limits.distance[0] + u[0] * (limits.distance[1] - limits.distance[0])
+    # The range is scaled, not a new draw: the draws stay in the order the module docstring promises.
+    lo, hi = limits.distance[0] * cfg.distance_scale[0], limits.distance[1] * cfg.distance_scale[1]
+    dist = lo + u[0] * (hi - lo)
     tilt = math.radians(u[1] * limits.max_tilt_deg)
     azimuth = 2 * math.pi * u[2]
     eye = target + dist * np.array([math.sin(tilt) * math.cos(azimuth), math.sin(tilt) * math.sin(azimuth),
