@@ -58,3 +58,19 @@ def test_an_unknown_detector_option_is_an_error_naming_it():
     # What `graspsam eval` passes to every model is taken even where it has no use.
     assert build_detector("oracle", seed=1, device="cpu", sam_backbone="mobile_sam").name == "oracle"
     assert build_detector("graspsam", model="graspsam_tiny_rein", sam_backbone="mobile_sam")
+
+
+def test_a_registered_model_name_is_a_detector_too() -> None:
+    """``--model graspsam_default`` names the model the ``graspsam`` detector runs, the same spelling
+    ``load_model`` takes; an unknown name lists what is known."""
+    torch.manual_seed(0)
+    det = build_detector("graspsam_tiny_rein")
+    torch.manual_seed(0)
+    ref = build_detector("graspsam", model="graspsam_tiny_rein")
+    assert isinstance(det, GraspSAMDetector)
+    img = np.random.default_rng(1).integers(0, 256, (48, 48, 3), dtype=np.uint8)
+    (a,), (b,) = (d.predict(img, [Prompt(box=[5, 5, 40, 40])]) for d in (det, ref))
+    np.testing.assert_array_equal(a.mask, b.mask)
+    np.testing.assert_array_equal(a.grasps.center, b.grasps.center)
+    with pytest.raises(ValueError, match=r"unknown detector 'graspsam_nope'.*registered model"):
+        build_detector("graspsam_nope")

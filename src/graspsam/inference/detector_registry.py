@@ -21,6 +21,7 @@ from graspsam.inference.detector import GraspDetector
 from graspsam.inference.graspsam_detector import build_graspsam_detector, load_graspsam_detector
 from graspsam.inference.oracle import build_oracle
 from graspsam.inference.reranker import GraspReranker, RerankedDetector
+from graspsam.modeling.registry import list_models
 
 __all__ = ["build_detector", "list_detectors", "register_detector"]
 
@@ -57,7 +58,8 @@ def list_detectors() -> list[str]:
 
 
 def build_detector(spec: str, *, rerank: str | None = None, **kwargs: Any) -> GraspDetector:
-    """A detector from a registered name (``oracle``, ``graspsam``, ...) or a checkpoint path.
+    """A detector from a registered name (``oracle``, ``graspsam``, ...), a registered GraspSAM model
+    (``graspsam_default``: the ``graspsam`` detector on that model) or a checkpoint path.
 
     A path is handed to the loader that recognises it (GraspSAM checkpoints, baseline checkpoints).
     ``rerank`` (a grasp-outcome model name or file, e.g. ``grasp_outcome_default``) wraps the detector
@@ -68,6 +70,8 @@ def build_detector(spec: str, *, rerank: str | None = None, **kwargs: Any) -> Gr
                                 GraspReranker(rerank, device=kwargs.get("device") or "cpu"))
     if spec in _DETECTORS:
         return _DETECTORS[spec](**kwargs)
+    if spec in list_models():  # a registered GraspSAM model, e.g. graspsam_default
+        return build_graspsam_detector(spec, **kwargs)
     path = Path(spec)
     if path.exists():
         for loader in _CHECKPOINT_LOADERS:
@@ -76,4 +80,5 @@ def build_detector(spec: str, *, rerank: str | None = None, **kwargs: Any) -> Gr
                 return detector
         raise ValueError(f"{path} is not a checkpoint any detector can load")
     known = ", ".join(sorted(_DETECTORS))
-    raise ValueError(f"unknown detector {spec!r}; known: {known}, or a checkpoint path")
+    raise ValueError(f"unknown detector {spec!r}; known: {known}, a registered model "
+                     f"(graspsam.list_models()) or a checkpoint path")

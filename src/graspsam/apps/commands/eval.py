@@ -20,7 +20,8 @@ def register(subparsers: Any) -> None:
         "eval",
         help="success rate (top-1/top-k) on Base, New and H, laid out like the paper's tables",
         description="Evaluate detectors on the Base and New test splits of one or more datasets. "
-        "--model takes a registered name (oracle, ggcnn, grconvnet, graspsam...) or a checkpoint folder.",
+        "--model takes a registered detector (oracle, ggcnn, grconvnet, graspsam...), a registered model "
+        "(graspsam_default...) or a checkpoint folder.",
     )
     p.add_argument("--model", action="append", required=True, metavar="NAME|CHECKPOINT")
     p.add_argument(

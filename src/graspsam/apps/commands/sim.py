@@ -100,7 +100,8 @@ EVAL_DESCRIPTION = (
 
 def _add_eval_args(ev: argparse.ArgumentParser) -> None:
     model = ev.add_argument("--model", default=None, metavar="NAME|CHECKPOINT",
-                            help="a registered detector name (e.g. oracle) or a checkpoint path (required)")
+                            help="a registered detector (e.g. oracle), a registered model "
+                                 "(e.g. graspsam_default) or a checkpoint path (required)")
     add_deprecated_alias(ev, "--predictor", model)
     model_arg = ev.add_argument("--model-arg", action="append", default=[], metavar="KEY=VALUE",
                                 help="keyword argument for the detector factory, repeatable "
