@@ -305,6 +305,33 @@ def test_dihedral_augmentation_keys_the_feature_cache_by_symmetry(tmp_path):
     assert a["dihedral"] == b["dihedral"] and np.array_equal(a["image"], b["image"])
 
 
+def test_a_list_of_training_prompts_draws_one_kind_per_batch(tmp_path):
+    """prompt.train=[...] draws one kind per batch, seeded by the batch number (so a batch stacks);
+    "mixed" is [box, 10points] with the same draws; a bad list names the kinds."""
+    from graspsam.training.datamodule import PromptedView
+
+    cfg = _config(tmp_path / "run", "prompt.train=[1point,box,10points]")
+    assert cfg.prompt.train == ["1point", "box", "10points"]
+    data = _image_samples(4, 0)
+
+    def kinds(prompt):
+        seen = []
+        view = PromptedView(data, lambda s, rng, prompt: {"kind": prompt}, seed=0, prompt=prompt)
+        for batch_no in range(40):
+            seen.append(view[(0, batch_no % 4, batch_no)]["kind"])
+            assert view[(1, (batch_no + 1) % 4, batch_no)]["kind"] != "mixed"
+        return seen
+
+    listed = kinds(["1point", "box", "10points"])
+    assert set(listed) == {"1point", "box", "10points"}
+    assert kinds(["1point", "box", "10points"]) == listed  # seeded
+    mixed, pair = kinds("mixed"), kinds(["box", "10points"])
+    assert mixed == pair and set(mixed) == {"box", "10points"}
+    for bad in ("prompt.train=[]", "prompt.train=[box,mixed]", "prompt.train=[box,clicks]"):
+        with pytest.raises(ValueError, match=r"prompt\.train as a list"):
+            _config(tmp_path / "bad", bad)
+
+
 @pytest.mark.parametrize("flag", [True, False])
 def test_cpu_runs_switch_malloc_to_reuse_freed_memory(tmp_path, monkeypatch, flag):
     import graspsam.utils.cpu_memory as cpu_memory

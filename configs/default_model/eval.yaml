@@ -38,7 +38,9 @@ real_validation:
   jacquard_samples: jacquard:../shared/reference/real_samples/jacquard
 real_prompts: [1point, 10points, box]
 real_top_k: [1, 5]
-# key -> `graspsam eval` options; the bundled model as shipped, and with object zoom at inference.
+# key -> `graspsam eval` options; the bundled model as shipped, with object zoom at inference, and with
+# object zoom and test-time augmentation (the settings for real photographs).
 real_models:
   graspsam: [--model, graspsam]
   graspsam_zoom: [--model, graspsam, --zoom, "3.3"]
+  graspsam_zoom_tta: [--model, graspsam, --zoom, "3.3", --tta]

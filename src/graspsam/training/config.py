@@ -110,7 +110,9 @@ class DataConfig:
 
 @dataclass
 class PromptConfig:
-    train: str = "10points"  # what the paper trained with
+    # What the paper trained with. A list (e.g. [box, 10points, 1point]) draws one of its kinds per
+    # batch, seeded by the batch number; "mixed" is the official [box, 10points].
+    train: str | list[str] = "10points"
     val: str = "10points"
 
 
@@ -205,7 +207,11 @@ class TrainConfig:
             raise ValueError(
                 f"model.baseline_modality must be rgb, depth or rgbd, got {m.baseline_modality!r}"
             )
-        for key in ("train", "val"):
+        kinds = self.prompt.train if isinstance(self.prompt.train, (list, tuple)) else None
+        if kinds is not None and (not kinds or any(k not in PROMPT_TYPES or k == "mixed" for k in kinds)):
+            raise ValueError(f"prompt.train as a list takes one or more of "
+                             f"{tuple(k for k in PROMPT_TYPES if k != 'mixed')}, got {list(kinds)!r}")
+        for key in ("train", "val") if kinds is None else ("val",):
             value = getattr(self.prompt, key)
             if value not in PROMPT_TYPES:
                 raise ValueError(f"prompt.{key} must be one of {PROMPT_TYPES}, got {value!r}")

@@ -127,7 +127,7 @@ class PromptedView(Dataset):
         dataset: Dataset,
         transform: Callable[..., dict[str, Any]] | None,
         seed: int,
-        prompt: str,
+        prompt: str | list[str],
         fixed: bool = False,
         augment: str = "none",
     ) -> None:
@@ -146,12 +146,11 @@ class PromptedView(Dataset):
         if self.fixed:
             epoch = 0
         prompt = self.prompt
-        if prompt == "mixed":
+        if prompt == "mixed" or isinstance(prompt, (list, tuple)):
+            choices = PROMPT_CHOICES_MIXED if prompt == "mixed" else tuple(prompt)
             # One kind per batch (seeded by the batch number) so prompts stack into one tensor.
-            choice = np.random.default_rng([self.seed, epoch, batch_no, 7]).integers(
-                len(PROMPT_CHOICES_MIXED)
-            )
-            prompt = PROMPT_CHOICES_MIXED[int(choice)]
+            choice = np.random.default_rng([self.seed, epoch, batch_no, 7]).integers(len(choices))
+            prompt = choices[int(choice)]
         sample = self.dataset[index]
         dihedral = None
         if self.augment == "dihedral":
