@@ -12,6 +12,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from graspsam.modeling.fast_paths import fast_paths_enabled
+from graspsam.modeling.fused_ops import fusable, linear_gelu
 
 __all__ = [
     "ACTIVATIONS",
@@ -20,6 +21,7 @@ __all__ = [
     "LayerNorm2d",
     "LinearActMLP",
     "SamMLP",
+    "UpscalingSequential",
     "get_activation",
 ]
 
@@ -50,18 +52,53 @@ class ConvTranspose2x2(nn.ConvTranspose2d):
     def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
         if output_size is not None or x.ndim != 4 or not fast_paths_enabled():
             return super().forward(x, output_size)
+        return self._as_product(x, gelu=False)
+
+    def forward_gelu(self, x: torch.Tensor, act: nn.Module) -> torch.Tensor:
+        """``act(self(x))``; the GELU runs as the product's epilogue where :func:`fusable` allows."""
+        if x.ndim != 4 or not fusable(x, act, self.weight, self.bias):
+            return act(self(x))
+        return self._as_product(x, gelu=True)
+
+    def _as_product(self, x: torch.Tensor, gelu: bool) -> torch.Tensor:
         b, c, h, w = x.shape
         co = self.out_channels
         # weight [C_in, C_out, 2, 2] -> [C_in, (dy, dx, C_out)], so each product row holds one
         # pixel's 2x2 block channels-last.
         weight = self.weight.permute(0, 2, 3, 1).reshape(c, 4 * co)
         rows = x.permute(0, 2, 3, 1).reshape(b * h * w, c)
-        if self.bias is None:
+        bias = None if self.bias is None else self.bias.repeat(4)
+        if gelu:
+            # GELU is elementwise, so it commutes with the interleaving view below.
+            y = linear_gelu(rows, weight.t(), bias)
+        elif bias is None:
             y = rows @ weight
         else:
-            y = torch.addmm(self.bias.repeat(4), rows, weight)
+            y = torch.addmm(bias, rows, weight)
         y = y.view(b, h, w, 2, 2, co).permute(0, 1, 3, 2, 4, 5).reshape(b, 2 * h, 2 * w, co)
         return y.permute(0, 3, 1, 2)
+
+
+class UpscalingSequential(nn.Sequential):
+    """``nn.Sequential`` (same keys) whose ``ConvTranspose2x2`` then ``GELU`` pairs (an ``Identity``
+    between them allowed) run as one fused kernel at inference: the 2M-element GELU at the end of
+    SAM's mask upscaling costs as much again as its product on CPU (``fused_ops``)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        mods = list(self)
+        i = 0
+        while i < len(mods):
+            m = mods[i]
+            j = i + 1
+            while j < len(mods) and type(mods[j]) is nn.Identity:
+                j += 1
+            if type(m) is ConvTranspose2x2 and j < len(mods) and type(mods[j]) is nn.GELU:
+                x = m.forward_gelu(x, mods[j])
+                i = j + 1
+            else:
+                x = m(x)
+                i += 1
+        return x
 
 
 class LayerNorm2d(nn.Module):

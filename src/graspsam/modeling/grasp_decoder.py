@@ -80,7 +80,13 @@ def project_refined(refine: nn.Sequential, features: torch.Tensor, vectors: torc
     # backward pass the gradient of ``x`` comes back channels-last like ``x`` itself (a mismatch sends
     # GELU's backward to a strided kernel that costs ~3x more).
     pixels = x.permute(0, 2, 3, 1).reshape(k, h * w, -1)  # [K, H*W, Cm]
-    cols = (pixels @ folded.to(x.dtype).transpose(1, 2)).transpose(1, 2)  # [K, T*kh*kw, H*W]
+    folded = folded.to(x.dtype)
+    if torch.is_grad_enabled() and (x.requires_grad or folded.requires_grad):
+        cols = (pixels @ folded.transpose(1, 2)).transpose(1, 2)  # [K, T*kh*kw, H*W]
+    else:
+        # Without a backward pass, the product in fold's layout: no transposed copy of ``cols``
+        # (4 x 9 x 256² floats per prompt at 1024 px).
+        cols = folded @ pixels.transpose(1, 2)
     out = F.fold(cols.reshape(k * t, kh * kw, h * w), (h, w), (kh, kw), padding=conv2.padding)
     out = out.view(k, t, h, w)
     if conv2.bias is not None:
@@ -109,6 +115,17 @@ class GraspHeader(nn.Module):
     def forward(self, grasp: torch.Tensor) -> dict[str, torch.Tensor]:
         if grasp.ndim != 4 or grasp.shape[1] != NUM_GRASP_TOKENS:
             raise ValueError(f"GraspHeader expects [K, 4, H, W], got {tuple(grasp.shape)}")
+        if fast_paths_enabled():
+            # A 1x1 conv of one channel is one product per pixel: the same numbers as the conv,
+            # without four oneDNN calls (and their layout reorders) on [K, 1, H, W] slices.
+            gains = [m.weight.reshape(()).to(grasp.dtype)
+                     for m in (self.quality, self.width, self.angle_cos, self.angle_sin)]
+            return {
+                "quality": F.relu(grasp[:, 0:1] * gains[0]),
+                "width": F.relu(grasp[:, 1:2] * gains[1]),
+                "angle_cos": grasp[:, 2:3] * gains[2],
+                "angle_sin": grasp[:, 3:4] * gains[3],
+            }
         return {
             "quality": F.relu(self.quality(grasp[:, 0:1])),
             "width": F.relu(self.width(grasp[:, 1:2])),

@@ -37,6 +37,7 @@ from graspsam.modeling.prompt_encoder import labelled_prompts
 from graspsam.utils.config import RemovedKeys, check_keys, drop_removed_keys, is_number
 
 from .adapters import ADAPTER_KINDS, EncoderAdapter, block_width, build_adapter, encoder_block_groups
+from .fast_paths import fast_paths_enabled
 from .grasp_decoder import GraspDecoder
 
 __all__ = [
@@ -322,10 +323,18 @@ class GraspSAM(nn.Module):
         b, p, t = labels.shape
         encoder = self.sam.prompt_encoder
         sparse = encoder.embed_labelled_points(coords.reshape(b * p, t, 2), labels.reshape(b * p, t))
-        src = embedding.repeat_interleave(p, dim=0)
         no_mask = getattr(encoder, "no_mask_embed", None)
-        if no_mask is not None:  # SAM's dense prompt without a mask; EfficientSAM has none
-            src = src + no_mask.weight.reshape(1, -1, 1, 1)
+        if fast_paths_enabled():
+            # The dense prompt added once per image, then repeated in the encoder's channels-last
+            # layout: the transformer's image tokens are then contiguous rows, so its projections
+            # take the plain matrix product instead of copying a transposed operand first.
+            src = embedding if no_mask is None else embedding + no_mask.weight.reshape(1, -1, 1, 1)
+            if p > 1:
+                src = src.repeat_interleave(p, dim=0).contiguous(memory_format=torch.channels_last)
+        else:
+            src = embedding.repeat_interleave(p, dim=0)
+            if no_mask is not None:  # SAM's dense prompt without a mask; EfficientSAM has none
+                src = src + no_mask.weight.reshape(1, -1, 1, 1)
         out = self.decoder(
             self.sam.mask_decoder, src, encoder.get_dense_pe(), sparse, mask_features, grasp_features
         )

@@ -26,7 +26,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from graspsam.modeling.common import ConvTranspose2x2, LayerNorm2d, LinearActMLP, SamMLP
+from graspsam.modeling.common import ConvTranspose2x2, LayerNorm2d, LinearActMLP, SamMLP, UpscalingSequential
 from graspsam.modeling.transformer import TwoWayTransformer
 
 __all__ = ["EfficientSamMaskDecoder", "SamMaskDecoder", "UpscalingStack"]
@@ -153,7 +153,7 @@ class SamMaskDecoder(_MaskDecoderBase):
     ) -> None:
         super().__init__()
         self._init_tokens(transformer_dim, transformer, num_multimask_outputs, nn.ReLU, "sam")
-        self.output_upscaling = nn.Sequential(
+        self.output_upscaling = UpscalingSequential(
             ConvTranspose2x2(transformer_dim, transformer_dim // 4),
             LayerNorm2d(transformer_dim // 4),
             nn.GELU(),
@@ -195,7 +195,7 @@ class EfficientSamMaskDecoder(_MaskDecoderBase):
         for i, out in enumerate(upscaling_layer_dims):
             last = i == len(upscaling_layer_dims) - 1
             stages.append(
-                nn.Sequential(
+                UpscalingSequential(
                     ConvTranspose2x2(dim, out),
                     nn.Identity() if last else nn.GroupNorm(1, out),
                     nn.GELU(),

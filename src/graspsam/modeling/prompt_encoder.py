@@ -34,6 +34,7 @@ import torch
 from torch import nn
 
 from graspsam.modeling.common import LayerNorm2d
+from graspsam.modeling.fast_paths import fast_paths_enabled
 from graspsam.structures.prompts import PromptError
 
 __all__ = ["EfficientSamPromptEncoder", "PositionEmbeddingRandom", "SamPromptEncoder", "labelled_points"]
@@ -57,6 +58,21 @@ class PositionEmbeddingRandom(nn.Module):
 
     def forward(self, size: tuple[int, int]) -> torch.Tensor:
         """Dense encoding of an ``h x w`` grid of cell centres, ``[C, h, w]``."""
+        if not (fast_paths_enabled() and torch.is_inference_mode_enabled()):
+            return self._dense(size)
+        # The grid's encoding depends on the frozen matrix alone, yet every decoder call asked for
+        # it again (~1.5 ms at 64 x 64 on CPU, per prompt on the CPU default of one prompt per call).
+        # Kept for inference only (an inference tensor cannot enter autograd), and keyed on the
+        # matrix's storage and version so that loading weights or moving the model refreshes it.
+        g = self.positional_encoding_gaussian_matrix
+        key = (tuple(size), g.device, g.dtype, g.data_ptr(), g._version)
+        cached = self.__dict__.get("_dense_cache")
+        if cached is None or cached[0] != key:
+            cached = (key, self._dense(size))
+            self.__dict__["_dense_cache"] = cached
+        return cached[1]
+
+    def _dense(self, size: tuple[int, int]) -> torch.Tensor:
         h, w = size
         device = self.positional_encoding_gaussian_matrix.device
         grid = torch.ones((h, w), device=device, dtype=torch.float32)

@@ -27,6 +27,8 @@ from graspsam.modeling.fast_paths import fast_paths_enabled
 __all__ = ["Attention", "TwoWayAttentionBlock", "TwoWayTransformer"]
 
 _STYLES = ("sam", "efficient_sam")
+# At most this many keys, CPU attention runs as plain matmul / softmax / matmul (see Attention.forward).
+_FEW_KEYS = 64
 
 
 class Attention(nn.Module):
@@ -51,10 +53,12 @@ class Attention(nn.Module):
         q = self._heads(self.q_proj(q))
         k = self._heads(self.k_proj(k))
         v = self._heads(self.v_proj(v))
-        if fast_paths_enabled():
+        if fast_paths_enabled() and not (q.device.type == "cpu" and k.shape[-2] <= _FEW_KEYS):
             # softmax(q k^T / sqrt(d)) v: SDPA's default scale is the same 1/sqrt(head_dim).
             out = F.scaled_dot_product_attention(q, k, v)
         else:
+            # Also the fast path on CPU when the keys are few (image -> token attention: 4096 queries,
+            # ~20 prompt tokens): there SDPA's CPU kernel takes ~5x as long as these three ops.
             attn = q @ k.permute(0, 1, 3, 2)
             attn = attn / math.sqrt(q.shape[-1])
             out = torch.softmax(attn, dim=-1) @ v
@@ -109,13 +113,13 @@ class TwoWayAttentionBlock(nn.Module):
         queries = self.norm1(queries)
 
         q = queries + query_pe
+        # ``keys`` is not updated before the image -> token attention: one sum serves both.
         k = keys + key_pe
         queries = self.norm2(queries + self.cross_attn_token_to_image(q=q, k=k, v=keys))
 
         queries = self.norm3(queries + self.mlp(queries))
 
         q = queries + query_pe
-        k = keys + key_pe
         keys = self.norm4(keys + self.cross_attn_image_to_token(q=k, k=q, v=queries))
         return queries, keys
 

@@ -51,9 +51,9 @@ def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
     """Separable Gaussian blur of ``(N, H, W)`` with 'nearest' borders, like ``skimage.filters.gaussian``
     (``scipy.ndimage.gaussian_filter``, truncated at 4σ).
 
-    Each pass is one matmul of overlapping 32-px blocks (strided views, no copies) with a small
-    Toeplitz matrix of the kernel: on CPU this is several times faster than a single-channel
-    ``conv2d``, and exact.
+    Each pass is one matmul of overlapping 32-px blocks (one gathered copy along x, a strided view
+    along y) with a small Toeplitz matrix of the kernel: on CPU this is several times faster than a
+    single-channel ``conv2d``, and exact.
     """
     if sigma <= 0:
         return x
@@ -71,8 +71,10 @@ def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
     p[..., r : r + w] = x
     p[..., :r] = x[..., :1]
     p[..., r + w :] = x[..., -1:]
-    blocks = p.as_strided((n, h, nbw, b + 2 * r), (h * w2, w2, b, 1))
-    y = torch.matmul(blocks, t).reshape(n, h, nbw * b)
+    # The overlapping blocks are gathered into one contiguous operand first: a 4-D strided operand
+    # sends matmul to one small copy per row (10-50x slower at 256-1024 px).
+    blocks = p.as_strided((n, h, nbw, b + 2 * r), (h * w2, w2, b, 1)).reshape(-1, b + 2 * r)
+    y = (blocks @ t).reshape(n, h, nbw * b)
     # Along y, the same with row blocks.
     nbh = -(-h // b)
     h2 = nbh * b + 2 * r
