@@ -8,6 +8,7 @@ that a path is taken fails if it is not.
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
@@ -160,3 +161,30 @@ def test_gaussian_blur_equals_a_direct_separable_convolution(shape, sigma):
     out = map_filters.gaussian_blur(x, sigma)
     assert out.shape == x.shape
     torch.testing.assert_close(out.double(), ref, rtol=0, atol=2e-6)
+
+
+@pytest.mark.parametrize("smoothing", ["vector", "angle"])
+def test_decoding_low_res_angle_and_width_maps_equals_decoding_their_upsampling(smoothing):
+    from graspsam.structures.grasp_maps import decode_grasp_maps
+
+    g = torch.Generator().manual_seed(3)
+    low = {k: torch.rand(2, 24, 20, generator=g) for k in ("quality", "cos", "sin", "width")}
+    low["cos"], low["sin"] = low["cos"] * 2 - 1, low["sin"] * 2 - 1
+
+    def up(t: torch.Tensor) -> torch.Tensor:
+        return t.repeat_interleave(4, -2).repeat_interleave(4, -1)
+
+    kwargs = {"width_scale": 50.0, "top_k": 3, "min_distance": 6, "threshold": 0.3,
+              "angle_smoothing": smoothing}
+    full = decode_grasp_maps(up(low["quality"]), up(low["cos"]), up(low["sin"]), up(low["width"]), **kwargs)
+    stepped = decode_grasp_maps(up(low["quality"]), low["cos"], low["sin"], low["width"], map_step=4,
+                                **kwargs)
+    assert sum(len(a) for a in full) > 2  # peaks were found: the comparison is not vacuous
+    for a, b in zip(full, stepped):
+        np.testing.assert_array_equal(a.center, b.center)
+        np.testing.assert_array_equal(a.angle, b.angle)
+        np.testing.assert_array_equal(a.width, b.width)
+    with pytest.raises(ValueError, match="angle_cos has shape"):
+        decode_grasp_maps(up(low["quality"]), low["cos"], low["sin"], low["width"], map_step=2, **kwargs)
+    with pytest.raises(ValueError, match="map_step"):
+        decode_grasp_maps(low["quality"], low["cos"], low["sin"], low["width"], map_step=0, **kwargs)

@@ -115,15 +115,19 @@ def maps_to_results(
     # The recipe's distances are in the official 1024-px input frame; ``unit`` converts them to the
     # pixels the peaks are searched in (map pixels, or model-input pixels for resolution='input').
     if cfg.resolution == "input":
-        grid = {k: v.repeat_interleave(int(px), 1).repeat_interleave(int(px), 2) for k, v in maps.items()}
-        step, unit = 1.0, s / 1024.0
+        # Only quality is blurred and searched at the input resolution; the angle and width maps
+        # are read around the peaks only, straight from the map pixels (``map_step``).
+        f = int(px)
+        quality_grid = maps["quality"].repeat_interleave(f, 1).repeat_interleave(f, 2)
+        step, unit, map_step = 1.0, s / 1024.0, f
     else:
-        grid, step, unit = maps, px, s / 1024.0 / px
+        quality_grid, step, unit, map_step = maps["quality"], px, s / 1024.0 / px, 1
     found = decode_grasp_maps(
-        grid["quality"],
-        grid["angle_cos"],
-        grid["angle_sin"],
-        grid["width"],
+        quality_grid,
+        maps["angle_cos"],
+        maps["angle_sin"],
+        maps["width"],
+        map_step=map_step,
         width_scale=width_scale,
         top_k=top_k,
         stride=step,

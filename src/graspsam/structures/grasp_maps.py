@@ -183,24 +183,33 @@ def decode_grasp_maps(
     threshold: float = 0.2,
     exclude_border: bool | int = True,
     angle_smoothing: str = "vector",
+    map_step: int = 1,
 ) -> list[Grasps]:
     """Ranked grasps from maps of shape ``(..., H, W)`` (tensors or arrays): one ``Grasps`` per map.
 
     Returns a flat list over the leading dimensions (e.g. ``B * P`` for GraspSAM's ``[B, P, h, w]``),
     each in input pixels (map pixels times ``stride``), best quality first, at most ``top_k``. A map
     without a peak above ``threshold`` gives an empty ``Grasps``.
+
+    ``map_step > 1``: the angle and width maps are given at ``1 / map_step`` of the quality map's
+    resolution and stand for their nearest-neighbour upsampling (the same grasps as upsampling them
+    first; they are only read around the peaks, so the large maps are never built).
     """
     if angle_smoothing not in ("vector", "angle"):
         raise ValueError(f"angle_smoothing must be 'vector' or 'angle', got {angle_smoothing!r}")
     if top_k < 1:
         raise ValueError(f"top_k must be >= 1, got {top_k}")
+    if isinstance(map_step, bool) or not isinstance(map_step, int) or map_step < 1:
+        raise ValueError(f"map_step must be an integer >= 1, got {map_step!r}")
     maps = [_as_maps(m, n) for m, n in zip((quality, angle_cos, angle_sin, width), MAP_NAMES)]
     shape = maps[0].shape
-    for m, n in zip(maps, MAP_NAMES):
-        if m.shape != shape:
-            raise ValueError(f"{n} has shape {tuple(m.shape)}, quality has {tuple(shape)}")
+    for m, n in zip(maps[1:], MAP_NAMES[1:]):
+        if (*m.shape[:-2], m.shape[-2] * map_step, m.shape[-1] * map_step) != tuple(shape):
+            scaled = "" if map_step == 1 else f" (x {map_step})"
+            raise ValueError(f"{n} has shape {tuple(m.shape)}{scaled}, quality has {tuple(shape)}")
     h, w = shape[-2:]
-    q, c, s, wd = (m.reshape(-1, h, w) for m in maps)
+    q = maps[0].reshape(-1, h, w)
+    c, s, wd = (m.reshape(-1, h // map_step, w // map_step) for m in maps[1:])
     with torch.no_grad():
         md = int(min_distance)
         border = border_width(md, exclude_border)
@@ -221,12 +230,12 @@ def decode_grasp_maps(
             rc = rc_local + torch.tensor([oy, ox], device=rc_local.device)
             rows, cols = rc[:, 0], rc[:, 1]
             if angle_smoothing == "vector":
-                cs = smoothed_at(c[b], rows, cols, sigma_angle)
-                sn = smoothed_at(s[b], rows, cols, sigma_angle)
+                cs = smoothed_at(c[b], rows, cols, sigma_angle, map_step)
+                sn = smoothed_at(s[b], rows, cols, sigma_angle, map_step)
                 ang = 0.5 * torch.atan2(sn, cs)
             else:
-                ang = smoothed_at(0.5 * torch.atan2(s[b], c[b]), rows, cols, sigma_angle)
-            wpx = smoothed_at(wd[b], rows, cols, sigma_width) * width_scale
+                ang = smoothed_at(0.5 * torch.atan2(s[b], c[b]), rows, cols, sigma_angle, map_step)
+            wpx = smoothed_at(wd[b], rows, cols, sigma_width, map_step) * width_scale
             centers = (torch.stack([cols, rows], dim=1).double() + 0.5) * stride - 0.5
             wnp = wpx.clamp(min=0).double().cpu().numpy()
             out.append(

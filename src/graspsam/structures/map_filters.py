@@ -114,16 +114,22 @@ def max_filter(x: torch.Tensor, radius: int) -> torch.Tensor:
 
 
 
-def smoothed_at(x: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Values of ``gaussian_blur(x[None], sigma)`` at (rows, cols) of the (H, W) map ``x`` only."""
+def smoothed_at(
+    x: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor, sigma: float, step: int = 1
+) -> torch.Tensor:
+    """Values of ``gaussian_blur(x[None], sigma)`` at (rows, cols) of the (H, W) map ``x`` only.
+
+    ``step > 1``: ``x`` stands for its nearest-neighbour upsampling by ``step`` (each pixel repeated
+    ``step`` x ``step`` times, ``repeat_interleave``); rows and cols index that upsampled map, which
+    is never built."""
+    h, w = x.shape[0] * step, x.shape[1] * step
     if sigma <= 0:
-        return x[rows, cols]
+        return x[rows // step, cols // step]
     k = _gaussian_kernel(sigma, x.device, x.dtype)
     r = (len(k) - 1) // 2
     off = torch.arange(-r, r + 1, device=x.device)
-    h, w = x.shape
-    rr = (rows[:, None] + off[None]).clamp(0, h - 1)  # P, K
-    cc = (cols[:, None] + off[None]).clamp(0, w - 1)
+    rr = (rows[:, None] + off[None]).clamp(0, h - 1) // step  # P, K
+    cc = (cols[:, None] + off[None]).clamp(0, w - 1) // step
     win = x[rr[:, :, None], cc[:, None, :]]  # P, K, K
     return torch.einsum("pij,i,j->p", win, k, k)
 
