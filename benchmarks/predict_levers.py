@@ -12,10 +12,11 @@ warm-up, wall and process CPU seconds. It also gives the largest ``|d| / (1 + |r
 output maps of one prompt against the plain eager float32 computation (fast paths off) in the same
 process, and how far the top-1 grasp moved.
 
-Variants: ``eager`` (the default predictor), ``plain`` (fast paths off), ``int8-decoder`` /
-``int8-encoder`` / ``int8-all`` (``torch.ao.quantization.quantize_dynamic`` of the ``nn.Linear``
-layers of the decoders, of the image encoder, or of both; TinyViT's ``Mlp.fc1`` is left out, its
-fused GELU kernel reads the float weight), ``onnx`` (``graspsam.export`` run by onnxruntime with
+Variants: ``eager`` (the default predictor), ``plain`` (fast paths off), ``int8``
+(``GraspPredictor(precision="int8")``: the image encoder's ``nn.Linear`` layers dynamically
+quantised), ``int8-decoder`` / ``int8-all`` (``torch.ao.quantization.quantize_dynamic`` of the
+``nn.Linear`` layers of both decoders, alone or with the encoder's; experiments, not product
+options), ``onnx`` (``graspsam.export`` run by onnxruntime with
 ``--threads`` intra-op threads; exported once into ``--export-dir``). ``NAME@DIR`` runs variant NAME
 with ``DIR`` first on ``PYTHONPATH`` (e.g. the ``src`` of another checkout).
 """
@@ -37,18 +38,15 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 FIELDS = ("mask", "quality", "angle_cos", "angle_sin", "width")
-VARIANTS = ("eager", "plain", "int8-decoder", "int8-encoder", "int8-all", "onnx")
+VARIANTS = ("eager", "plain", "int8", "int8-decoder", "int8-all", "onnx")
 
 
-def _quantize(model: Any, scope: str) -> None:
+def _quantize_decoders(model: Any) -> None:
     import torch
     from torch.ao.quantization import quantize_dynamic
 
-    parts = {"decoder": [model.sam.mask_decoder, model.decoder], "encoder": [model.sam.image_encoder]}
-    targets = parts["decoder"] + parts["encoder"] if scope == "all" else parts[scope]
-    for part in targets:
-        names = {n for n, m in part.named_modules()
-                 if isinstance(m, torch.nn.Linear) and not n.endswith("fc1")}
+    for part in (model.sam.mask_decoder, model.decoder):
+        names = {n for n, m in part.named_modules() if type(m) is torch.nn.Linear}
         quantize_dynamic(part, names, dtype=torch.qint8, inplace=True)
 
 
@@ -78,14 +76,14 @@ def child(args: dict[str, Any]) -> dict[str, Any]:
         ref_grasp = ref_top.predict(point_coords=points, point_labels=np.ones(len(points))).grasps
     del ref_top, reference_model
 
-    if variant.startswith("int8-"):
-        torch.backends.quantized.engine = "fbgemm"
-        _quantize(model, variant.split("-", 1)[1])
+    if variant in ("int8-decoder", "int8-all"):
+        _quantize_decoders(model)
     if variant == "onnx":
         from graspsam.export import OnnxGraspModel
 
         model = OnnxGraspModel(args["export_dir"], threads=args["threads"])
-    pred = GraspPredictor(model, postprocess="paper")
+    precision = "int8" if variant in ("int8", "int8-all") else "float32"
+    pred = GraspPredictor(model, postprocess="paper", precision=precision)
     with torch.inference_mode(), fast_paths(variant != "plain"):
         feats = model.encode_image(x.contiguous(memory_format=torch.channels_last)
                                    if variant != "onnx" else x)

@@ -201,7 +201,9 @@ def run_benchmark(
         entry: dict[str, Any] = {}
         preds = {}
         for precision in precisions:
-            pred = GraspPredictor(model, device=device, precision=precision)
+            # int8 converts its model in place: it gets a copy, the other precisions the float model.
+            pred = GraspPredictor(copy.deepcopy(model) if precision == "int8" else model, device=device,
+                                  precision=precision)
             preds[precision] = pred
             if log:
                 log(f"{backbone}+{adapter} {precision}: timing ...")
@@ -236,13 +238,11 @@ def run_benchmark(
                 d = entry["float32_vs_plain"]
                 log(f"  float32 vs plain path: max |d quality| {d['max_abs_diff_quality']:.1e}, "
                     f"max |d width| {d['max_abs_diff_width_px']:.1e} px, mask IoU {d['mask_iou']:.4f}")
-        if "float32" in preds and "bfloat16" in preds:
-            entry["bfloat16_vs_float32"] = compare_outputs(
-                preds["float32"],
-                preds["bfloat16"],
-                image_size=image_size,
-                points_per_prompt=points_per_prompt,
-            )
+        for other in ("bfloat16", "int8"):
+            if "float32" in preds and other in preds:
+                entry[f"{other}_vs_float32"] = compare_outputs(
+                    preds["float32"], preds[other], image_size=image_size, points_per_prompt=points_per_prompt
+                )
         report["results"][f"{backbone}_{adapter}"] = entry
     return report
 

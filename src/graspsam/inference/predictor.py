@@ -42,7 +42,7 @@ from graspsam.structures.dihedral import DIHEDRAL, apply_dihedral
 from graspsam.structures.prompts import Prompt, PromptError, as_prompt
 from graspsam.utils.images import as_rgb_uint8
 
-PRECISIONS = ("float32", "bfloat16")
+PRECISIONS = ("float32", "bfloat16", "int8")
 # Prompts per decoder call on a CPU under decoder_batch_size="auto" (measured, docs/inference.md).
 CPU_DECODER_BATCH_SIZE = 1
 
@@ -85,9 +85,9 @@ class GraspPredictor:
             ``"default"`` or ``"paper"`` (the official eval.py decoding, :data:`POSTPROCESS_PRESETS`).
         mask_threshold: mask logit threshold (SAM: 0.0).
         mask_gate: keep only grasp peaks inside the predicted mask.
-        precision: ``"float32"`` or ``"bfloat16"`` (autocast; on CPUs with AVX512-BF16/AMX and GPUs).
-            On a CPU without bfloat16 units bfloat16 would be emulated many times slower, so the
-            predictor warns and runs in float32 (:attr:`precision` says which one runs).
+        precision: ``"float32"``, ``"bfloat16"`` (autocast; CPUs with AVX512-BF16/AMX, GPUs; without
+            them the predictor warns and runs float32) or ``"int8"`` (CPU: the encoder's linears int8,
+            in place, not float32-exact; :mod:`graspsam.modeling.quantization`).
         channels_last: store the model's conv weights and the input NHWC. Same numbers (within a
             few ulps), faster oneDNN convolutions on CPU (measured here: encoder 1.2x in float32,
             2x under bfloat16 autocast). Converts the given model in place.
@@ -132,6 +132,9 @@ class GraspPredictor:
         self.model = model.eval()
         if device is not None:
             self.model.to(device)
+        if precision == "int8":
+            from graspsam.modeling.quantization import quantize_encoder_linears
+            quantize_encoder_linears(self.model)
         self.text_detector = text_detector
         if isinstance(postprocess, str):
             postprocess = PostprocessConfig.preset(postprocess)

@@ -120,7 +120,8 @@ class Mlp(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.norm(x)
-        if fusable(x, self.act, self.fc1.weight, self.fc1.bias):
+        # type() check: an int8-quantised fc1 (modeling.quantization) has no float weight to fuse.
+        if type(self.fc1) is nn.Linear and fusable(x, self.act, self.fc1.weight, self.fc1.bias):
             return self.fc2(linear_gelu(x, self.fc1.weight, self.fc1.bias))
         return self.fc2(self.act(self.fc1(x)))
 

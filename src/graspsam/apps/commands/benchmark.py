@@ -31,9 +31,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--precision",
         action="append",
-        choices=("float32", "bfloat16"),
+        choices=("float32", "bfloat16", "int8"),
         default=None,
-        help="repeatable; default float32, and bfloat16 where the CPU has bfloat16 units",
+        help="repeatable; default float32, and bfloat16 where the CPU has bfloat16 units (int8: the "
+        "image encoder's linear layers quantised, CPU only, compared with float32)",
     )
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     p.add_argument("--image-size", type=int, default=1024, help="side of the square test image")

@@ -38,7 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--rerank", nargs="?", const="grasp_outcome_default", default=None, metavar="MODEL",
                    help="rerank the grasps with a grasp-outcome model on the example depth (default: the "
                    "bundled grasp_outcome_default)")
-    p.add_argument("--precision", choices=("float32", "bfloat16"), default="float32")
+    p.add_argument("--precision", choices=("float32", "bfloat16", "int8"), default="float32",
+                   help="int8: the image encoder's linear layers quantised (CPU; not float32-exact)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--json", default=None, metavar="OUT", help="also write the report here ('-' = stdout)")
     p.set_defaults(func=run)

@@ -80,7 +80,8 @@ def add_model_arguments(p: argparse.ArgumentParser) -> None:
         help="Grounding DINO folder or hub id for text prompts (default IDEA-Research/grounding-dino-tiny)",
     )
     g.add_argument("--box-threshold", type=float, default=0.35, help="Grounding DINO box threshold")
-    g.add_argument("--precision", choices=("float32", "bfloat16"), default="float32")
+    g.add_argument("--precision", choices=("float32", "bfloat16", "int8"), default="float32",
+                   help="int8: the image encoder's linear layers quantised (CPU; not float32-exact)")
     g.add_argument("--device", default="cpu")
     g.add_argument("--mask-gate", action="store_true", help="only keep grasps inside the predicted mask")
     g.add_argument("--postprocess", choices=("default", "paper"), default="default",

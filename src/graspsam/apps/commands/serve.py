@@ -36,7 +36,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="memory for encoded images per model (originals + embeddings), least recent dropped")
     # Earlier releases bounded the cache by a number of images; that bound is kept for one release.
     p.add_argument("--cache-size", type=int, default=None, metavar="N", help=argparse.SUPPRESS)
-    p.add_argument("--precision", choices=("float32", "bfloat16"), default="float32")
+    p.add_argument("--precision", choices=("float32", "bfloat16", "int8"), default="float32",
+                   help="int8: the image encoder's linear layers quantised (CPU; not float32-exact)")
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=run)
 
