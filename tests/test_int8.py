@@ -92,3 +92,16 @@ def test_cli_precision_accepts_int8():
     for argv in (["predict", "img.png", "--point", "1,2", "--precision", "int8"],
                  ["serve", "--precision", "int8"], ["benchmark", "--precision", "int8"]):
         assert parser.parse_args(argv).precision in ("int8", ["int8"])
+
+
+def test_benchmark_times_int8_on_a_copy_and_compares_it_with_float32():
+    from graspsam.inference.benchmark import run_benchmark
+
+    report = run_benchmark(backbones=["tiny"], precisions=("float32", "int8"), image_size=64, many=2,
+                           points_per_prompt=1, repeats=1, warmup=0, threads=None, log=None)
+    entry = report["results"]["tiny_rein"]
+    assert {"float32", "int8", "int8_vs_float32", "float32_vs_plain"} <= set(entry)
+    # Had int8 converted the model the float32 predictor holds, the two would agree exactly.
+    assert entry["int8_vs_float32"]["max_abs_diff_quality"] > 0
+    assert entry["int8_vs_float32"]["mask_iou"] > 0.5
+    assert entry["float32_vs_plain"]["max_abs_diff_quality"] < 1e-4
