@@ -1,8 +1,10 @@
 """Switch for the numerically equivalent fast paths of the SAM modules (on by default).
 
-The fast paths (Conv+BatchNorm folding in frozen TinyViT, fused attention kernels, channels-last
-token/map hand-overs, the G.S. block's last refinement conv folded into the token vectors) compute
-the same function as the plain code up to float32 rounding (~1e-6 relative). The plain code is kept
+The fast paths (Conv+BatchNorm folding in frozen TinyViT, fused attention kernels and, for few keys,
+plain matmul / softmax attention, channels-last token/map hand-overs, the G.S. block's last
+refinement conv folded into the token vectors, ConvT + GELU fused, the grasp header as products, the
+dense positional encoding cached at inference) compute the same function as the plain code up to
+float32 rounding (~1e-6 relative). The plain code is kept
 behind this switch as the reference: the equivalence tests and ``benchmarks/model_speed.py`` compare
 both in one process. ``GRASPSAM_FAST_PATHS=0`` turns them off for a whole run (e.g. to rule them out
 when chasing a numerical difference).
