@@ -51,9 +51,9 @@ def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
     """Separable Gaussian blur of ``(N, H, W)`` with 'nearest' borders, like ``skimage.filters.gaussian``
     (``scipy.ndimage.gaussian_filter``, truncated at 4σ).
 
-    Each pass is one matmul of overlapping 32-px blocks (strided views, no copies) with a small
-    Toeplitz matrix of the kernel: on CPU this is several times faster than a single-channel
-    ``conv2d``, and exact.
+    Each pass is one matmul of overlapping 32-px blocks (one gathered copy along x, a strided view
+    along y) with a small Toeplitz matrix of the kernel: on CPU this is several times faster than a
+    single-channel ``conv2d``, and exact.
     """
     if sigma <= 0:
         return x
@@ -71,8 +71,10 @@ def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
     p[..., r : r + w] = x
     p[..., :r] = x[..., :1]
     p[..., r + w :] = x[..., -1:]
-    blocks = p.as_strided((n, h, nbw, b + 2 * r), (h * w2, w2, b, 1))
-    y = torch.matmul(blocks, t).reshape(n, h, nbw * b)
+    # The overlapping blocks are gathered into one contiguous operand first: a 4-D strided operand
+    # sends matmul to one small copy per row (10-50x slower at 256-1024 px).
+    blocks = p.as_strided((n, h, nbw, b + 2 * r), (h * w2, w2, b, 1)).reshape(-1, b + 2 * r)
+    y = (blocks @ t).reshape(n, h, nbw * b)
     # Along y, the same with row blocks.
     nbh = -(-h // b)
     h2 = nbh * b + 2 * r
@@ -112,16 +114,22 @@ def max_filter(x: torch.Tensor, radius: int) -> torch.Tensor:
 
 
 
-def smoothed_at(x: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Values of ``gaussian_blur(x[None], sigma)`` at (rows, cols) of the (H, W) map ``x`` only."""
+def smoothed_at(
+    x: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor, sigma: float, step: int = 1
+) -> torch.Tensor:
+    """Values of ``gaussian_blur(x[None], sigma)`` at (rows, cols) of the (H, W) map ``x`` only.
+
+    ``step > 1``: ``x`` stands for its nearest-neighbour upsampling by ``step`` (each pixel repeated
+    ``step`` x ``step`` times, ``repeat_interleave``); rows and cols index that upsampled map, which
+    is never built."""
+    h, w = x.shape[0] * step, x.shape[1] * step
     if sigma <= 0:
-        return x[rows, cols]
+        return x[rows // step, cols // step]
     k = _gaussian_kernel(sigma, x.device, x.dtype)
     r = (len(k) - 1) // 2
     off = torch.arange(-r, r + 1, device=x.device)
-    h, w = x.shape
-    rr = (rows[:, None] + off[None]).clamp(0, h - 1)  # P, K
-    cc = (cols[:, None] + off[None]).clamp(0, w - 1)
+    rr = (rows[:, None] + off[None]).clamp(0, h - 1) // step  # P, K
+    cc = (cols[:, None] + off[None]).clamp(0, w - 1) // step
     win = x[rr[:, :, None], cc[:, None, :]]  # P, K, K
     return torch.einsum("pij,i,j->p", win, k, k)
 
