@@ -296,6 +296,10 @@ def test_distance_scale_backs_the_camera_off_with_the_same_draws(single_manifest
     for bad in [(0.0, 1.0), (2.0, 1.0), (1.0,)]:
         with pytest.raises(ValueError, match="distance_scale"):
             AppearanceConfig(distance_scale=bad)
+    from pathlib import Path
+
+    shipped = load_appearance(Path(__file__).parents[1] / "configs/default_model/appearance_far.yaml")
+    assert shipped.distance_scale == (1.0, 2.2) and shipped.camera and shipped.object_colour
 
 
 def test_rendering_at_another_size_scales_the_rectangles(single_manifest, tmp_path):
