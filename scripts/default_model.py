@@ -349,7 +349,7 @@ Grasp success on real camera images the model never saw in training, top-1 (top-
 `python scripts/default_model.py real` ({models}; `--splits all`). `cornell_val`: 49 Cornell scenes
 (real objects and photographs); its mask, and so its clicks and box, is the union of the labelled
 rectangles. `jacquard_samples`: the 4 views of the Jacquard sample set. Used to measure and to choose
-settings (the zoom), never to train; 49 scenes make 2 scenes a difference of 4 points.
+settings (the zoom, test-time augmentation), never to train; 49 scenes make 2 scenes a difference of 4 points.
 
 {real_table(cfg, keys)}
 """
