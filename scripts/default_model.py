@@ -79,16 +79,21 @@ def stage_data(args: argparse.Namespace) -> None:
     import time
 
     cfg = _data_config()
-    appearance = args.appearance or cfg["train_appearance"]
+    default_appearance = args.appearance or cfg["train_appearance"]
     for name, spec in cfg["sets"].items():
+        # A set's own `appearance:` (another look of the same scenes) wins over the recipe's default
+        # for training sets; the test sets are always plain.
+        appearance = spec.get("appearance") or (default_appearance if name.startswith("train_") else "plain")
+        if (REPO / appearance).is_file():
+            appearance = str(REPO / appearance)
         # --overwrite: data_sim/ belongs to the recipe, and a set rendered with another appearance
         # must be replaced, not mixed with (render refuses any other folder).
-        cmd = [*_graspsam_cli(), "sim", "render", str(_manifest_path(cfg, name)), spec["out"],
+        cmd = [*_graspsam_cli(), "sim", "render", str(_manifest_path(cfg, name)), "--out", spec["out"],
                "--workers", str(args.workers or cfg["workers"]), "--quiet", "--overwrite",
                "--json", str(RUNS / "data" / f"{name}.json")]
         if "scenes" in spec and "manifest" in spec:
             cmd += ["--scenes", str(spec["scenes"])]
-        if name.startswith("train_") and appearance != "plain":
+        if appearance != "plain":
             cmd += ["--appearance", appearance, "--seed", str(cfg["train_render_seed"])]
         if not args.dry_run:
             (RUNS / "data").mkdir(parents=True, exist_ok=True)
@@ -138,6 +143,7 @@ ROWS = {
     "graspsam_rerank": "GraspSAM + outcome reranker",
     "ggcnn_rerank": "GG-CNN + outcome reranker",
     "grconvnet_rerank": "GR-ConvNet + outcome reranker",
+    "graspsam_previous": "GraspSAM (previous bundle)",
 }
 OUTCOME_NAME = "grasp_outcome_default"
 
@@ -147,7 +153,11 @@ def _models(cfg: dict[str, Any]) -> dict[str, tuple[str, dict[str, Any]]]:
     ``*_rerank`` rows are the same detectors with their grasps reranked by the grasp-outcome model."""
     sam = {"sam_backbone": cfg["sam_backbone"], "sam_checkpoint": cfg["sam_checkpoint"]}
     rerank = {"rerank": cfg["outcome"]}
+    # The model a bundle replaced (kept by the bundle stage), scored beside the new one: before / after.
+    previous = ({"graspsam_previous": (cfg["previous"], {})}
+                if cfg.get("previous") and Path(cfg["previous"]).exists() else {})
     return {
+        **previous,
         "graspsam": (cfg["graspsam"], {}),
         "ggcnn": (cfg["ggcnn"], sam),
         "grconvnet": (cfg["grconvnet"], sam),
@@ -236,7 +246,7 @@ def stage_eval(args: argparse.Namespace) -> None:
 
 
 # GraspSAM's rows against the baselines' rows of the same pipeline, for the paired comparison.
-PAIRED = (("graspsam", "ggcnn"), ("graspsam", "grconvnet"),
+PAIRED = (("graspsam", "graspsam_previous"), ("graspsam", "ggcnn"), ("graspsam", "grconvnet"),
           ("graspsam_rerank", "ggcnn_rerank"), ("graspsam_rerank", "grconvnet_rerank"))
 
 
@@ -410,6 +420,21 @@ def _markdown(grasp: dict[str, Any], sim: dict[str, Any], clearance: dict[str, A
     return "\n".join(lines)
 
 
+def keep_previous(weights: Path, folder: Path) -> bool:
+    """Keep the bundled model a new bundle replaces as a model folder (``eval.yaml``'s ``previous``), so
+    the eval and real stages score before and after side by side. A folder kept already stays: a second
+    bundle of the same run must not take the new model for the previous one. Returns whether it wrote."""
+    bundled = weights / f"{BUNDLE_NAME}.safetensors"
+    if folder.exists() or not bundled.is_file():
+        print(f"previous bundle: {'kept already in ' + str(folder) if folder.exists() else 'none'}")
+        return False
+    folder.mkdir(parents=True)
+    (folder / "model.safetensors").write_bytes(bundled.read_bytes())
+    (folder / "config.json").write_text((weights / "config.json").read_text())
+    print(f"previous bundle kept in {folder}")
+    return True
+
+
 def stage_bundle(args: argparse.Namespace) -> None:
     """Re-save the stage-2 export self-contained (frozen SAM included) as the package's default."""
     from graspsam.modeling.serialization import load_graspsam, save_graspsam
@@ -421,6 +446,7 @@ def stage_bundle(args: argparse.Namespace) -> None:
     if args.dry_run:
         print(f"+ bundle {export} -> {WEIGHTS / (BUNDLE_NAME + '.safetensors')}")
         return
+    keep_previous(WEIGHTS, RUNS / "previous")
     tmp = RUNS / "bundle"
     outcome = RUNS / "outcome" / "grasp_outcome.safetensors"
     if outcome.is_file():

@@ -218,8 +218,8 @@ def test_data_recipe_renders_every_set_from_a_committed_manifest(capsys):
     for name, spec in cfg["sets"].items():
         own = spec.get("manifest", name)
         assert "kind" in cfg["sets"][own], name  # a prefix names a set with physics of its own
-        if "manifest" in spec:
-            assert spec["scenes"] < cfg["sets"][own]["scenes"]
+        if "manifest" in spec:  # a prefix of another set's scenes, or all of them in another look
+            assert spec["scenes"] < cfg["sets"][own]["scenes"] if "scenes" in spec else spec["appearance"]
     args = argparse.Namespace(dry_run=True, workers=None, appearance=None)
     recipe.stage_annotate(args)
     annotated = [line for line in capsys.readouterr().out.splitlines() if " sim annotate " in line]
@@ -227,10 +227,17 @@ def test_data_recipe_renders_every_set_from_a_committed_manifest(capsys):
     recipe.stage_data(argparse.Namespace(dry_run=True, workers=None, appearance="randomized"))
     rendered = [line for line in capsys.readouterr().out.splitlines() if " sim render " in line]
     assert len(rendered) == len(cfg["sets"])
+    own_look = {spec["out"]: spec["appearance"] for spec in cfg["sets"].values() if "appearance" in spec}
+    assert own_look, "the recipe trains on a second look of its scenes"
     for line in rendered:
-        randomised = "--appearance randomized" in line
-        assert randomised == (" data_sim/train_" in line), line  # test sets are always plain
-    assert any("train_clutter.jsonl.gz data_sim/train_clutter450" in line and "--scenes 450" in line
+        out = line.split(" --out ")[1].split()[0]
+        appearance = line.split(" --appearance ")[1].split()[0] if " --appearance " in line else "plain"
+        if out in own_look:  # a set's own appearance wins over --appearance
+            assert appearance == str(root / own_look[out]) and (root / own_look[out]).is_file(), line
+            assert " --seed " in line, line
+        else:
+            assert appearance == ("randomized" if out.startswith("data_sim/train_") else "plain"), line
+    assert any("train_clutter.jsonl.gz --out data_sim/train_clutter450" in line and "--scenes 450" in line
                for line in rendered)
 
 
@@ -290,3 +297,24 @@ def test_recipe_real_stage_scores_each_model_on_every_real_set(tmp_path, monkeyp
     (tmp_path / "eval" / "real_graspsam.json").write_text(json.dumps({"results": [result]}))
     table = recipe.real_table(cfg, ["graspsam"])
     assert "| graspsam | cornell_val | 49 | - | - | 50.0 (75.0) |" in table
+
+
+def test_bundle_keeps_the_model_it_replaces_once(tmp_path, monkeypatch):
+    """The bundle stage keeps the replaced bundle as a model folder for the before / after rows, and a
+    second bundle of the same run leaves it alone (it must not take the new model for the old one)."""
+    recipe = _recipe_script()
+    weights, previous = tmp_path / "weights", tmp_path / "runs" / "previous"
+    assert not recipe.keep_previous(weights, previous) and not previous.exists()  # nothing bundled yet
+    weights.mkdir()
+    (weights / f"{recipe.BUNDLE_NAME}.safetensors").write_bytes(b"old weights")
+    (weights / "config.json").write_text('{"config": "old"}')
+    assert recipe.keep_previous(weights, previous)
+    assert (previous / "model.safetensors").read_bytes() == b"old weights"
+    assert (previous / "config.json").read_text() == '{"config": "old"}'
+    (weights / f"{recipe.BUNDLE_NAME}.safetensors").write_bytes(b"new weights")
+    assert not recipe.keep_previous(weights, previous)
+    assert (previous / "model.safetensors").read_bytes() == b"old weights"
+    # The eval stage scores the previous bundle only where it was kept.
+    cfg = {**recipe._eval_config(), "previous": str(previous)}
+    assert recipe._models(cfg)["graspsam_previous"] == (str(previous), {})
+    assert "graspsam_previous" not in recipe._models({**cfg, "previous": str(tmp_path / "absent")})

@@ -431,3 +431,23 @@ def test_a_fine_tuned_model_exports_with_its_frozen_sam(tmp_path):
     tuned = load_model(str(tmp_path / "run" / "export"))
     frozen = {k: v for k, v in source.state_dict().items() if k.startswith("sam.image_encoder.")}
     assert frozen and all(torch.equal(tuned.state_dict()[k], v) for k, v in frozen.items())
+
+
+def test_max_minutes_caps_the_run_by_wall_clock(tmp_path):
+    """``trainer.max_minutes`` reaches Lightning as its time limit; a cap that is not positive is
+    refused by name."""
+    from graspsam.training.config import TrainConfig
+    from graspsam.training.engine import build_trainer
+
+    cfg = TrainConfig.from_dict({"data": {"datasets": ["jacquard:x"]},
+                                 "trainer": {"max_minutes": 1.5, "loggers": [], "accelerator": "cpu"}})
+    trainer, _ = build_trainer(cfg.validate(), tmp_path)
+    timer = [c for c in trainer.callbacks if type(c).__name__ == "Timer"]
+    assert timer and timer[0]._duration == pytest.approx(90.0)
+    uncapped, _ = build_trainer(TrainConfig.from_dict({"data": {"datasets": ["jacquard:x"]},
+                                                       "trainer": {"loggers": [], "accelerator": "cpu"}}),
+                                tmp_path / "b")
+    assert not [c for c in uncapped.callbacks if type(c).__name__ == "Timer"]
+    zero = TrainConfig.from_dict({"data": {"datasets": ["jacquard:x"]}, "trainer": {"max_minutes": 0}})
+    with pytest.raises(ValueError, match=r"trainer\.max_minutes"):
+        zero.validate()

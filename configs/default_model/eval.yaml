@@ -9,6 +9,9 @@ ggcnn: runs/default_model/ggcnn/export
 grconvnet: runs/default_model/grconvnet/export
 sam_backbone: mobile_sam_sim
 sam_checkpoint: runs/default_model/pretrain/sam.safetensors
+# The bundled model that the last `bundle` replaced, kept there by it: its rows ("previous bundle")
+# give the before / after on the same scenes (scored when the folder exists).
+previous: runs/default_model/previous
 # The grasp-outcome model of the *_rerank rows (`python scripts/default_model.py outcome`, then `bundle`):
 # each detector's grasps, plus candidates over its mask, reranked by it (graspsam.inference.reranker).
 outcome: grasp_outcome_default
@@ -39,8 +42,20 @@ real_validation:
 real_prompts: [1point, 10points, box]
 real_top_k: [1, 5]
 # key -> `graspsam eval` options; the bundled model as shipped, with object zoom at inference, and with
-# object zoom and test-time augmentation (the settings for real photographs).
+# object zoom and test-time augmentation (the settings for real photographs); the model it replaced
+# (`previous`); the two-stage baselines on the stage-1 SAM's masks, as shipped and with the same zoom
+# and test-time augmentation.
 real_models:
   graspsam: [--model, graspsam]
   graspsam_zoom: [--model, graspsam, --zoom, "3.3"]
   graspsam_zoom_tta: [--model, graspsam, --zoom, "3.3", --tta]
+  graspsam_previous: [--model, runs/default_model/previous]
+  graspsam_previous_zoom_tta: [--model, runs/default_model/previous, --zoom, "3.3", --tta]
+  ggcnn: [--model, runs/default_model/ggcnn/export, --sam-backbone, mobile_sam_sim,
+          --sam-checkpoint, runs/default_model/pretrain/sam.safetensors]
+  ggcnn_zoom_tta: [--model, runs/default_model/ggcnn/export, --sam-backbone, mobile_sam_sim,
+                   --sam-checkpoint, runs/default_model/pretrain/sam.safetensors, --zoom, "3.3", --tta]
+  grconvnet: [--model, runs/default_model/grconvnet/export, --sam-backbone, mobile_sam_sim,
+              --sam-checkpoint, runs/default_model/pretrain/sam.safetensors]
+  grconvnet_zoom_tta: [--model, runs/default_model/grconvnet/export, --sam-backbone, mobile_sam_sim,
+                       --sam-checkpoint, runs/default_model/pretrain/sam.safetensors, --zoom, "3.3", --tta]

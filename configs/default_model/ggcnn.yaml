@@ -1,13 +1,16 @@
 # Two-stage ggcnn baseline for the bundled model's table: same simulated training data and batch size
 # as configs/default_model/graspsam.yaml; trained on ground-truth-masked RGB; at test time the stage-1
 # SAM (runs/default_model/pretrain/sam.safetensors) segments the object.
-# Budget: 12 epochs (4128 steps on the 900 cluttered scenes since 2026-12-14), as GraspSAM's,
-# in bfloat16 mixed precision like it: 78 min on one thread beside the GraspSAM and GR-ConvNet runs
-# (in float32 its 2340 steps on the 450 scenes had taken 83 min on one core).
+# Budget (since 2026-12-24): the same wall-clock as GraspSAM's stage 2, not its steps: ~1.5 s per batch
+# of 8 on one thread beside the other two runs on this 2-core CPU, so three epochs of the plain + far
+# renders. (Until then: GraspSAM's 12 epochs, 78 min on one thread beside the other runs on a CPU with
+# bfloat16 units, docs/default_model.md.)
 # Run: python scripts/default_model.py baselines
 model: {arch: ggcnn, baseline_modality: rgb, baseline_input_size: 300}
 data:
-  datasets: [jacquard:data_sim/train_single, grasp-anything:data_sim/train_clutter]
+  # The plain renders and the far, randomised renders of the same scenes (data.yaml).
+  datasets: [jacquard:data_sim/train_single, grasp-anything:data_sim/train_clutter,
+             jacquard:data_sim/train_single_far, grasp-anything:data_sim/train_clutter_far]
   train_split: train
   val_split: val
   map_overlap: narrowest  # the same targets and augmentation as GraspSAM's (graspsam.yaml)
@@ -15,7 +18,10 @@ data:
 loss: {mask_weight: 0.0, fg_weight: 1.0, bg_weight: 1.0, geometry_region: grasp}
 optim: {lr: 1.0e-3, weight_decay: 0.0}
 trainer:
-  epochs: 12
+  # The wall-clock budget of GraspSAM's stage 2 (~50 min of one thread, the three trained side by side
+  # on this 2-core CPU): the epochs that fit it (2064 steps; the cosine completes), capped at 55 min.
+  epochs: 3
+  max_minutes: 55
   batch_size: 8
   accelerator: cpu
   seed: 0

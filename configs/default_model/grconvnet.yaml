@@ -1,14 +1,17 @@
 # Two-stage grconvnet baseline for the bundled model's table: same simulated training data and batch size
 # as configs/default_model/graspsam.yaml; trained on ground-truth-masked RGB; at test time the stage-1
 # SAM (runs/default_model/pretrain/sam.safetensors) segments the object.
-# Budget: GraspSAM's 12 epochs (4128 steps on the 900 cluttered scenes since 2026-12-14), in
-# bfloat16 mixed precision like it: 109 min on one thread beside the GraspSAM and GG-CNN runs. In float32
-# its 224 px full-resolution residual trunk cost ~2.4 s per batch of 8 on two threads (channels-last
-# inputs, trainer.reuse_cpu_memory), and the 2340 steps on the 450 scenes ran in three parts (~2.6 h).
+# Budget (since 2026-12-24): the same wall-clock as GraspSAM's stage 2, not its steps. Its 224 px
+# full-resolution residual trunk costs ~3 s per batch of 8 on one thread of this 2-core CPU alone, in
+# float32 and bfloat16 alike (~4.5 s beside the other two runs), so GraspSAM's 4128 steps would take
+# 3.5-5 h; the budget fits one epoch of the plain + far renders. (Until then: GraspSAM's 12 epochs,
+# 109 min on one thread beside the other runs on a CPU with bfloat16 units, docs/default_model.md.)
 # Run: python scripts/default_model.py baselines
 model: {arch: grconvnet, baseline_modality: rgb, baseline_input_size: 224, baseline_channels: 32, baseline_dropout: 0.1}
 data:
-  datasets: [jacquard:data_sim/train_single, grasp-anything:data_sim/train_clutter]
+  # The plain renders and the far, randomised renders of the same scenes (data.yaml).
+  datasets: [jacquard:data_sim/train_single, grasp-anything:data_sim/train_clutter,
+             jacquard:data_sim/train_single_far, grasp-anything:data_sim/train_clutter_far]
   train_split: train
   val_split: val
   map_overlap: narrowest  # the same targets and augmentation as GraspSAM's (graspsam.yaml)
@@ -16,7 +19,10 @@ data:
 loss: {mask_weight: 0.0, fg_weight: 1.0, bg_weight: 1.0, geometry_region: grasp}
 optim: {lr: 1.0e-3, weight_decay: 0.0}
 trainer:
-  epochs: 12
+  # The wall-clock budget of GraspSAM's stage 2 (~50 min of one thread, the three trained side by side
+  # on this 2-core CPU): the epochs that fit it (688 steps; the cosine completes), capped at 55 min.
+  epochs: 1
+  max_minutes: 55
   batch_size: 8
   accelerator: cpu
   seed: 0

@@ -171,7 +171,10 @@ class TrainerConfig:
     num_nodes: int = 1
     strategy: str = "auto"  # "ddp" for multi-GPU / multi-node
     output_dir: str = "runs/graspsam"
-    max_steps: int = -1
+    max_steps: int = -1  # when > 0, the run (and its cosine schedule) ends after this many steps
+    # Wall-clock cap in minutes: the run stops cleanly there and keeps what it has (best checkpoint,
+    # export). For a fixed time budget, set max_steps to what fits, so the schedule completes too.
+    max_minutes: float | None = None
     checkpoint_every_n_steps: int = 500  # periodic checkpoint so a killed run resumes mid-epoch
     val_every_n_epochs: int = 1
     monitor: str = "val/loss"  # best-checkpoint selection on the validation split
@@ -241,6 +244,8 @@ class TrainConfig:
             raise ValueError(f"trainer.precision must be one of {PRECISIONS}, got {t.precision!r}")
         if t.batch_size < 1 or t.epochs < 1:
             raise ValueError("trainer.batch_size and trainer.epochs must be >= 1")
+        if t.max_minutes is not None and not t.max_minutes > 0:
+            raise ValueError(f"trainer.max_minutes must be > 0 or null, got {t.max_minutes}")
         if self.optim.lr <= 0:
             raise ValueError(f"optim.lr must be > 0, got {self.optim.lr}")
         for spec in self.data.datasets:

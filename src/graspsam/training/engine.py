@@ -405,6 +405,7 @@ def build_trainer(
     kwargs: dict[str, Any] = dict(
         max_epochs=t.epochs,
         max_steps=t.max_steps,
+        max_time={"minutes": t.max_minutes} if t.max_minutes else None,
         precision=str(t.precision),
         accelerator=t.accelerator,
         devices=t.devices,
