@@ -4,11 +4,12 @@
     python scripts/default_model.py data        # the train + held-out test sets rendered from them
     python scripts/default_model.py pretrain    # stage 1: promptable segmentation of a fresh SAM
     python scripts/default_model.py train       # stage 2: GraspSAM on the frozen stage-1 SAM
+    python scripts/default_model.py finetune    # stage 2b: stage 2 continued on plain + far renders
     python scripts/default_model.py baselines   # two-stage GG-CNN and GR-ConvNet, same data and budget
     python scripts/default_model.py outcome     # the grasp-outcome model that reranks grasps (trials)
+    python scripts/default_model.py bundle      # the trained model into src/graspsam/weights/ (keeps the old)
     python scripts/default_model.py eval        # grasp success (Base/New/H) + physical sim eval, one table
     python scripts/default_model.py real        # grasp success on the real validation photographs
-    python scripts/default_model.py bundle      # copy the trained model into src/graspsam/weights/
     python scripts/default_model.py card        # write weights/MODEL_CARD.md from the recorded results
 
 Every stage reads its recipe from ``configs/default_model/*.yaml`` and writes under ``runs/default_model``
@@ -116,6 +117,24 @@ def stage_train(args: argparse.Namespace) -> None:
     _run([*_graspsam_cli(), "train", str(CONFIGS / "graspsam.yaml"), *args.overrides], args.dry_run)
 
 
+def _finetune_overrides() -> tuple[Path, list[str]]:
+    """``finetune.yaml``: the stage-2 config it continues and its overrides as ``key=value`` strings."""
+    spec = yaml.safe_load((CONFIGS / "finetune.yaml").read_text())
+    return CONFIGS / spec["config"], [f"{k}={json.dumps(v) if isinstance(v, list) else v}"
+                                       for k, v in spec["overrides"].items()]
+
+
+def stage_finetune(args: argparse.Namespace) -> None:
+    """Stage 2b: stage 2's export continued on both looks of the training scenes (``finetune.yaml``)."""
+    config, overrides = _finetune_overrides()
+    _run([*_graspsam_cli(), "train", str(config), *overrides, *args.overrides], args.dry_run)
+
+
+def _bundled_run() -> Path:
+    """The run folder the bundle is made from: stage 2b's (``finetune.yaml``'s output)."""
+    return Path(yaml.safe_load((CONFIGS / "finetune.yaml").read_text())["overrides"]["trainer.output_dir"])
+
+
 def stage_baselines(args: argparse.Namespace) -> None:
     for arch in BASELINES:
         _run([*_graspsam_cli(), "train", str(CONFIGS / f"{arch}.yaml"), *args.overrides], args.dry_run)
@@ -146,6 +165,7 @@ ROWS = {
     "graspsam_previous": "GraspSAM (previous bundle)",
 }
 OUTCOME_NAME = "grasp_outcome_default"
+LABELS = {"graspsam": "GraspSAM", "ggcnn": "GG-CNN", "grconvnet": "GR-ConvNet"}
 
 
 def _models(cfg: dict[str, Any]) -> dict[str, tuple[str, dict[str, Any]]]:
@@ -322,6 +342,40 @@ def stage_real(args: argparse.Namespace) -> None:
         print(real_table(cfg, selected))
 
 
+# Real-photograph rows paired on the same scenes: the bundle against the one it replaced and against
+# each baseline, each as shipped and with its real-photograph settings.
+REAL_PAIRED = (("graspsam", "graspsam_previous"), ("graspsam_zoom_tta", "graspsam_previous_zoom_tta"),
+               ("graspsam", "ggcnn"), ("graspsam", "grconvnet"),
+               ("graspsam_zoom_tta", "ggcnn_tta"), ("graspsam_zoom_tta", "grconvnet_tta"))
+
+
+def real_paired(cfg: dict[str, Any], dataset: str = "cornell") -> str:
+    """Markdown: per pair of ``REAL_PAIRED`` with both reports, per prompt kind, the scenes only the first
+    row got right (top-1) / only the second did, and the exact McNemar p; empty when no pair has both."""
+    from graspsam.evaluation.paired import compare_reports
+
+    prompts = cfg["real_prompts"]
+    lines = []
+    for a, b in REAL_PAIRED:
+        files = [RUNS / "eval" / f"real_{key}.json" for key in (a, b)]
+        if not all(f.is_file() for f in files):
+            continue
+        sides = [{r["prompt"]: r for r in json.loads(f.read_text())["results"] if r["dataset"] == dataset}
+                 for f in files]
+        cells = []
+        for kind in prompts:
+            if kind in sides[0] and kind in sides[1]:
+                c = compare_reports([sides[0][kind]], [sides[1][kind]])["all"]
+                cells.append(f"{c.only_a} / {c.only_b} (p = {c.p_value:.3f})")
+            else:
+                cells.append("-")
+        lines.append(f"| `{a}` | `{b}` | " + " | ".join(cells) + " |")
+    if not lines:
+        return ""
+    head = ["| model | against | " + " | ".join(prompts) + " |", "|---|---|" + "---|" * len(prompts)]
+    return "\n".join(head + lines)
+
+
 def real_table(cfg: dict[str, Any], keys: list[str]) -> str:
     """Markdown: per model and set, the grasp success of each prompt kind, top-1 (top-5)."""
     # graspsam eval labels a FORMAT:ROOT set by its format
@@ -352,6 +406,10 @@ def real_card_section(cfg: dict[str, Any]) -> str:
     if not keys:
         return ""
     models = "; ".join(f"`{k}`: `graspsam eval {' '.join(map(str, cfg['real_models'][k]))}`" for k in keys)
+    pairs = real_paired(cfg)
+    first = next(iter(cfg["real_validation"]))
+    paired = (f"\nPaired on the same {first} scenes (top-1; scenes only the first row got right / only "
+              f"the second did; exact McNemar p):\n\n{pairs}\n") if pairs else ""
     return f"""
 ## Real photographs (validation)
 
@@ -359,10 +417,13 @@ Grasp success on real camera images the model never saw in training, top-1 (top-
 `python scripts/default_model.py real` ({models}; `--splits all`). `cornell_val`: 49 Cornell scenes
 (real objects and photographs); its mask, and so its clicks and box, is the union of the labelled
 rectangles. `jacquard_samples`: the 4 views of the Jacquard sample set. Used to measure and to choose
-settings (the zoom, test-time augmentation), never to train; 49 scenes make 2 scenes a difference of 4 points.
+(the far training renders' camera distances, the zoom, test-time augmentation), never to train, so
+these figures are optimistic; 49 scenes make 2 scenes a difference of 4 points. `graspsam_previous`
+is the bundle this one replaced (trained on the plain renders only); the baselines segment with the
+stage-1 SAM and see the whole masked image (no zoom).
 
 {real_table(cfg, keys)}
-"""
+{paired}"""
 
 
 def _sim_runs(cfg: dict[str, Any], key: str) -> list[tuple[int, float, Path]]:
@@ -436,10 +497,10 @@ def keep_previous(weights: Path, folder: Path) -> bool:
 
 
 def stage_bundle(args: argparse.Namespace) -> None:
-    """Re-save the stage-2 export self-contained (frozen SAM included) as the package's default."""
+    """Re-save the stage-2b export self-contained (frozen SAM included) as the package's default."""
     from graspsam.modeling.serialization import load_graspsam, save_graspsam
 
-    export = RUNS / "graspsam" / "export"
+    export = _bundled_run() / "export"
     model = load_graspsam(export)
     extra = {"bundled_as": BUNDLE_NAME, "recipe": "scripts/default_model.py, configs/default_model/",
              "sam_pretrain": str(RUNS / "pretrain" / "metrics.json")}
@@ -538,6 +599,13 @@ def stage_card(args: argparse.Namespace) -> None:
     """Write ``weights/MODEL_CARD.md`` from the recorded outputs of the other stages (no typed numbers)."""
     pre = json.loads((RUNS / "pretrain" / "metrics.json").read_text())
     stage2 = _last_metrics(RUNS / "graspsam" / "logs" / "metrics.csv")
+    stage2b = _last_metrics(_bundled_run() / "logs" / "metrics.csv")
+
+    def _run_text(m: dict[str, str], what: str) -> str:
+        if not m:  # a run of an earlier checkout: its log is not here
+            return f"{what} (its training log is not in this checkout: `docs/default_model.md`, \"As run\")"
+        return (f"{what}: {int(m['epoch']) + 1} epochs, {int(m['step']) + 1} optimiser steps of batch 8, "
+                f"final val/loss {float(m['val/loss']):.4f}")
     table = (RUNS / "eval" / "results.md").read_text().strip()
     paired_file = RUNS / "eval" / "paired.md"
     paired_text = ("Paired on the same samples and attempts (`graspsam compare`): per test set, how many "
@@ -554,9 +622,14 @@ def stage_card(args: argparse.Namespace) -> None:
     parts = "grasp decoder" if adapter == "none" else f"{adapter_name} adapter + grasp decoder"
     sets = {name: {**data["sets"].get(spec.get("manifest", name), {}), **spec}  # a prefix set: its source's
             for name, spec in data["sets"].items()}
+    def _look(spec: dict[str, Any]) -> str:
+        trains = spec["out"].startswith("data_sim/train_")
+        look = spec.get("appearance") or (data["train_appearance"] if trains else "plain")
+        return f"`{Path(look).name}`" if look.endswith(".yaml") else look
+
     data_rows = "\n".join(
         f"| `{name}` | {spec['kind']} | {spec['split']} | {spec['seed']} | {spec['scenes']} | "
-        f"{spec['candidates']} |"
+        f"{spec['candidates']} | {_look(spec)} |"
         for name, spec in sets.items()
     )
     clearance = results.get("sim_eval_clearance") or {}
@@ -604,7 +677,16 @@ def stage_card(args: argparse.Namespace) -> None:
         precision = f"all three in {precision_names.get(precisions['graspsam'], precisions['graspsam'])}"
     else:
         precision = ", ".join(f"{name} {precision_names.get(p, p)}" for name, p in precisions.items())
-    if len(set(epochs.values())) == 1:
+    caps = {name: t.get("max_minutes") for name, t in trainers.items()}
+    steps = {name: _last_metrics(RUNS / name / "logs" / "metrics.csv").get("step") for name in trainers}
+    steps_text = ", ".join(f"{LABELS[name]} {int(steps[name]) + 1}" for name in trainers
+                           if steps[name] is not None)
+    if any(caps[b] for b in BASELINES):
+        budget = (f"the wall-clock budget of GraspSAM's stage 2 instead of its steps, at most "
+                  f"{max(c for c in caps.values() if c):g} min of one thread each beside a stage-2 run, "
+                  f"while GraspSAM's stage 2b adds ~10 min they do not get; optimiser steps {steps_text}; "
+                  f"see `docs/default_model.md`")
+    elif len(set(epochs.values())) == 1:
         budget = f"the same {epochs['graspsam']} epochs as GraspSAM"
     else:
         budget = (" and ".join(f"{epochs[b]}" for b in BASELINES) + f" epochs against GraspSAM's "
@@ -668,9 +750,13 @@ Simulated only: Bullet scenes of `pybullet_data`'s procedural `random_urdfs` obj
 rectangles from simulated parallel-jaw trials (`graspsam sim annotate`, kept as the committed
 manifests `configs/default_model/manifests/`, then `graspsam sim render`).
 
-| set | kind | objects | seed | scenes | candidate grasps per object |
-|---|---|---|---|---|---|
+| set | kind | objects | seed | scenes | candidate grasps per object | appearance |
+|---|---|---|---|---|---|---|
 {data_rows}
+
+A set with an appearance file is another rendering of its manifest's scenes and trials
+(`graspsam sim render --appearance`, render seed {data['train_render_seed']}): the same objects,
+poses and labels, randomised colours, textures, light and sensor, the camera backed off (`docs/sim.md`).
 
 `test_clutter_dense` holds the same scenes, images and objects as `test_clutter` (same seed), each
 object given 24 candidate grasps to try instead of 8, so more of its good grasps are labelled (and
@@ -682,8 +768,9 @@ objects whose 8 candidates gave no positive are in it too).
   batch 8 (~{pre['global_step'] / -(-fit_samples // 8):.1f} epochs; {stopped}, {pre['minutes']} min),
   then BatchNorm recalibration; validation mIoU of the mask at input resolution
   ({pre['val_samples']} samples, per prompt): {miou}.{restored}
-* Stage 2 (GraspSAM, SAM frozen): {int(stage2['epoch']) + 1} epochs, {int(stage2['step']) + 1}
-  optimiser steps of batch 8, final val/loss {float(stage2['val/loss']):.4f}.
+* {_run_text(stage2, "Stage 2 (GraspSAM, SAM frozen; plain renders, `graspsam.yaml`)")}.
+* {_run_text(stage2b, "Stage 2b (stage 2 continued on the plain and the far, randomised renders, "
+                      "`finetune.yaml`)")}.
 * Precision of stage 2 and the baselines' training (`trainer.precision`):
   {precision}; the weights are kept and shipped in float32.
 
@@ -738,9 +825,10 @@ Goals: {goals}.
 ## Limitations
 
 * Trained on simulation only, on a CPU budget of about an hour per stage on 2 cores: small data, a
-  small SAM at 256 px that was never trained on real images. Expect poor results on real
-  photographs. For real images, train on Jacquard / Grasp-Anything from the official SAM
-  checkpoints with `graspsam train` (`configs/graspsam_paper.yaml`).
+  small SAM at 256 px that never saw a real image. The far, randomised training renders narrow the
+  gap to photographs but do not close it (the real validation scenes above, with their few
+  samples). For real images, train on Jacquard / Grasp-Anything from the official SAM checkpoints
+  with `graspsam train` (`configs/graspsam_paper.yaml`).
 * Objects are small at 256 px (2-3 % of the image) and the grasp maps are 64 x 64: thin objects and
   parts narrower than ~8 px are where masks and grasps fail first.
 * Physical success in clutter (sim eval, {100 * phys:.0f} % pooled for the top grasp) is below the
@@ -784,6 +872,7 @@ STAGES = {
     "data": stage_data,
     "pretrain": stage_pretrain,
     "train": stage_train,
+    "finetune": stage_finetune,
     "outcome": stage_outcome,
     "baselines": stage_baselines,
     "eval": stage_eval,

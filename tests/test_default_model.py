@@ -318,3 +318,28 @@ def test_bundle_keeps_the_model_it_replaces_once(tmp_path, monkeypatch):
     cfg = {**recipe._eval_config(), "previous": str(previous)}
     assert recipe._models(cfg)["graspsam_previous"] == (str(previous), {})
     assert "graspsam_previous" not in recipe._models({**cfg, "previous": str(tmp_path / "absent")})
+
+
+def test_real_section_pairs_the_bundle_with_the_model_it_replaced(tmp_path, monkeypatch):
+    """The card's real section pairs the bundle with the previous one on the same Cornell scenes: per
+    prompt kind, the scenes only one side got right and the exact McNemar p; pairs with a missing
+    report are left out."""
+    recipe = _recipe_script()
+    monkeypatch.setattr(recipe, "RUNS", tmp_path)
+    cfg = recipe._eval_config()
+    (tmp_path / "eval").mkdir()
+
+    def report(successes):
+        rows = {"index": list(range(len(successes))), "success": {"1": successes}}
+        return {"results": [{"dataset": "cornell", "prompt": kind, "model": "m", "seed": 0,
+                             "samples": {"all": len(successes)}, "rates": {"all": {"1": 0.0}},
+                             "top_k": {"1": {}}, "metric": {"top_k": [1]},
+                             "per_sample": {"all": rows}} for kind in cfg["real_prompts"]]}
+
+    assert recipe.real_paired(cfg) == ""
+    (tmp_path / "eval" / "real_graspsam.json").write_text(json.dumps(report([True] * 7 + [False])))
+    (tmp_path / "eval" / "real_graspsam_previous.json").write_text(
+        json.dumps(report([False] * 6 + [True, True])))
+    lines = recipe.real_paired(cfg).splitlines()
+    assert len(lines) == 3  # one pair: the baselines' reports are missing
+    assert lines[2].startswith("| `graspsam` | `graspsam_previous` | 6 / 1 (p = 0.125) |")

@@ -18,7 +18,7 @@ sets:
   train_clutter: {out: data_sim/train_clutter, kind: clutter, split: base, scenes: 900, seed: 2000, candidates: 8}
   # The stage-1 SAM's cluttered scenes (pretrain.yaml): the first 450 scenes of train_clutter.
   train_clutter450: {out: data_sim/train_clutter450, manifest: train_clutter, scenes: 450}
-  # The same scenes and trials rendered randomised and from further away (stage 2 and the baselines).
+  # The same scenes and trials rendered randomised and from further away (stage 2b and the baselines).
   train_single_far: {out: data_sim/train_single_far, manifest: train_single, appearance: configs/default_model/appearance_far.yaml}
   train_clutter_far: {out: data_sim/train_clutter_far, manifest: train_clutter, appearance: configs/default_model/appearance_far.yaml}
   test_single_base: {out: data_sim/test_single_base, kind: single, split: base, scenes: 200, seed: 3000, candidates: 24}

@@ -43,8 +43,8 @@ real_prompts: [1point, 10points, box]
 real_top_k: [1, 5]
 # key -> `graspsam eval` options; the bundled model as shipped, with object zoom at inference, and with
 # object zoom and test-time augmentation (the settings for real photographs); the model it replaced
-# (`previous`); the two-stage baselines on the stage-1 SAM's masks, as shipped and with the same zoom
-# and test-time augmentation.
+# (`previous`); the two-stage baselines on the stage-1 SAM's masks, as shipped and with test-time
+# augmentation (the object zoom is GraspSAM's predictor's: the baselines see the whole masked image).
 real_models:
   graspsam: [--model, graspsam]
   graspsam_zoom: [--model, graspsam, --zoom, "3.3"]
@@ -53,9 +53,9 @@ real_models:
   graspsam_previous_zoom_tta: [--model, runs/default_model/previous, --zoom, "3.3", --tta]
   ggcnn: [--model, runs/default_model/ggcnn/export, --sam-backbone, mobile_sam_sim,
           --sam-checkpoint, runs/default_model/pretrain/sam.safetensors]
-  ggcnn_zoom_tta: [--model, runs/default_model/ggcnn/export, --sam-backbone, mobile_sam_sim,
-                   --sam-checkpoint, runs/default_model/pretrain/sam.safetensors, --zoom, "3.3", --tta]
+  ggcnn_tta: [--model, runs/default_model/ggcnn/export, --sam-backbone, mobile_sam_sim,
+              --sam-checkpoint, runs/default_model/pretrain/sam.safetensors, --tta]
   grconvnet: [--model, runs/default_model/grconvnet/export, --sam-backbone, mobile_sam_sim,
               --sam-checkpoint, runs/default_model/pretrain/sam.safetensors]
-  grconvnet_zoom_tta: [--model, runs/default_model/grconvnet/export, --sam-backbone, mobile_sam_sim,
-                       --sam-checkpoint, runs/default_model/pretrain/sam.safetensors, --zoom, "3.3", --tta]
+  grconvnet_tta: [--model, runs/default_model/grconvnet/export, --sam-backbone, mobile_sam_sim,
+                  --sam-checkpoint, runs/default_model/pretrain/sam.safetensors, --tta]

@@ -1,7 +1,8 @@
 # Two-stage ggcnn baseline for the bundled model's table: same simulated training data and batch size
 # as configs/default_model/graspsam.yaml; trained on ground-truth-masked RGB; at test time the stage-1
 # SAM (runs/default_model/pretrain/sam.safetensors) segments the object.
-# Budget (since 2026-12-24): the same wall-clock as GraspSAM's stage 2, not its steps: ~1.5 s per batch
+# Budget (since 2026-12-24): the wall-clock of GraspSAM's stage 2, not its steps (its stage 2b,
+# finetune.yaml, adds ~10 min that the baselines do not get): ~1.5 s per batch
 # of 8 on one thread beside the other two runs on this 2-core CPU, so three epochs of the plain + far
 # renders. (Until then: GraspSAM's 12 epochs, 78 min on one thread beside the other runs on a CPU with
 # bfloat16 units, docs/default_model.md.)
@@ -18,8 +19,8 @@ data:
 loss: {mask_weight: 0.0, fg_weight: 1.0, bg_weight: 1.0, geometry_region: grasp}
 optim: {lr: 1.0e-3, weight_decay: 0.0}
 trainer:
-  # The wall-clock budget of GraspSAM's stage 2 (~50 min of one thread, the three trained side by side
-  # on this 2-core CPU): the epochs that fit it (2064 steps; the cosine completes), capped at 55 min.
+  # The wall-clock budget of GraspSAM's stage 2 (~50 min of one thread, trained side by side with a
+  # stage-2 run on this 2-core CPU): the epochs that fit it (2064 steps; the cosine completes), capped at 55 min.
   epochs: 3
   max_minutes: 55
   batch_size: 8

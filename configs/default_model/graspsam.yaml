@@ -1,6 +1,6 @@
 # Stage 2 of the bundled graspsam_default: GraspSAM on top of the stage-1 SAM, which stays frozen.
 # Paper recipe (loss 2 * mask + 1 * grasp, fg 1 / bg 0.01, AdamW, cosine) with the changes a CPU budget
-# forces: lr 1e-3 for a decoder and adapter trained from scratch, 4128 steps, mixed prompts (box or 10
+# forces: lr 1e-3 for a decoder and adapter trained from scratch, 12 epochs, mixed prompts (box or 10
 # points) so both prompt kinds work. The paper's Rein adapter (low-rank on TinyViT) on the frozen encoder
 # (since 2026-12-14; until then adapter none, whose frozen-encoder outputs can be cached: docs/default_model.md).
 # Mask loss: the official code's Dice + BCE instead of the paper's MSE. The simulated objects cover
@@ -10,12 +10,11 @@
 # weight 1 the openings' error (~2.3 cm) was as large as the labels' margin and many grasps closed on
 # the object's top (docs/default_model.md). Too-narrow openings count 4x in the width loss (an expectile
 # loss, loss.width_under_weight): the width head opens wider where it is unsure (2026-12-14).
-# Since 2026-12-24: the plain and the far, randomised renders of the same training scenes (data.yaml),
-# 6 epochs over both = 4128 steps, the steps of the 12 plain-only epochs before.
 # Since 2026-12-14: the 900 cluttered training scenes of data.yaml (12 epochs = 4128 steps),
 # and bfloat16 mixed precision (trainer.precision; that CPU's AMX units; weights kept in float32; on a CPU
 # without bfloat16 units it is emulated and ~10x slower: there use trainer.precision=32),
 # as the two baselines: 65 min on one thread beside both baselines' training (docs/default_model.md).
+# Stage 2b (finetune.yaml) continues this model on the plain and the far, randomised renders together.
 # Run: python scripts/default_model.py train
 model:
   arch: graspsam
@@ -23,9 +22,7 @@ model:
   adapter: rein
   sam_checkpoint: runs/default_model/pretrain/sam.safetensors
 data:
-  # The plain renders and the far, randomised renders of the same scenes (data.yaml).
-  datasets: [jacquard:data_sim/train_single, grasp-anything:data_sim/train_clutter,
-             jacquard:data_sim/train_single_far, grasp-anything:data_sim/train_clutter_far]
+  datasets: [jacquard:data_sim/train_single, grasp-anything:data_sim/train_clutter]
   train_split: train
   val_split: val
   map_overlap: narrowest
@@ -35,7 +32,7 @@ loss: {mask_weight: 2.0, grasp_weight: 1.0, fg_weight: 1.0, bg_weight: 0.01, mas
        width_weight: 10.0, width_under_weight: 4.0}
 optim: {lr: 1.0e-3, weight_decay: 0.01, scheduler: cosine, min_lr: 1.0e-5}
 trainer:
-  epochs: 6  # over both looks of the scenes: 4128 steps, as 12 epochs of the plain renders alone
+  epochs: 12
   batch_size: 8
   accelerator: cpu
   seed: 0

@@ -1,7 +1,8 @@
 # Two-stage grconvnet baseline for the bundled model's table: same simulated training data and batch size
 # as configs/default_model/graspsam.yaml; trained on ground-truth-masked RGB; at test time the stage-1
 # SAM (runs/default_model/pretrain/sam.safetensors) segments the object.
-# Budget (since 2026-12-24): the same wall-clock as GraspSAM's stage 2, not its steps. Its 224 px
+# Budget (since 2026-12-24): the wall-clock of GraspSAM's stage 2, not its steps (its stage 2b,
+# finetune.yaml, adds ~10 min that the baselines do not get). Its 224 px
 # full-resolution residual trunk costs ~3 s per batch of 8 on one thread of this 2-core CPU alone, in
 # float32 and bfloat16 alike (~4.5 s beside the other two runs), so GraspSAM's 4128 steps would take
 # 3.5-5 h; the budget fits one epoch of the plain + far renders. (Until then: GraspSAM's 12 epochs,
@@ -19,8 +20,8 @@ data:
 loss: {mask_weight: 0.0, fg_weight: 1.0, bg_weight: 1.0, geometry_region: grasp}
 optim: {lr: 1.0e-3, weight_decay: 0.0}
 trainer:
-  # The wall-clock budget of GraspSAM's stage 2 (~50 min of one thread, the three trained side by side
-  # on this 2-core CPU): the epochs that fit it (688 steps; the cosine completes), capped at 55 min.
+  # The wall-clock budget of GraspSAM's stage 2 (~50 min of one thread, trained side by side with a
+  # stage-2 run on this 2-core CPU): the epochs that fit it (688 steps; the cosine completes), capped at 55 min.
   epochs: 1
   max_minutes: 55
   batch_size: 8
