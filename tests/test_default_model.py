@@ -343,3 +343,28 @@ def test_real_section_pairs_the_bundle_with_the_model_it_replaced(tmp_path, monk
     lines = recipe.real_paired(cfg).splitlines()
     assert len(lines) == 3  # one pair: the baselines' reports are missing
     assert lines[2].startswith("| `graspsam` | `graspsam_previous` | 6 / 1 (p = 0.125) |")
+
+
+def test_finetune_stage_continues_stage_two_on_both_looks(capsys):
+    """Stage 2b runs `graspsam train` on stage 2's config with finetune.yaml's overrides: it starts from
+    stage 2's export, trains on every training set of both looks that data.yaml renders, and is the run
+    the bundle is made from. The overrides apply to the config as they are written."""
+    import shlex
+
+    import yaml
+
+    from graspsam.training.config import apply_overrides, load_config
+
+    recipe = _recipe_script()
+    root = Path(__file__).resolve().parents[1]
+    recipe.stage_finetune(argparse.Namespace(dry_run=True, overrides=[]))
+    cmd = shlex.split(capsys.readouterr().out.strip().removeprefix("+ "))
+    assert cmd[cmd.index("train") + 1] == str(root / "configs" / "default_model" / "graspsam.yaml")
+    config = apply_overrides(load_config(cmd[cmd.index("train") + 1]), cmd[cmd.index("train") + 2:])
+    assert config.model.init_weights == "runs/default_model/graspsam/export"
+    data = yaml.safe_load((root / "configs" / "default_model" / "data.yaml").read_text())
+    rendered = {spec["out"] for name, spec in data["sets"].items()
+                if name.startswith("train_") and name != "train_clutter450"}
+    assert {d.partition(":")[2] for d in config.data.datasets} == rendered
+    assert any("appearance" in data["sets"][n] for n in data["sets"] if data["sets"][n]["out"] in rendered)
+    assert Path(config.trainer.output_dir) == recipe._bundled_run()
