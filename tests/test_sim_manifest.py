@@ -433,8 +433,11 @@ def test_an_interrupted_annotation_keeps_what_it_finished(tmp_path):
     cmd = [sys.executable, "-m", "graspsam.apps.cli", "sim", "annotate", str(manifest), "--kind", "single",
            "--scenes", "200", "--seed", "5", "--split", "all", "--image-size", "64", "--candidates", "2",
            "--workers", "2"]
+    # A terminal's foreground job has Ctrl-C at its default action; a test run started in the
+    # background by a non-interactive shell inherits it ignored, so the command is given the default.
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
-                            start_new_session=True)
+                            start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     finished = 0
     deadline = time.monotonic() + 120
     while finished < 3 and time.monotonic() < deadline:

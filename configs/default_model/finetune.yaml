@@ -2,9 +2,10 @@
 # on the plain renders and the far, randomised renders of the same training scenes together (data.yaml's
 # `*_far` sets, appearance_far.yaml), so that it meets objects at the scale and look of real photographs
 # while keeping the simulated test sets' scale. The SAM stays frozen. 2 epochs over the four sets (1374
-# steps), a fresh cosine from lr 2e-4. Chosen against stage 2 on both looks from the start (the same
-# 4128 steps; it lost 5.7 points of clutter H and 8 points of physical success) and against
-# fine-tunes on the far renders alone, on the real validation scenes and the simulated test sets
+# steps), a fresh cosine from lr 2e-4. Chosen against stage 2 on both looks from the start (as many
+# steps, 4122; it lost 5.7 points of clutter H and 21 of 200 simulated lifts) and against
+# stage 2 on the far renders alone and a fine-tune with one-click prompts, on the real validation scenes
+# and the simulated test sets
 # (docs/default_model_experiments.md, 2026-12-24).
 # Run: python scripts/default_model.py finetune   (= graspsam train graspsam.yaml + these overrides)
 config: graspsam.yaml

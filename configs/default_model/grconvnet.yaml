@@ -21,7 +21,7 @@ loss: {mask_weight: 0.0, fg_weight: 1.0, bg_weight: 1.0, geometry_region: grasp}
 optim: {lr: 1.0e-3, weight_decay: 0.0}
 trainer:
   # The wall-clock budget of GraspSAM's stage 2 (~50 min of one thread, trained side by side with a
-  # stage-2 run on this 2-core CPU): the epochs that fit it (688 steps; the cosine completes), capped at 55 min.
+  # stage-2 run on this 2-core CPU): the epochs that fit it (687 steps; the cosine completes), capped at 55 min.
   epochs: 1
   max_minutes: 55
   batch_size: 8
