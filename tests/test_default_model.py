@@ -241,6 +241,13 @@ def test_data_recipe_renders_every_set_from_a_committed_manifest(capsys):
                for line in rendered)
 
 
+def _report(dataset: str, prompt: str, split: str, successes: list[bool], **extra) -> dict:
+    """A minimal `graspsam eval` report of one set and prompt, with top-1 per-sample outcomes."""
+    rows = {"index": list(range(len(successes))), "success": {"1": successes}}
+    return {"model": "m", "dataset": dataset, "prompt": prompt, "seed": 0, "rates": {},
+            "top_k": {"1": {}}, "metric": {"top_k": [1]}, "per_sample": {split: rows}, **extra}
+
+
 def test_recipe_pairs_graspsam_with_each_baseline_on_the_same_items(tmp_path, monkeypatch):
     """The eval stage's paired table: per test set and for sim-eval, only-GraspSAM / only-baseline counts
     and the exact McNemar p; sets without per-sample outcomes are dashes."""
@@ -250,10 +257,7 @@ def test_recipe_pairs_graspsam_with_each_baseline_on_the_same_items(tmp_path, mo
     (tmp_path / "eval").mkdir()
 
     def grasp(successes):
-        rows = {"index": list(range(len(successes))), "success": {"1": successes}}
-        return {"single": {"model": "m", "dataset": "single", "prompt": "10points", "seed": 0,
-                           "rates": {}, "top_k": {"1": {}}, "metric": {"top_k": [1]},
-                           "per_sample": {"base": rows}},
+        return {"single": _report("single", "10points", "base", successes),
                 "clutter": {"model": "m", "dataset": "clutter", "rates": {}}}  # an older file's set
 
     def sim(seed, successes):
@@ -330,11 +334,8 @@ def test_real_section_pairs_the_bundle_with_the_model_it_replaced(tmp_path, monk
     (tmp_path / "eval").mkdir()
 
     def report(successes):
-        rows = {"index": list(range(len(successes))), "success": {"1": successes}}
-        return {"results": [{"dataset": "cornell", "prompt": kind, "model": "m", "seed": 0,
-                             "samples": {"all": len(successes)}, "rates": {"all": {"1": 0.0}},
-                             "top_k": {"1": {}}, "metric": {"top_k": [1]},
-                             "per_sample": {"all": rows}} for kind in cfg["real_prompts"]]}
+        return {"results": [_report("cornell", kind, "all", successes, samples={"all": len(successes)})
+                            for kind in cfg["real_prompts"]]}
 
     assert recipe.real_paired(cfg) == ""
     (tmp_path / "eval" / "real_graspsam.json").write_text(json.dumps(report([True] * 7 + [False])))
