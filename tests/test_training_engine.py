@@ -388,6 +388,14 @@ def test_cached_frozen_features_equal_encode_image(tmp_path):
         assert torch.allclose(feats.mask_features, direct.mask_features, atol=1e-6)
 
 
+def _assert_started_from(source: torch.nn.Module, fresh: torch.nn.Module, started: torch.nn.Module) -> None:
+    """``started`` holds every weight of ``source``, which a freshly built ``fresh`` does not."""
+    pairs = zip(fresh.state_dict().values(), source.state_dict().values())
+    assert any(not torch.equal(a, b) for a, b in pairs)
+    for (k, a), b in zip(started.state_dict().items(), source.state_dict().values()):
+        assert torch.equal(a, b), k
+
+
 def test_init_weights_starts_from_every_weight_of_a_saved_model(tmp_path):
     """model.init_weights: fine-tuning a released GraspSAM; another architecture is refused by key."""
     from graspsam.modeling.serialization import CheckpointError, save_graspsam
@@ -400,17 +408,58 @@ def test_init_weights_starts_from_every_weight_of_a_saved_model(tmp_path):
             p.add_(torch.randn_like(p))
     saved = save_graspsam(source, tmp_path / "saved", self_contained=True)
     fresh = build_model(_config(tmp_path / "b", "backbone=tiny", "adapter=rein").model)
-    pairs = zip(fresh.state_dict().values(), source.state_dict().values())
-    assert any(not torch.equal(a, b) for a, b in pairs)
     started = build_model(_config(tmp_path / "c", "backbone=tiny", "adapter=rein",
                                   f"model.init_weights={saved}").model)
-    for (k, a), b in zip(started.state_dict().items(), source.state_dict().values()):
-        assert torch.equal(a, b), k
+    _assert_started_from(source, fresh, started)
     with pytest.raises(CheckpointError, match="not this architecture"):
         build_model(_config(tmp_path / "d", "backbone=tiny", "adapter=none",
                             f"model.init_weights={saved}").model)
     with pytest.raises(CheckpointError, match="neither a bundled model"):
         build_model(_config(tmp_path / "e", "backbone=tiny", "model.init_weights=nowhere").model)
+
+
+def test_init_weights_continues_a_saved_baseline(tmp_path):
+    """model.init_weights on a baseline: every weight of its export; another baseline, modality or input
+    size is refused by what differs."""
+    import dataclasses
+    import json
+
+    from safetensors.torch import save_file
+
+    from graspsam.modeling.serialization import CheckpointError
+    from graspsam.training.engine import BASELINE_FORMAT
+    from graspsam.training.module import build_model
+
+    def saved_baseline(*extra: str) -> tuple[Path, torch.nn.Module]:
+        cfg = _config(tmp_path / "src", "model.arch=ggcnn", "model.baseline_input_size=64", *extra).model
+        torch.manual_seed(3)
+        net = build_model(cfg)
+        with torch.no_grad():
+            for p in net.parameters():
+                p.add_(torch.randn_like(p))
+        out = tmp_path / f"export{len(list(tmp_path.glob('export*')))}"
+        out.mkdir()
+        save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(out / "model.safetensors"))
+        header = {"format": BASELINE_FORMAT, "arch": cfg.arch, "model": dataclasses.asdict(cfg)}
+        (out / "config.json").write_text(json.dumps(header))
+        return out, net
+
+    export, source = saved_baseline()
+    fresh = build_model(_config(tmp_path / "a", "model.arch=ggcnn", "model.baseline_input_size=64").model)
+    started = build_model(_config(tmp_path / "b", "model.arch=ggcnn", "model.baseline_input_size=64",
+                                  f"model.init_weights={export}").model)
+    _assert_started_from(source, fresh, started)
+    depth_export, _ = saved_baseline("model.baseline_modality=depth")
+    refused = [  # (what differs, configured model, saved baseline)
+        ("input_size", ("model.arch=ggcnn", "model.baseline_input_size=96"), export),
+        ("arch", ("model.arch=grconvnet", "model.baseline_input_size=64"), export),
+        ("in_channels", ("model.arch=ggcnn", "model.baseline_input_size=64"), depth_export),
+    ]
+    for i, (what, model_args, saved) in enumerate(refused):
+        with pytest.raises(CheckpointError, match=what):
+            build_model(_config(tmp_path / f"refused{i}", *model_args, f"model.init_weights={saved}").model)
+    with pytest.raises(CheckpointError, match="not a path"):
+        build_model(_config(tmp_path / "f", "model.arch=ggcnn", "model.init_weights=nowhere").model)
 
 
 def test_a_fine_tuned_model_exports_with_its_frozen_sam(tmp_path):

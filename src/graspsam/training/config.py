@@ -72,9 +72,10 @@ class ModelConfig:
     # "pretrained": the official SAM file from the weights cache (downloaded once); a path; or None
     # for random SAM weights (timing only). Test backbones without official weights ignore "pretrained".
     sam_checkpoint: str | None = "pretrained"
-    # GraspSAM only: start from every weight of a saved GraspSAM (a bundled name such as
-    # graspsam_default, or a model folder / .safetensors file) of the same architecture: fine-tuning a
-    # released model on new data. sam_checkpoint is then not read (the saved model holds its SAM).
+    # Start from every weight of a saved model of the same architecture: for GraspSAM a bundled name
+    # such as graspsam_default, or a model folder / .safetensors file (fine-tuning a released model on
+    # new data; sam_checkpoint is then not read, the saved model holds its SAM); for a baseline its
+    # export or run folder (continuing its training).
     init_weights: str | None = None
     img_size: int | None = None  # None: the backbone's native size (1024)
     # GraspSAM only: the middle width of the grasp decoder's early-feature upsamplers (None: the

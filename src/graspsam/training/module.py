@@ -35,13 +35,37 @@ def build_model(config: ModelConfig) -> nn.Module:
             return init_from_saved(model, config.init_weights)
         return build_graspsam_at(config.graspsam_name, config.img_size, config.sam_checkpoint, **extra)
     size = config.baseline_input_size or BASELINE_INPUT_SIZE[config.arch]
-    return BaselineGraspModel(
+    model = BaselineGraspModel(
         config.arch,
         modality_channels(config.baseline_modality),
         size,
         config.baseline_channels,
         config.baseline_dropout,
     )
+    return init_baseline_from_saved(model, config.init_weights) if config.init_weights else model
+
+
+def init_baseline_from_saved(model: nn.Module, source: str) -> nn.Module:
+    """Copy the weights of a saved baseline (an export folder or a training run's folder) into
+    ``model``: continuing a baseline's training, as ``init_weights`` continues GraspSAM's. A saved
+    network of another architecture, modality or size is refused with what differs."""
+    from graspsam.modeling.baselines.net import load_baseline_net
+
+    if not Path(source).exists():
+        raise CheckpointError(f"model.init_weights: {source} is not a path to a saved baseline")
+    saved, _ = load_baseline_net(source)
+    own_state, saved_state = model.state_dict(), saved.state_dict()
+    differ = [k for k in ("arch", "in_channels", "input_size") if getattr(saved, k) != getattr(model, k)]
+    shapes = sorted(k for k in set(own_state) | set(saved_state)
+                    if k not in own_state or k not in saved_state
+                    or own_state[k].shape != saved_state[k].shape)
+    if differ or shapes:
+        raise CheckpointError(
+            f"model.init_weights: {source} is not this baseline: "
+            f"{ {k: (getattr(saved, k), getattr(model, k)) for k in differ} } (saved, configured), "
+            f"keys or shapes {shapes[:5]}")
+    model.load_state_dict(saved_state)
+    return model
 
 
 def init_from_saved(model: nn.Module, source: str) -> nn.Module:
