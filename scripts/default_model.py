@@ -117,27 +117,41 @@ def stage_train(args: argparse.Namespace) -> None:
     _run([*_graspsam_cli(), "train", str(CONFIGS / "graspsam.yaml"), *args.overrides], args.dry_run)
 
 
-def _finetune_overrides() -> tuple[Path, list[str]]:
-    """``finetune.yaml``: the stage-2 config it continues and its overrides as ``key=value`` strings."""
-    spec = yaml.safe_load((CONFIGS / "finetune.yaml").read_text())
+def _finetune_overrides(name: str = "finetune.yaml") -> tuple[Path, list[str]]:
+    """A continuation config (``finetune.yaml``, ``<baseline>_finetune.yaml``): the config it continues
+    and its overrides as ``key=value`` strings."""
+    spec = yaml.safe_load((CONFIGS / name).read_text())
     return CONFIGS / spec["config"], [f"{k}={json.dumps(v) if isinstance(v, list) else v}"
                                        for k, v in spec["overrides"].items()]
 
 
+def _train_continuation(name: str, args: argparse.Namespace) -> None:
+    """``graspsam train`` of a continuation config (``finetune.yaml``, ``<baseline>_finetune.yaml``)."""
+    config, overrides = _finetune_overrides(name)
+    _run([*_graspsam_cli(), "train", str(config), *overrides, *args.overrides], args.dry_run)
+
+
 def stage_finetune(args: argparse.Namespace) -> None:
     """Stage 2b: stage 2's export continued on both looks of the training scenes (``finetune.yaml``)."""
-    config, overrides = _finetune_overrides()
-    _run([*_graspsam_cli(), "train", str(config), *overrides, *args.overrides], args.dry_run)
+    _train_continuation("finetune.yaml", args)
+
+
+def _continued_run(name: str) -> Path:
+    """The run folder of a continuation config (``finetune.yaml``, ``<baseline>_finetune.yaml``)."""
+    return Path(yaml.safe_load((CONFIGS / name).read_text())["overrides"]["trainer.output_dir"])
 
 
 def _bundled_run() -> Path:
     """The run folder the bundle is made from: stage 2b's (``finetune.yaml``'s output)."""
-    return Path(yaml.safe_load((CONFIGS / "finetune.yaml").read_text())["overrides"]["trainer.output_dir"])
+    return _continued_run("finetune.yaml")
 
 
 def stage_baselines(args: argparse.Namespace) -> None:
+    """Each baseline trained (``<arch>.yaml``), then continued for stage 2b's wall-clock
+    (``<arch>_finetune.yaml``), so it gets GraspSAM's stage 2 + 2b budget."""
     for arch in BASELINES:
         _run([*_graspsam_cli(), "train", str(CONFIGS / f"{arch}.yaml"), *args.overrides], args.dry_run)
+        _train_continuation(f"{arch}_finetune.yaml", args)
 
 
 def stage_outcome(args: argparse.Namespace) -> None:
@@ -163,6 +177,7 @@ ROWS = {
     "ggcnn_rerank": "GG-CNN + outcome reranker",
     "grconvnet_rerank": "GR-ConvNet + outcome reranker",
     "graspsam_previous": "GraspSAM (previous bundle)",
+    "graspsam_plain": "GraspSAM (stage 2 only, plain renders)",
 }
 OUTCOME_NAME = "grasp_outcome_default"
 LABELS = {"graspsam": "GraspSAM", "ggcnn": "GG-CNN", "grconvnet": "GR-ConvNet"}
@@ -176,8 +191,12 @@ def _models(cfg: dict[str, Any]) -> dict[str, tuple[str, dict[str, Any]]]:
     # The model a bundle replaced (kept by the bundle stage), scored beside the new one: before / after.
     previous = ({"graspsam_previous": (cfg["previous"], {})}
                 if cfg.get("previous") and Path(cfg["previous"]).exists() else {})
+    # Stage 2's model (plain renders only), where it is: what stage 2b's randomised renders add to it.
+    plain = ({"graspsam_plain": (cfg["plain"], {})}
+             if cfg.get("plain") and Path(cfg["plain"]).exists() else {})
     return {
         **previous,
+        **plain,
         "graspsam": (cfg["graspsam"], {}),
         "ggcnn": (cfg["ggcnn"], sam),
         "grconvnet": (cfg["grconvnet"], sam),
@@ -266,7 +285,8 @@ def stage_eval(args: argparse.Namespace) -> None:
 
 
 # GraspSAM's rows against the baselines' rows of the same pipeline, for the paired comparison.
-PAIRED = (("graspsam", "graspsam_previous"), ("graspsam", "ggcnn"), ("graspsam", "grconvnet"),
+PAIRED = (("graspsam", "graspsam_previous"), ("graspsam", "graspsam_plain"), ("graspsam", "ggcnn"),
+          ("graspsam", "grconvnet"),
           ("graspsam_rerank", "ggcnn_rerank"), ("graspsam_rerank", "grconvnet_rerank"))
 
 
@@ -312,44 +332,69 @@ def _pct(x: Any) -> str:
     return "-" if x is None else f"{100 * float(x):.1f}"
 
 
+# The two groups of real photographs in eval.yaml, and the prefix of their reports in runs/default_model/eval:
+# ``real_validation`` (to measure and to choose on) and ``real_test`` (kept aside to test what was chosen;
+# optional, scored where its folders exist).
+REAL_GROUPS = {"real_validation": "real_", "real_test": "real_test_"}
+
+
+def _real_report(key: str, group: str = "real_validation") -> Path:
+    return RUNS / "eval" / f"{REAL_GROUPS[group]}{key}.json"
+
+
+def _missing_folders(specs: dict[str, str]) -> list[str]:
+    roots = [spec.partition(":")[2] for spec in specs.values()]
+    return [r for r in roots if not (REPO / r).exists() and not Path(r).exists()]
+
+
 def stage_real(args: argparse.Namespace) -> None:
     """``graspsam eval`` of each model of ``real_models`` on the real validation photographs
-    (``real_validation``), every prompt kind, top-1 and top-5; one JSON per model, then a table."""
+    (``real_validation``), every prompt kind, top-1 and top-5; one JSON per model, then a table. The same
+    on the photographs kept aside (``real_test``) where their folders exist."""
     cfg = _eval_config()
     out = RUNS / "eval"
-    missing = [spec.partition(":")[2] for spec in cfg["real_validation"].values()
-               if not (REPO / spec.partition(":")[2]).exists() and not Path(spec.partition(":")[2]).exists()]
+    missing = _missing_folders(cfg["real_validation"])
     if missing and not args.dry_run:
         raise SystemExit(f"real: validation folders not found: {missing}")
+    groups = ["real_validation"]
+    if cfg.get("real_test"):
+        absent = _missing_folders(cfg["real_test"])
+        if absent:
+            print(f"real: the kept-aside test folders {absent} are not here; scoring the validation "
+                  "photographs only (eval.yaml, real_test, says where they come from)")
+        else:
+            groups.append("real_test")
     selected = args.models.split(",") if args.models else list(cfg["real_models"])
     unknown = sorted(set(selected) - set(cfg["real_models"]))
     if unknown:
         raise SystemExit(f"--models: unknown {unknown}; choose from {sorted(cfg['real_models'])}")
-    for key in selected:
-        report = out / f"real_{key}.json"
-        if args.reuse and report.is_file():
-            continue
-        cmd = [*_graspsam_cli(), "eval", *map(str, cfg["real_models"][key])]
-        for spec in cfg["real_validation"].values():
-            cmd += ["--data", spec]
-        cmd += ["--splits", "all", "--prompt", ",".join(cfg["real_prompts"]),
-                "--top-k", ",".join(map(str, cfg["real_top_k"])), "--seed", str(cfg["seed"]),
-                "--quiet", "--json", str(report)]
+    for group in groups:
+        for key in selected:
+            report = _real_report(key, group)
+            if args.reuse and report.is_file():
+                continue
+            cmd = [*_graspsam_cli(), "eval", *map(str, cfg["real_models"][key])]
+            for spec in cfg[group].values():
+                cmd += ["--data", spec]
+            cmd += ["--splits", "all", "--prompt", ",".join(cfg["real_prompts"]),
+                    "--top-k", ",".join(map(str, cfg["real_top_k"])), "--seed", str(cfg["seed"]),
+                    "--quiet", "--json", str(report)]
+            if not args.dry_run:
+                out.mkdir(parents=True, exist_ok=True)
+            _run(cmd, args.dry_run)
         if not args.dry_run:
-            out.mkdir(parents=True, exist_ok=True)
-        _run(cmd, args.dry_run)
-    if not args.dry_run:
-        print(real_table(cfg, selected))
+            print(real_table(cfg, selected, group))
 
 
 # Real-photograph rows paired on the same scenes: the bundle against the one it replaced and against
 # each baseline, each as shipped and with its real-photograph settings.
 REAL_PAIRED = (("graspsam", "graspsam_previous"), ("graspsam_zoom_tta", "graspsam_previous_zoom_tta"),
+               ("graspsam", "graspsam_plain"), ("graspsam_zoom_tta", "graspsam_plain_zoom_tta"),
                ("graspsam", "ggcnn"), ("graspsam", "grconvnet"),
                ("graspsam_zoom_tta", "ggcnn_tta"), ("graspsam_zoom_tta", "grconvnet_tta"))
 
 
-def real_paired(cfg: dict[str, Any], dataset: str = "cornell") -> str:
+def real_paired(cfg: dict[str, Any], dataset: str = "cornell", group: str = "real_validation") -> str:
     """Markdown: per pair of ``REAL_PAIRED`` with both reports, per prompt kind, the scenes only the first
     row got right (top-1) / only the second did, and the exact McNemar p; empty when no pair has both."""
     from graspsam.evaluation.paired import compare_reports
@@ -357,7 +402,7 @@ def real_paired(cfg: dict[str, Any], dataset: str = "cornell") -> str:
     prompts = cfg["real_prompts"]
     lines = []
     for a, b in REAL_PAIRED:
-        files = [RUNS / "eval" / f"real_{key}.json" for key in (a, b)]
+        files = [_real_report(key, group) for key in (a, b)]
         if not all(f.is_file() for f in files):
             continue
         sides = [{r["prompt"]: r for r in json.loads(f.read_text())["results"] if r["dataset"] == dataset}
@@ -376,15 +421,15 @@ def real_paired(cfg: dict[str, Any], dataset: str = "cornell") -> str:
     return "\n".join(head + lines)
 
 
-def real_table(cfg: dict[str, Any], keys: list[str]) -> str:
+def real_table(cfg: dict[str, Any], keys: list[str], group: str = "real_validation") -> str:
     """Markdown: per model and set, the grasp success of each prompt kind, top-1 (top-5)."""
     # graspsam eval labels a FORMAT:ROOT set by its format
-    names = {spec.partition(":")[0]: name for name, spec in cfg["real_validation"].items()}
+    names = {spec.partition(":")[0]: name for name, spec in cfg[group].items()}
     prompts = cfg["real_prompts"]
     lines = ["| model | set | n | " + " | ".join(f"{p} top-1 (top-5)" for p in prompts) + " |",
              "|---|---|---|" + "---|" * len(prompts)]
     for key in keys:
-        path = RUNS / "eval" / f"real_{key}.json"
+        path = _real_report(key, group)
         if not path.is_file():
             continue
         rows: dict[str, dict[str, Any]] = {}
@@ -402,7 +447,7 @@ def real_table(cfg: dict[str, Any], keys: list[str]) -> str:
 
 def real_card_section(cfg: dict[str, Any]) -> str:
     """The model card's section on the real validation photographs (empty before the real stage ran)."""
-    keys = [k for k in cfg["real_models"] if (RUNS / "eval" / f"real_{k}.json").is_file()]
+    keys = [k for k in cfg["real_models"] if _real_report(k).is_file()]
     if not keys:
         return ""
     models = "; ".join(f"`{k}`: `graspsam eval {' '.join(map(str, cfg['real_models'][k]))}`" for k in keys)
@@ -419,10 +464,31 @@ Grasp success on real camera images the model never saw in training, top-1 (top-
 rectangles. `jacquard_samples`: the 4 views of the Jacquard sample set. Used to measure and to choose
 (the far training renders' camera distances, the zoom, test-time augmentation), never to train, so
 these figures are optimistic; 49 scenes make 2 scenes a difference of 4 points. `graspsam_previous`
-is the bundle this one replaced (trained on the plain renders only); the baselines segment with the
-stage-1 SAM and see the whole masked image (no zoom).
+is the bundle this one replaced, `graspsam_plain` stage 2's model (trained on the plain renders
+only, the one stage 2b continues); the baselines segment with the stage-1 SAM and see the whole masked
+image (no zoom).
 
 {real_table(cfg, keys)}
+{paired}{real_test_section(cfg)}"""
+
+
+def real_test_section(cfg: dict[str, Any]) -> str:
+    """The card's section on the real photographs kept aside (empty where none was scored)."""
+    keys = [k for k in cfg["real_models"] if _real_report(k, "real_test").is_file()]
+    if not cfg.get("real_test") or not keys:
+        return ""
+    pairs = real_paired(cfg, group="real_test")
+    first = next(iter(cfg["real_test"]))
+    paired = (f"\nPaired on the same {first} scenes (as above):\n\n{pairs}\n") if pairs else ""
+    return f"""
+## Real photographs kept aside (test)
+
+The same models and settings on real photographs that no choice of the recipe looked at
+(`real_test` in `configs/default_model/eval.yaml`): `cornell_test`, the 48 Cornell scenes
+pcd0102-pcd0149, the rest of the public dataset's first folder. They test what the validation
+photographs chose; nothing was changed after seeing them.
+
+{real_table(cfg, keys, "real_test")}
 {paired}"""
 
 
@@ -681,7 +747,15 @@ def stage_card(args: argparse.Namespace) -> None:
     steps = {name: _last_metrics(RUNS / name / "logs" / "metrics.csv").get("step") for name in trainers}
     steps_text = ", ".join(f"{LABELS[name]} {int(steps[name]) + 1}" for name in trainers
                            if steps[name] is not None)
-    if any(caps[b] for b in BASELINES):
+    continued = {b: _last_metrics(_continued_run(f"{b}_finetune.yaml") / "logs" / "metrics.csv").get("step")
+                 for b in BASELINES if (CONFIGS / f"{b}_finetune.yaml").is_file()}
+    if continued and all(v is not None for v in continued.values()):
+        cont_text = ", ".join(f"{LABELS[b]} {int(v) + 1}" for b, v in continued.items())
+        budget = (f"the wall-clock budget of GraspSAM's stage 2 and then of its stage 2b instead of their "
+                  f"steps, one thread each beside other runs: each baseline trained (optimiser steps "
+                  f"{steps_text}), then continued on the same sets (`<baseline>_finetune.yaml`, steps "
+                  f"{cont_text}); see `docs/default_model.md`")
+    elif any(caps[b] for b in BASELINES):
         budget = (f"the wall-clock budget of GraspSAM's stage 2 instead of its steps, at most "
                   f"{max(c for c in caps.values() if c):g} min of one thread each beside a stage-2 run, "
                   f"while GraspSAM's stage 2b adds ~10 min they do not get; optimiser steps {steps_text}; "

@@ -287,7 +287,8 @@ def test_recipe_real_stage_scores_each_model_on_every_real_set(tmp_path, monkeyp
     prompt kind and top-k of eval.yaml; the table reads the reports back."""
     recipe = _recipe_script()
     monkeypatch.setattr(recipe, "RUNS", tmp_path)
-    cfg = recipe._eval_config()
+    cfg = {**recipe._eval_config(), "real_test": {"cornell_test": f"cornell:{tmp_path / 'absent'}"}}
+    monkeypatch.setattr(recipe, "_eval_config", lambda: cfg)
     recipe.stage_real(argparse.Namespace(dry_run=True, models=None, reuse=False))
     lines = [line for line in capsys.readouterr().out.splitlines() if " eval " in line]
     assert len(lines) == len(cfg["real_models"])
@@ -369,3 +370,95 @@ def test_finetune_stage_continues_stage_two_on_both_looks(capsys):
     assert {d.partition(":")[2] for d in config.data.datasets} == rendered
     assert any("appearance" in data["sets"][n] for n in data["sets"] if data["sets"][n]["out"] in rendered)
     assert Path(config.trainer.output_dir) == recipe._bundled_run()
+
+
+def test_finetune_stage_trains_every_prompt_kind_a_user_gives(capsys):
+    """Stage 2b draws one click as well as boxes and ten clicks: the kind users give most."""
+    import shlex
+
+    from graspsam.training.config import apply_overrides, load_config
+
+    recipe = _recipe_script()
+    recipe.stage_finetune(argparse.Namespace(dry_run=True, overrides=[]))
+    cmd = shlex.split(capsys.readouterr().out.strip().removeprefix("+ "))
+    config = apply_overrides(load_config(cmd[cmd.index("train") + 1]), cmd[cmd.index("train") + 2:])
+    assert set(config.prompt.train) == {"box", "10points", "1point"}
+
+
+def test_baselines_stage_continues_each_baseline_as_stage_2b_continues_graspsam(capsys):
+    """Each baseline is trained, then continued from its export on the same sets as GraspSAM's stage 2b
+    into a run of its own, and that continued run is the one the eval and real stages score."""
+    import shlex
+
+    import yaml
+
+    from graspsam.training.config import apply_overrides, load_config
+
+    recipe = _recipe_script()
+    root = Path(__file__).resolve().parents[1]
+    recipe.stage_baselines(argparse.Namespace(dry_run=True, overrides=[]))
+    cmds = [shlex.split(line.removeprefix("+ ")) for line in capsys.readouterr().out.strip().splitlines()]
+    assert len(cmds) == 2 * len(recipe.BASELINES)
+    configs = [apply_overrides(load_config(c[c.index("train") + 1]), c[c.index("train") + 2:]) for c in cmds]
+    finetune = apply_overrides(load_config(root / "configs" / "default_model" / "graspsam.yaml"),
+                               recipe._finetune_overrides()[1])
+    evals = yaml.safe_load((root / "configs" / "default_model" / "eval.yaml").read_text())
+    for arch, (base, continued) in zip(recipe.BASELINES, zip(configs[::2], configs[1::2])):
+        assert base.model.arch == continued.model.arch == arch
+        assert base.model.init_weights is None
+        assert continued.model.init_weights == f"{base.trainer.output_dir}/export"
+        assert continued.trainer.output_dir != base.trainer.output_dir
+        assert list(continued.data.datasets) == list(finetune.data.datasets)
+        assert 0 < continued.trainer.max_steps and continued.trainer.max_minutes
+        assert evals[arch] == f"{continued.trainer.output_dir}/export"
+        assert f"{continued.trainer.output_dir}/export" in evals["real_models"][arch]
+
+
+def test_real_stage_scores_the_kept_aside_photographs_apart_where_they_are(tmp_path, monkeypatch, capsys):
+    """``real_test`` (photographs kept aside) gets reports of its own beside the validation ones, and the
+    card a section of its own; without its folders the stage scores the validation photographs only and
+    says so."""
+    recipe = _recipe_script()
+    monkeypatch.setattr(recipe, "RUNS", tmp_path)
+    cfg = recipe._eval_config()
+    assert cfg["real_test"] and set(cfg["real_test"]).isdisjoint(cfg["real_validation"])
+    test_root = tmp_path / "cornell_test"
+    (tmp_path / "cornell_val").mkdir()  # the validation folders are required; the test ones are not
+    cfg = {**cfg, "real_validation": {"cornell_val": f"cornell:{tmp_path / 'cornell_val'}"},
+           "real_test": {"cornell_test": f"cornell:{test_root}"}}
+    monkeypatch.setattr(recipe, "_eval_config", lambda: cfg)
+    monkeypatch.setattr(recipe, "_run", lambda cmd, dry_run: print("+ " + " ".join(cmd)))
+    args = argparse.Namespace(dry_run=False, models="graspsam", reuse=False)
+    recipe.stage_real(args)
+    out = capsys.readouterr().out
+    assert "not here" in out and f"--data cornell:{test_root}" not in out
+    assert "real_test_graspsam.json" not in out and "real_graspsam.json" in out
+    assert f"--data cornell:{tmp_path / 'cornell_val'}" in out
+    test_root.mkdir()
+    recipe.stage_real(args)
+    lines = [line for line in capsys.readouterr().out.splitlines() if " eval " in line]
+    assert len(lines) == 2
+    assert f"--data cornell:{test_root}" in lines[1] and lines[1].endswith("real_test_graspsam.json")
+    assert all(spec not in lines[1] for spec in cfg["real_validation"].values())
+    assert recipe.real_test_section(cfg) == ""
+    (tmp_path / "eval").mkdir(exist_ok=True)
+    result = {"dataset": "cornell", "prompt": "box", "samples": {"all": 48},
+              "rates": {"all": {"1": 0.625, "5": 0.75}}}
+    (tmp_path / "eval" / "real_test_graspsam.json").write_text(json.dumps({"results": [result]}))
+    section = recipe.real_test_section(cfg)
+    assert "kept aside" in section and "| graspsam | cornell_test | 48 | - | - | 62.5 (75.0) |" in section
+    assert recipe.real_table(cfg, ["graspsam"]).count("\n") == 1  # no validation report: the head only
+
+
+def test_eval_scores_stage_two_alone_where_its_model_is(tmp_path):
+    """The "stage 2 only" rows (eval.yaml's ``plain``) are scored, and paired with the bundle, only where
+    stage 2's model is present."""
+    recipe = _recipe_script()
+    cfg = recipe._eval_config()
+    assert "graspsam_plain" not in recipe._models({**cfg, "plain": str(tmp_path / "absent")})
+    (tmp_path / "stage2").mkdir()
+    assert recipe._models({**cfg, "plain": str(tmp_path / "stage2")})["graspsam_plain"] == (
+        str(tmp_path / "stage2"), {})
+    assert ("graspsam", "graspsam_plain") in recipe.PAIRED
+    assert {"graspsam_plain", "graspsam_plain_zoom_tta"} <= set(cfg["real_models"])
+    assert ("graspsam", "graspsam_plain") in recipe.REAL_PAIRED

@@ -5,13 +5,16 @@
 prompt: 10points
 seed: 0
 graspsam: graspsam  # the registered detector; it loads the bundled graspsam_default
-ggcnn: runs/default_model/ggcnn/export
-grconvnet: runs/default_model/grconvnet/export
+ggcnn: runs/default_model/ggcnn_far/export
+grconvnet: runs/default_model/grconvnet_far/export
 sam_backbone: mobile_sam_sim
 sam_checkpoint: runs/default_model/pretrain/sam.safetensors
 # The bundled model that the last `bundle` replaced, kept there by it: its rows ("previous bundle")
 # give the before / after on the same scenes (scored when the folder exists).
 previous: runs/default_model/previous
+# Stage 2's model, trained on the plain renders only (the bundle before the randomised renders): its rows
+# ("stage 2 only") show what stage 2b adds (scored when the folder exists).
+plain: runs/default_model/graspsam/export
 # The grasp-outcome model of the *_rerank rows (`python scripts/default_model.py outcome`, then `bundle`):
 # each detector's grasps, plus candidates over its mask, reranked by it (graspsam.inference.reranker).
 outcome: grasp_outcome_default
@@ -39,23 +42,33 @@ sim_clearance: 0.02
 real_validation:
   cornell_val: cornell:../shared/reference/real_samples/cornell_val
   jacquard_samples: jacquard:../shared/reference/real_samples/jacquard
+# Real photographs kept aside to test what real_validation chose; no choice looks at them. Cornell scenes
+# pcd0102-pcd0149 (48) of the public Cornell grasping dataset: the scenes of its first folder (pcd01xx)
+# that neither cornell_val nor shared/reference/real_samples/cornell holds. Put each scene's
+# pcdNNNNr.png, pcdNNNNd.tiff, pcdNNNNcpos.txt and pcdNNNNcneg.txt into the folder; the real stage
+# scores them when it is there (runs/default_model/eval/real_test_<model>.json) and the card shows them.
+real_test:
+  cornell_test: cornell:data_real/cornell_test
 real_prompts: [1point, 10points, box]
 real_top_k: [1, 5]
 # key -> `graspsam eval` options; the bundled model as shipped, with object zoom at inference, and with
 # object zoom and test-time augmentation (the settings for real photographs); the model it replaced
-# (`previous`); the two-stage baselines on the stage-1 SAM's masks, as shipped and with test-time
-# augmentation (the object zoom is GraspSAM's predictor's: the baselines see the whole masked image).
+# (`previous`); stage 2's model (`plain`); the two-stage baselines on the stage-1 SAM's masks, as
+# shipped and with test-time augmentation (the object zoom is GraspSAM's predictor's: the baselines
+# see the whole masked image).
 real_models:
   graspsam: [--model, graspsam]
   graspsam_zoom: [--model, graspsam, --zoom, "3.3"]
   graspsam_zoom_tta: [--model, graspsam, --zoom, "3.3", --tta]
   graspsam_previous: [--model, runs/default_model/previous]
   graspsam_previous_zoom_tta: [--model, runs/default_model/previous, --zoom, "3.3", --tta]
-  ggcnn: [--model, runs/default_model/ggcnn/export, --sam-backbone, mobile_sam_sim,
+  graspsam_plain: [--model, runs/default_model/graspsam/export]
+  graspsam_plain_zoom_tta: [--model, runs/default_model/graspsam/export, --zoom, "3.3", --tta]
+  ggcnn: [--model, runs/default_model/ggcnn_far/export, --sam-backbone, mobile_sam_sim,
           --sam-checkpoint, runs/default_model/pretrain/sam.safetensors]
-  ggcnn_tta: [--model, runs/default_model/ggcnn/export, --sam-backbone, mobile_sam_sim,
+  ggcnn_tta: [--model, runs/default_model/ggcnn_far/export, --sam-backbone, mobile_sam_sim,
               --sam-checkpoint, runs/default_model/pretrain/sam.safetensors, --tta]
-  grconvnet: [--model, runs/default_model/grconvnet/export, --sam-backbone, mobile_sam_sim,
+  grconvnet: [--model, runs/default_model/grconvnet_far/export, --sam-backbone, mobile_sam_sim,
               --sam-checkpoint, runs/default_model/pretrain/sam.safetensors]
-  grconvnet_tta: [--model, runs/default_model/grconvnet/export, --sam-backbone, mobile_sam_sim,
+  grconvnet_tta: [--model, runs/default_model/grconvnet_far/export, --sam-backbone, mobile_sam_sim,
                   --sam-checkpoint, runs/default_model/pretrain/sam.safetensors, --tta]

@@ -1,10 +1,10 @@
 # Two-stage ggcnn baseline for the bundled model's table: same simulated training data and batch size
 # as configs/default_model/graspsam.yaml; trained on ground-truth-masked RGB; at test time the stage-1
 # SAM (runs/default_model/pretrain/sam.safetensors) segments the object.
-# Budget (since 2026-12-24): the wall-clock of GraspSAM's stage 2, not its steps (its stage 2b,
-# finetune.yaml, adds ~10 min that the baselines do not get): ~1.5 s per batch
-# of 8 on one thread beside the other two runs on this 2-core CPU, so three epochs of the plain + far
-# renders. (Until then: GraspSAM's 12 epochs, 78 min on one thread beside the other runs on a CPU with
+# Budget (since 2026-12-24): the wall-clock of GraspSAM's stage 2, not its steps: ~1.5 s per batch of 8
+# on one thread beside the other two runs on this 2-core CPU, so three epochs of the plain + far renders;
+# then, as GraspSAM's stage 2b (finetune.yaml) continues stage 2, ggcnn_finetune.yaml continues this run
+# for stage 2b's wall-clock. (Until then: GraspSAM's 12 epochs, 78 min on one thread beside the other runs on a CPU with
 # bfloat16 units, docs/default_model.md.)
 # Run: python scripts/default_model.py baselines
 model: {arch: ggcnn, baseline_modality: rgb, baseline_input_size: 300}

@@ -1,8 +1,9 @@
 # Two-stage grconvnet baseline for the bundled model's table: same simulated training data and batch size
 # as configs/default_model/graspsam.yaml; trained on ground-truth-masked RGB; at test time the stage-1
 # SAM (runs/default_model/pretrain/sam.safetensors) segments the object.
-# Budget (since 2026-12-24): the wall-clock of GraspSAM's stage 2, not its steps (its stage 2b,
-# finetune.yaml, adds ~10 min that the baselines do not get). Its 224 px
+# Budget (since 2026-12-24): the wall-clock of GraspSAM's stage 2, not its steps; then, as GraspSAM's
+# stage 2b (finetune.yaml) continues stage 2, grconvnet_finetune.yaml continues this run for stage 2b's
+# wall-clock. Its 224 px
 # full-resolution residual trunk costs ~3 s per batch of 8 on one thread of this 2-core CPU alone, in
 # float32 and bfloat16 alike (~4.5 s beside the other two runs), so GraspSAM's 4128 steps would take
 # 3.5-5 h; the budget fits one epoch of the plain + far renders. (Until then: GraspSAM's 12 epochs,
