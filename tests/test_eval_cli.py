@@ -226,18 +226,22 @@ def test_eval_zoom_reaches_the_predictor(jacquard, tmp_path, monkeypatch, capsys
 
     def spy(*args, **kwargs):
         det = graspsam_detector.build_graspsam_detector(*args, **kwargs)
-        built.append(det.predictor.zoom)
+        built.append((det.predictor.zoom, det.predictor.zoom_max_side))
         return det
 
     monkeypatch.setitem(detector_module._DETECTORS, "graspsam", spy)
     reports = []
-    for extra in ([], ["--zoom", "2.5"]):
+    for extra in ([], ["--zoom", "2.5"], ["--zoom", "2.5", "--zoom-max-side", "0.2"]):
         out = tmp_path / f"r{len(reports)}.json"
         assert main(["eval", "--model", "graspsam", "--data", f"jacquard:{jacquard}", "--prompt", "box",
                      "--splits", "all", "--json", str(out), "--quiet", *extra]) == 0
         reports.append(json.loads(out.read_text()))
-    assert built == [0.0, 2.5]
+    assert built == [(0.0, None), (2.5, None), (2.5, 0.2)]
     assert reports[1]["results"][0]["model"] == "graspsam (zoom 2.5)"
-    assert main(["eval", "--model", "graspsam", "--data", f"jacquard:{jacquard}", "--splits", "all",
-                 "--zoom", "0.5", "--quiet"]) == 2
-    assert "zoom" in capsys.readouterr().err
+    assert reports[2]["results"][0]["model"] == "graspsam (zoom 2.5) (zoom max side 0.2)"
+    for bad, named in ((["--zoom", "0.5"], "zoom"),
+                       (["--zoom", "2", "--zoom-max-side", "1.5"], "zoom_max_side"),
+                       (["--zoom-max-side", "0.2"], "zoom_max_side")):
+        assert main(["eval", "--model", "graspsam", "--data", f"jacquard:{jacquard}", "--splits", "all",
+                     *bad, "--quiet"]) == 2
+        assert named in capsys.readouterr().err

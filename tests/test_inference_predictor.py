@@ -400,3 +400,25 @@ def test_zoom_is_off_unless_asked_and_its_min_side_is_the_predictors() -> None:
     for bad in (0, 1.5, True):
         with pytest.raises(ValueError, match="zoom_min_side"):
             GraspPredictor(StandInGraspSAM(), zoom=2.0, zoom_min_side=bad)
+
+
+def test_zoom_max_side_zooms_only_objects_small_in_the_image() -> None:
+    """The first-pass disc's box is ~50 px of the 200-px image's longer side (0.25): zoomed under a
+    limit above that, answered on the whole image under one below it, exactly as without the zoom."""
+    img, click = _image(100, 200), [[120.0, 40.0]]
+    answers = {}
+    for name, kwargs in {"plain": {}, "zoom": {"zoom": 2.0}, "above": {"zoom": 2.0, "zoom_max_side": 0.3},
+                         "below": {"zoom": 2.0, "zoom_max_side": 0.2}}.items():
+        pred = GraspPredictor(StandInGraspSAM(), **kwargs)
+        pred.set_image(img)
+        answers[name] = pred.predict(point_coords=click, top_k=1)
+    assert answers["zoom"].zoom_box is not None and answers["above"].zoom_box == answers["zoom"].zoom_box
+    assert np.array_equal(answers["above"].grasps.center, answers["zoom"].grasps.center)
+    assert answers["below"].zoom_box is None and "zoom" not in answers["below"].timings
+    assert np.array_equal(answers["below"].grasps.center, answers["plain"].grasps.center)
+    assert np.array_equal(answers["below"].mask, answers["plain"].mask)
+    for bad in (0, 1.5, -0.1, True):
+        with pytest.raises(ValueError, match="zoom_max_side"):
+            GraspPredictor(StandInGraspSAM(), zoom=2.0, zoom_max_side=bad)
+    with pytest.raises(ValueError, match="give zoom"):
+        GraspPredictor(StandInGraspSAM(), zoom_max_side=0.2)

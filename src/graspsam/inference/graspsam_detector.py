@@ -89,6 +89,7 @@ def build_graspsam_detector(
     mask_gate: bool = False,
     tta: bool = False,
     zoom: float | None = None,
+    zoom_max_side: float | None = None,
     postprocess: PostprocessConfig | Mapping[str, Any] | str | None = None,
     grounding_model: str | Path | None = None,
     box_threshold: float = 0.35,
@@ -111,6 +112,7 @@ def build_graspsam_detector(
         mask_gate=mask_gate,
         tta=tta,
         zoom=zoom,
+        zoom_max_side=zoom_max_side,
         postprocess=postprocess,
         text_detector=text_detector,
     )

@@ -102,6 +102,10 @@ class GraspPredictor:
             model resizes to its input size, gives the returned grasps and mask. It costs one more
             encode per prompt; the first-pass answer is kept when its mask is empty.
         zoom_min_side: the smallest side of a zoom crop, in original pixels.
+        zoom_max_side: zoom only objects that are small in the image: where the first answer's
+            mask box's longer side is at most this fraction of the image's longer side (None: every
+            object). A photograph of objects far from the camera gains from the zoom; in a close-up
+            clutter of touching objects its crop costs grasps (docs/inference.md).
     """
 
     def __init__(
@@ -118,6 +122,7 @@ class GraspPredictor:
         decoder_batch_size: int | str | None = "auto",
         zoom: float | None = None,
         zoom_min_side: int = 64,
+        zoom_max_side: float | None = None,
         tta: bool = False,
     ) -> None:
         for attr in ("preprocess", "encode_image", "decode"):
@@ -166,6 +171,11 @@ class GraspPredictor:
         if isinstance(zoom_min_side, bool) or not isinstance(zoom_min_side, int) or zoom_min_side < 1:
             raise ValueError(f"zoom_min_side must be an integer >= 1, got {zoom_min_side!r}")
         self.zoom_min_side = zoom_min_side
+        if zoom_max_side is not None and (isinstance(zoom_max_side, bool) or not 0 < zoom_max_side <= 1):
+            raise ValueError(f"zoom_max_side must be a fraction in (0, 1] or None, got {zoom_max_side!r}")
+        self.zoom_max_side = None if zoom_max_side is None else float(zoom_max_side)
+        if self.zoom_max_side is not None and not self.zoom:
+            raise ValueError("zoom_max_side applies to the object zoom: give zoom=k (k >= 1) with it")
         self.tta = bool(tta)
         if channels_last:
             self.model.to(memory_format=torch.channels_last)
@@ -400,11 +410,15 @@ class GraspPredictor:
 
         if not first.mask.any():
             return first
+        h, w = state.original_size
+        if self.zoom_max_side is not None:
+            rows, cols = np.flatnonzero(first.mask.any(axis=1)), np.flatnonzero(first.mask.any(axis=0))
+            if max(rows[-1] - rows[0], cols[-1] - cols[0]) + 1 > self.zoom_max_side * max(h, w):
+                return first
         p = first.prompt
         include = [a for a in (p.box.reshape(2, 2) if p.box is not None else None,
                                p.point_coords[p.point_labels == 1] if p.point_coords is not None else None)
                    if a is not None and len(a)]
-        h, w = state.original_size
         box = object_crop_box(first.mask, self.zoom, self.zoom_min_side,
                               include=np.concatenate(include) if include else None)
         x0, y0, x1, y1 = box

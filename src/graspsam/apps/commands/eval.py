@@ -61,6 +61,9 @@ def register(subparsers: Any) -> None:
                    help="object zoom: answer each prompt again on a square crop K times the longer side of "
                    "the first answer's mask (K >= 1; default: off); for objects that are small in the "
                    "image (docs/inference.md)")
+    p.add_argument("--zoom-max-side", type=float, default=None, metavar="F",
+                   help="with --zoom: zoom only objects whose first answer's mask box has a longer side "
+                   "of at most F times the image's longer side (0 < F <= 1; default: every object)")
     p.add_argument("--tta", action="store_true",
                    help="test-time augmentation: every model's grasp maps averaged over the 8 flips / "
                    "quarter turns of its input (GraspSAM and the two-stage baselines alike)")
@@ -140,6 +143,8 @@ def run(args: argparse.Namespace) -> int:
             kwargs["tta"] = True
         if args.zoom is not None:
             kwargs["zoom"] = args.zoom
+        if args.zoom_max_side is not None:
+            kwargs["zoom_max_side"] = args.zoom_max_side
         if args.postprocess != "default":
             kwargs["postprocess"] = args.postprocess
         try:
@@ -190,7 +195,8 @@ def run(args: argparse.Namespace) -> int:
                         raise
                     raise UsageError(f"--rerank on --data {spec}: {exc}") from None
                 r.model = model_spec + (" (TTA)" if args.tta else "") + (
-                    f" (zoom {args.zoom:g})" if args.zoom is not None else "")
+                    f" (zoom {args.zoom:g})" if args.zoom is not None else "") + (
+                    f" (zoom max side {args.zoom_max_side:g})" if args.zoom_max_side is not None else "")
                 results.append(r)
     print(format_table(results))
     if len(top_k) > 1:

@@ -87,6 +87,9 @@ def add_model_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--postprocess", choices=("default", "paper"), default="default",
                    help="maps -> grasps: 'default' (at the map resolution, angle smoothed as a vector) or "
                    "'paper' (the official eval.py decoding: x4 nearest upsampling, the angle map smoothed)")
+    g.add_argument("--zoom-max-side", type=float, default=None, metavar="F",
+                   help="with --zoom: zoom only objects whose first answer's mask box has a longer side "
+                   "of at most F times the image's longer side (0 < F <= 1; default: every object)")
     g.add_argument("--tta", action="store_true",
                    help="test-time augmentation: average the predictions of the 8 flips / quarter turns of "
                    "the input (8x the encoder and decoder time)")
@@ -228,6 +231,7 @@ def make_predictor(args: argparse.Namespace) -> Any:
         mask_gate=args.mask_gate,
         tta=args.tta,
         zoom=args.zoom,
+        zoom_max_side=args.zoom_max_side,
         postprocess=getattr(args, "postprocess", "default"),
     )
 
