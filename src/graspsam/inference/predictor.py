@@ -406,36 +406,17 @@ class GraspPredictor:
 
     def _zoomed(self, state: ImageState, first: GraspResult, top_k: int) -> GraspResult:
         """The prompt answered again on a crop around the first pass's mask (see ``zoom``)."""
-        from graspsam.data.transforms import object_crop_box
+        from graspsam.inference.zoom import prompt_in_crop, zoom_box
 
-        if not first.mask.any():
-            return first
-        h, w = state.original_size
-        if self.zoom_max_side is not None:
-            rows, cols = np.flatnonzero(first.mask.any(axis=1)), np.flatnonzero(first.mask.any(axis=0))
-            if max(rows[-1] - rows[0], cols[-1] - cols[0]) + 1 > self.zoom_max_side * max(h, w):
-                return first
         p = first.prompt
-        include = [a for a in (p.box.reshape(2, 2) if p.box is not None else None,
-                               p.point_coords[p.point_labels == 1] if p.point_coords is not None else None)
-                   if a is not None and len(a)]
-        box = object_crop_box(first.mask, self.zoom, self.zoom_min_side,
-                              include=np.concatenate(include) if include else None)
-        x0, y0, x1, y1 = box
-        if (x1 - x0, y1 - y0) == (w, h):
+        box = zoom_box(first.mask, p, self.zoom, self.zoom_min_side, self.zoom_max_side)
+        if box is None:
             return first
+        (x0, y0, x1, y1), (h, w) = box, state.original_size
         t0 = time.perf_counter()
         depth = None if state.depth is None else np.ascontiguousarray(state.depth[y0:y1, x0:x1])
         crop = self._encode(np.ascontiguousarray(state.image[y0:y1, x0:x1]), depth, t0)
-        # Background points outside the crop are passed on as they are: SAM's prompt encoder takes
-        # coordinates beyond the image edge.
-        shifted = Prompt(
-            point_coords=None if p.point_coords is None else p.point_coords - [x0, y0],
-            point_labels=p.point_labels,
-            box=None if p.box is None else p.box - [x0, y0, x0, y0],
-            meta=p.meta,
-        )
-        res = self._run_group(crop, [shifted], top_k)[0]
+        res = self._run_group(crop, [prompt_in_crop(p, x0, y0)], top_k)[0]
         mask = np.zeros((h, w), bool)
         mask[y0:y1, x0:x1] = res.mask
         timings = {**first.timings, "zoom": (time.perf_counter() - t0) * 1e3}
