@@ -122,6 +122,9 @@ def test_predict_mixed_prompt_and_stdout_json(scene: tuple[Path, Path], tmp_path
         (["--point", "5,5", "--rerank"], "--rerank needs --depth"),
         (["--point", "5,5", "--model", "graspsam_nope"], "unknown model 'graspsam_nope'"),
         (["--point", "5,5", "--model", "no/such/ckpt"], "does not exist"),
+        (["--point", "5,5", "--zoom", "0.5"], "zoom must be 0 (off) or >= 1"),
+        (["--point", "5,5", "--zoom", "2", "--zoom-max-side", "2"], "zoom_max_side must be a fraction"),
+        (["--point", "5,5", "--zoom-max-side", "0.2"], "give zoom=k"),
     ],
 )
 def test_predict_usage_errors(

@@ -223,17 +223,20 @@ def make_predictor(args: argparse.Namespace) -> Any:
             )
         except LanguageModelUnavailable as exc:
             raise UsageError(str(exc)) from None
-    return GraspPredictor(
-        model,
-        device=args.device,
-        text_detector=text_detector,
-        precision=args.precision,
-        mask_gate=args.mask_gate,
-        tta=args.tta,
-        zoom=args.zoom,
-        zoom_max_side=args.zoom_max_side,
-        postprocess=getattr(args, "postprocess", "default"),
-    )
+    try:
+        return GraspPredictor(
+            model,
+            device=args.device,
+            text_detector=text_detector,
+            precision=args.precision,
+            mask_gate=args.mask_gate,
+            tta=args.tta,
+            zoom=args.zoom,
+            zoom_max_side=args.zoom_max_side,
+            postprocess=getattr(args, "postprocess", "default"),
+        )
+    except ValueError as exc:  # an option's value out of range: a usage error that names it
+        raise UsageError(str(exc)) from None
 
 
 def overlay(image: np.ndarray, results: list[Any]) -> np.ndarray:
