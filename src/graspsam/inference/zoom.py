@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from graspsam.data.prompts import mask_box
 from graspsam.data.transforms import object_crop_box
 from graspsam.structures.prompts import Prompt
 
@@ -20,8 +21,8 @@ def zoom_box(
         return None
     h, w = mask.shape
     if max_side is not None:
-        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-        if max(rows[-1] - rows[0], cols[-1] - cols[0]) + 1 > max_side * max(h, w):
+        x0, y0, x1, y1 = mask_box(mask)  # inclusive pixel indices
+        if max(x1 - x0, y1 - y0) + 1 > max_side * max(h, w):
             return None
     corners = None if prompt.box is None else prompt.box.reshape(2, 2)
     clicks = None if prompt.point_coords is None else prompt.point_coords[prompt.point_labels == 1]
