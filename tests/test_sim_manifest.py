@@ -190,9 +190,9 @@ def test_render_is_deterministic_and_the_seed_matters(clutter_manifest, tmp_path
 
 
 SWITCHES = {
-    "object_colour": True, "object_texture_probability": 1.0, "table": True, "background_probability": 1.0,
-    "light": True, "camera": True, "exposure": True, "white_balance": 0.1, "blur_probability": 1.0,
-    "noise_sigma": 5.0, "jpeg_probability": 1.0,
+    "object_colour": True, "object_texture_probability": 1.0, "object_parts_probability": 1.0, "table": True,
+    "background_probability": 1.0, "light": True, "camera": True, "exposure": True, "white_balance": 0.1,
+    "blur_probability": 1.0, "noise_sigma": 5.0, "jpeg_probability": 1.0,
 }
 
 
@@ -211,6 +211,26 @@ def test_each_randomisation_changes_the_picture_alone(switch, single_manifest, t
         assert all(a[k] == b[k] for k in grasps)
     else:
         assert all(a[k] != b[k] for k in grasps)
+
+
+def test_object_parts_repaint_only_the_object_in_several_colours(single_manifest, tmp_path):
+    from PIL import Image
+
+    plain, parts = tmp_path / "plain", tmp_path / "parts"
+    render_dataset(single_manifest, plain, RenderConfig(scenes=1))
+    look = AppearanceConfig(object_parts_probability=1.0, object_parts=(3, 3))
+    render_dataset(single_manifest, parts, RenderConfig(scenes=1, appearance=look))
+    (rgb_path,) = sorted(plain.rglob("*_RGB.png"))
+    a = np.asarray(Image.open(rgb_path)).astype(int)
+    b = np.asarray(Image.open(parts / rgb_path.relative_to(plain))).astype(int)
+    mask = np.asarray(Image.open(next(rgb_path.parent.glob("*_mask.png")))) > 0
+    changed = np.abs(a - b).sum(axis=2) > 0
+    assert changed.any() and not changed[~mask].any()  # the table and background stay as rendered
+    # The object's own colour below the first cut (15-85 % of its pixels), painted ones above it.
+    share = changed[mask].mean()
+    assert 0.1 < share < 0.9, share
+    grasps = sorted(plain.rglob("*_grasps.txt"))
+    assert all(g.read_bytes() == (parts / g.relative_to(plain)).read_bytes() for g in grasps)
 
 
 def test_depth_noise_switch_changes_only_the_stereo_depth(single_manifest, tmp_path):
@@ -232,6 +252,7 @@ def test_one_switch_off_leaves_the_other_draws_alone(switch, clutter_manifest):
     b = sample_look(off, record, camera, np.random.default_rng(7), "clutter")
     changed = {f.name for f in dataclasses.fields(a) if _differs(getattr(a, f.name), getattr(b, f.name))}
     expected = {"object_colour": {"colours"}, "object_texture_probability": {"textures"},
+                "object_parts_probability": {"parts"},
                 "table": {"table", "table_texture"}, "background_probability": {"background"},
                 "light": {"lighting"}, "camera": {"camera"}, "exposure": {"gain", "gamma"},
                 "white_balance": {"white_balance"}, "blur_probability": {"blur_sigma"},
@@ -399,7 +420,9 @@ def test_appearance_configs_load_and_bad_ones_are_named(tmp_path):
     bad_configs = [(dict(gamma_range=(0.0, 1.0)), "gamma_range"), (dict(white_balance=1.0), "white_balance"),
                    (dict(fov_jitter_deg=50.0), "fov_jitter_deg"), (dict(noise_sigma=float("nan")), "finite"),
                    (dict(camera="no"), "true or false"), (dict(gain_range=(1, 2, 3)), "gain_range"),
-                   (dict(depth_model={"step": 0}), "step"), (dict(depth_model={"noize": 1}), "noize")]
+                   (dict(depth_model={"step": 0}), "step"), (dict(depth_model={"noize": 1}), "noize"),
+                   (dict(object_parts=(1, 3)), "object_parts"), (dict(object_parts=(2.5, 3)), "object_parts"),
+                   (dict(object_parts_probability=-0.1), "probability")]
     for bad, message in bad_configs:
         with pytest.raises((ValueError, TypeError), match=message):
             AppearanceConfig(**bad)

@@ -8,7 +8,9 @@ camera (:func:`graspsam.sim.render.reproject_grasps`).
 Each randomisation has its own switch in :class:`AppearanceConfig`:
 
 * objects: a colour jittered around the recorded one, kept within the same colour name so the text
-  prompt ("red object") stays true; a procedural texture (blotches or stripes) over the object;
+  prompt ("red object") stays true; a procedural texture (blotches or stripes) over the object; the
+  object painted in two or three parts of different colours (a handle, a cap, a label: real objects
+  are rarely one colour, and a click on one part must still select the whole object);
 * table and background: a new table colour and a texture (blotches, wood-like grain or fine grain,
   drawn over the table's pixels), and a board of that table lying on a floor of another colour and
   texture, as in lab photographs;
@@ -22,7 +24,8 @@ Each randomisation has its own switch in :class:`AppearanceConfig`:
 
 Every random draw comes from one generator seeded with ``(render seed, manifest seed, scene index)``,
 in a fixed order that does not depend on the switches: turning one randomisation off leaves what the
-others draw unchanged, and with all off the render is the plain one.
+others draw unchanged, and with all off the render is the plain one. The object parts, added after
+the others, draw from a child of that seed, so renders without them keep their bytes.
 """
 
 from __future__ import annotations
@@ -62,6 +65,8 @@ class AppearanceConfig:
     value_range: tuple[float, float] = (0.75, 1.15)
     object_texture_probability: float = 0.0
     object_texture_strength: tuple[float, float] = (0.1, 0.35)
+    object_parts_probability: float = 0.0  # an object painted in differently coloured parts
+    object_parts: tuple[int, int] = (2, 3)  # how many parts, inclusive range
     # table and background
     table: bool = False
     background_probability: float = 0.0  # a finite board of the table on a floor
@@ -97,13 +102,14 @@ class AppearanceConfig:
             if f.type == "float" and (isinstance(value, bool) or not isinstance(value, (int, float))
                                       or not math.isfinite(value)):
                 raise ValueError(f"appearance {f.name} must be a finite number, got {value!r}")
-        for name in ("object_texture_probability", "background_probability", "blur_probability",
-                     "jpeg_probability"):
+        for name in ("object_texture_probability", "object_parts_probability", "background_probability",
+                     "blur_probability", "jpeg_probability"):
             p = getattr(self, name)
             if not 0.0 <= p <= 1.0:
                 raise ValueError(f"appearance {name} must be a probability in [0, 1], got {p}")
         for name in ("saturation_range", "value_range", "object_texture_strength", "board_size",
-                     "gain_range", "gamma_range", "blur_sigma", "jpeg_quality", "distance_scale"):
+                     "gain_range", "gamma_range", "blur_sigma", "jpeg_quality", "distance_scale",
+                     "object_parts"):
             value = getattr(self, name)
             if (not isinstance(value, (list, tuple)) or len(value) != 2
                     or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in value)
@@ -113,6 +119,9 @@ class AppearanceConfig:
             setattr(self, name, (value[0], value[1]))
         if not 1 <= self.jpeg_quality[0] <= self.jpeg_quality[1] <= 100:
             raise ValueError(f"appearance jpeg_quality must lie in [1, 100], got {list(self.jpeg_quality)}")
+        if not all(isinstance(v, int) for v in self.object_parts) or self.object_parts[0] < 2:
+            raise ValueError(f"appearance object_parts must be whole numbers of parts >= 2, "
+                             f"got {list(self.object_parts)}")
         if self.distance_scale[0] <= 0:
             raise ValueError(f"appearance distance_scale must be above 0, got {list(self.distance_scale)}")
         if self.gamma_range[0] <= 0:
@@ -132,7 +141,8 @@ class AppearanceConfig:
     @property
     def enabled(self) -> bool:
         """Whether anything is randomised (False: the plain, recorded look)."""
-        return bool(self.object_colour or self.object_texture_probability or self.table
+        return bool(self.object_colour or self.object_texture_probability or self.object_parts_probability
+                    or self.table
                     or self.background_probability or self.light or self.camera or self.exposure
                     or self.white_balance or self.blur_probability or self.noise_sigma
                     or self.jpeg_probability or self.depth)
@@ -204,6 +214,17 @@ class ObjectTexture:
 
 
 @dataclass
+class ObjectParts:
+    """An object painted in parts: bands across the image direction ``angle`` (radians), changing
+    at the quantiles ``cuts`` of the object's pixels along it; part 0 keeps the object's colour, part
+    j >= 1 takes ``colours[j - 1]`` (RGB in [0, 1]), shaded as the object was rendered."""
+
+    angle: float
+    cuts: tuple[float, ...]
+    colours: tuple[tuple[float, float, float], ...]
+
+
+@dataclass
 class Look:
     """What one render of one scene looks like; None fields keep the recorded appearance."""
 
@@ -213,6 +234,7 @@ class Look:
     table_texture: ObjectTexture | None = None
     colours: list[tuple[float, float, float, float] | None] | None = None
     textures: list[ObjectTexture | None] = field(default_factory=list)
+    parts: list[ObjectParts | None] = field(default_factory=list)
     background: dict[str, Any] | None = None
     gain: float = 1.0
     gamma: float = 1.0
@@ -338,7 +360,48 @@ def sample_look(cfg: AppearanceConfig, record: dict[str, Any], camera: Camera, r
         look.jpeg_quality = round(lo + s[9] * (hi - lo))
     if cfg.depth:
         look.depth = StereoDepthModel(**cfg.depth_model)
+    look.parts = _sample_parts(cfg, n, _child(rng, 1))
     return look
+
+
+def _child(rng: np.random.Generator, key: int) -> np.random.Generator:
+    """A generator seeded from ``rng``'s seed and ``key``, drawing nothing from ``rng`` itself."""
+    seq = rng.bit_generator.seed_seq
+    return np.random.default_rng(np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, key)))
+
+
+def _sample_parts(cfg: AppearanceConfig, n: int, rng: np.random.Generator) -> list[ObjectParts | None]:
+    lo, hi = cfg.object_parts
+    # A fixed number of draws per object, whatever is drawn: on, count, angle, then per extra part
+    # its cut and (hue, saturation, value, grey).
+    draws = rng.uniform(0, 1, (n, 3 + 5 * (hi - 1)))
+    parts: list[ObjectParts | None] = []
+    for d in draws:
+        if d[0] >= cfg.object_parts_probability:
+            parts.append(None)
+            continue
+        k = lo + min(int(d[1] * (hi - lo + 1)), hi - lo)
+        extra = d[3:].reshape(hi - 1, 5)[: k - 1]
+        cuts = tuple(float(c) for c in sorted(0.15 + 0.7 * extra[:, 0]))
+        colours = []
+        for _, h, s, v, grey in extra:
+            # A third of the parts are black, grey or white (metal, rubber, plastic handles).
+            sat = 0.0 if grey < 1 / 3 else 0.3 + 0.7 * s
+            colours.append(tuple(float(c) for c in colorsys.hsv_to_rgb(h, sat, 0.1 + 0.85 * v)))
+        parts.append(ObjectParts(float(math.pi * d[2]), cuts, tuple(colours)))  # type: ignore[arg-type]
+    return parts
+
+
+def _paint_parts(img: np.ndarray, mask: np.ndarray, parts: ObjectParts) -> None:
+    rows, cols = np.nonzero(mask)
+    along = cols * math.cos(parts.angle) + rows * math.sin(parts.angle)
+    which = np.searchsorted(np.quantile(along, parts.cuts), along)
+    pixels = img[rows, cols]
+    luminance = pixels @ np.array([0.299, 0.587, 0.114])
+    shade = luminance / max(float(np.median(luminance)), 1e-3)  # the render's light on the object
+    for j, colour in enumerate(parts.colours, start=1):
+        sel = which == j
+        img[rows[sel], cols[sel]] = np.clip(np.asarray(colour)[None] * shade[sel, None], 0.0, 1.0)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -373,7 +436,7 @@ def _pattern(kind: str, shape: tuple[int, int], period: float, angle: float, see
 
 
 def apply_sensor(rgb: np.ndarray, scene: Scene, look: Look, rng: np.random.Generator) -> np.ndarray:
-    """The image-space part of ``look`` on a rendered ``rgb``: background floor, object textures,
+    """The image-space part of ``look`` on a rendered ``rgb``: background floor, object parts and textures,
     exposure, white balance, blur, noise and JPEG artefacts, in that order (a camera's)."""
     img = rgb.astype(np.float64) / 255.0
     seg = scene.rendering.segmentation
@@ -384,6 +447,11 @@ def apply_sensor(rgb: np.ndarray, scene: Scene, look: Look, rng: np.random.Gener
         img[table] *= (1.0 + t.strength * pattern[table])[:, None]
     if look.background is not None:
         img = _floor(img, scene, look.background)
+    for k, part in enumerate(look.parts):
+        if part is not None and k < len(scene.objects):
+            mask = seg == scene.objects[k].body
+            if mask.any():
+                _paint_parts(img, mask, part)
     for k, texture in enumerate(look.textures):
         if texture is None or k >= len(scene.objects):
             continue
