@@ -1,10 +1,11 @@
 """The picture of docs/sim.md: annotated scenes rendered plain and with randomised appearance.
 
     python scripts/appearance_examples.py MANIFEST [MANIFEST ...] --out docs/images/sim_appearance.png
+        [--appearance PRESET|YAML] [--set KEY=VALUE ...]
 
 One row per manifest (its first scene with a successful trial): the plain render, then renders with
-the ``randomized`` preset at seeds 0, 1, 2, ...; the positive rectangles of the first object drawn on
-each, where the render put them.
+the ``randomized`` preset (or ``--appearance``, with ``--set`` overriding its keys) at seeds 0, 1, 2,
+...; the positive rectangles of the first object drawn on each, where the render put them.
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import yaml
 from PIL import Image, ImageDraw
 
-from graspsam.sim.appearance import preset
+from graspsam.sim.appearance import AppearanceConfig, load_appearance
 from graspsam.sim.manifest import read_manifest
 from graspsam.sim.render import RenderConfig, SceneRenderer
 
@@ -46,18 +48,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True)
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--size", type=int, default=256)
+    parser.add_argument("--appearance", default="randomized", help="a preset name or a YAML file")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a key of the appearance (YAML value): object_parts_probability=1")
     args = parser.parse_args(argv)
+    look = load_appearance(args.appearance)
+    if args.set:
+        values = dict(look.to_dict())
+        for item in args.set:
+            key, sep, value = item.partition("=")
+            if not sep:
+                parser.error(f"--set needs KEY=VALUE, got {item!r}")
+            values[key] = yaml.safe_load(value)
+        look = AppearanceConfig.from_dict(values)
     rows = []
     for path in args.manifests:
         m = read_manifest(path)
         record = next(s for s in m.scenes
                       if "error" not in s and any("lifted" in g["outcomes"] for g in s["grasps"][:1]))
-        looks = [None] + [preset("randomized")] * args.seeds
+        looks = [None] + [look] * args.seeds
         row = []
-        for k, look in enumerate(looks):
+        for k, tile_look in enumerate(looks):
             with tempfile.TemporaryDirectory() as tmp:
                 renderer = SceneRenderer(tmp, m.header["generator"],
-                                         RenderConfig(appearance=look, seed=max(k - 1, 0)))
+                                         RenderConfig(appearance=tile_look, seed=max(k - 1, 0)))
                 try:
                     row.append(_tile(renderer, record, args.size))
                 finally:

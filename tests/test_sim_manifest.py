@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import gzip
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -475,3 +476,22 @@ def test_an_interrupted_annotation_keeps_what_it_finished(tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
     m = read_manifest(manifest)
     assert len(m.scenes) >= 3 and not m.complete
+
+
+def test_the_appearance_picture_script_takes_a_look_and_overrides(single_manifest, tmp_path):
+    import importlib.util
+
+    from PIL import Image
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "appearance_examples.py"
+    spec = importlib.util.spec_from_file_location("appearance_examples", script)
+    examples = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(examples)
+    out = tmp_path / "parts.png"
+    args = [str(single_manifest), "--out", str(out), "--seeds", "1", "--size", "48"]
+    assert examples.main([*args, "--set", "object_parts_probability=1", "--set", "object_parts=[3, 3]"]) == 0
+    assert Image.open(out).size == (96, 48)  # the plain render and one look
+    with pytest.raises(SystemExit):  # not KEY=VALUE: a usage error
+        examples.main([*args, "--set", "object_parts_probability"])
+    with pytest.raises(ValueError, match="object_partz"):
+        examples.main([*args, "--set", "object_partz=1"])
