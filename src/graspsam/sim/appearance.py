@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from graspsam.sim.camera import Camera, CameraRandomization, look_at
+from graspsam.sim.object_parts import ObjectParts, child_generator, paint_parts, sample_parts
 from graspsam.sim.scenes import CAMERA_DISTANCE, PALETTE, Scene
 from graspsam.sim.world import Lighting, TableAppearance, sample_lighting
 from graspsam.sim.writers import StereoDepthModel
@@ -214,17 +215,6 @@ class ObjectTexture:
 
 
 @dataclass
-class ObjectParts:
-    """An object painted in parts: bands across the image direction ``angle`` (radians), changing
-    at the quantiles ``cuts`` of the object's pixels along it; part 0 keeps the object's colour, part
-    j >= 1 takes ``colours[j - 1]`` (RGB in [0, 1]), shaded as the object was rendered."""
-
-    angle: float
-    cuts: tuple[float, ...]
-    colours: tuple[tuple[float, float, float], ...]
-
-
-@dataclass
 class Look:
     """What one render of one scene looks like; None fields keep the recorded appearance."""
 
@@ -360,48 +350,8 @@ def sample_look(cfg: AppearanceConfig, record: dict[str, Any], camera: Camera, r
         look.jpeg_quality = round(lo + s[9] * (hi - lo))
     if cfg.depth:
         look.depth = StereoDepthModel(**cfg.depth_model)
-    look.parts = _sample_parts(cfg, n, _child(rng, 1))
+    look.parts = sample_parts(cfg.object_parts_probability, cfg.object_parts, n, child_generator(rng, 1))
     return look
-
-
-def _child(rng: np.random.Generator, key: int) -> np.random.Generator:
-    """A generator seeded from ``rng``'s seed and ``key``, drawing nothing from ``rng`` itself."""
-    seq = rng.bit_generator.seed_seq
-    return np.random.default_rng(np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, key)))
-
-
-def _sample_parts(cfg: AppearanceConfig, n: int, rng: np.random.Generator) -> list[ObjectParts | None]:
-    lo, hi = cfg.object_parts
-    # A fixed number of draws per object, whatever is drawn: on, count, angle, then per extra part
-    # its cut and (hue, saturation, value, grey).
-    draws = rng.uniform(0, 1, (n, 3 + 5 * (hi - 1)))
-    parts: list[ObjectParts | None] = []
-    for d in draws:
-        if d[0] >= cfg.object_parts_probability:
-            parts.append(None)
-            continue
-        k = lo + min(int(d[1] * (hi - lo + 1)), hi - lo)
-        extra = d[3:].reshape(hi - 1, 5)[: k - 1]
-        cuts = tuple(float(c) for c in sorted(0.15 + 0.7 * extra[:, 0]))
-        colours = []
-        for _, h, s, v, grey in extra:
-            # A third of the parts are black, grey or white (metal, rubber, plastic handles).
-            sat = 0.0 if grey < 1 / 3 else 0.3 + 0.7 * s
-            colours.append(tuple(float(c) for c in colorsys.hsv_to_rgb(h, sat, 0.1 + 0.85 * v)))
-        parts.append(ObjectParts(float(math.pi * d[2]), cuts, tuple(colours)))  # type: ignore[arg-type]
-    return parts
-
-
-def _paint_parts(img: np.ndarray, mask: np.ndarray, parts: ObjectParts) -> None:
-    rows, cols = np.nonzero(mask)
-    along = cols * math.cos(parts.angle) + rows * math.sin(parts.angle)
-    which = np.searchsorted(np.quantile(along, parts.cuts), along)
-    pixels = img[rows, cols]
-    luminance = pixels @ np.array([0.299, 0.587, 0.114])
-    shade = luminance / max(float(np.median(luminance)), 1e-3)  # the render's light on the object
-    for j, colour in enumerate(parts.colours, start=1):
-        sel = which == j
-        img[rows[sel], cols[sel]] = np.clip(np.asarray(colour)[None] * shade[sel, None], 0.0, 1.0)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -451,7 +401,7 @@ def apply_sensor(rgb: np.ndarray, scene: Scene, look: Look, rng: np.random.Gener
         if part is not None and k < len(scene.objects):
             mask = seg == scene.objects[k].body
             if mask.any():
-                _paint_parts(img, mask, part)
+                paint_parts(img, mask, part)
     for k, texture in enumerate(look.textures):
         if texture is None or k >= len(scene.objects):
             continue
