@@ -143,8 +143,7 @@ class AppearanceConfig:
     def enabled(self) -> bool:
         """Whether anything is randomised (False: the plain, recorded look)."""
         return bool(self.object_colour or self.object_texture_probability or self.object_parts_probability
-                    or self.table
-                    or self.background_probability or self.light or self.camera or self.exposure
+                    or self.table or self.background_probability or self.light or self.camera or self.exposure
                     or self.white_balance or self.blur_probability or self.noise_sigma
                     or self.jpeg_probability or self.depth)
 
