@@ -396,20 +396,20 @@ def apply_sensor(rgb: np.ndarray, scene: Scene, look: Look, rng: np.random.Gener
         img[table] *= (1.0 + t.strength * pattern[table])[:, None]
     if look.background is not None:
         img = _floor(img, scene, look.background)
-    for k, part in enumerate(look.parts):
-        if part is not None and k < len(scene.objects):
-            mask = seg == scene.objects[k].body
-            if mask.any():
-                paint_parts(img, mask, part)
-    for k, texture in enumerate(look.textures):
-        if texture is None or k >= len(scene.objects):
+    for k, obj in enumerate(scene.objects):
+        part = look.parts[k] if k < len(look.parts) else None
+        texture = look.textures[k] if k < len(look.textures) else None
+        if part is None and texture is None:
             continue
-        mask = seg == scene.objects[k].body
+        mask = seg == obj.body
         if not mask.any():
             continue
-        scale = seg.shape[1] / 256
-        pattern = _pattern(texture.kind, seg.shape, texture.period * scale, texture.angle, texture.seed)
-        img[mask] *= (1.0 + texture.strength * pattern[mask])[:, None]
+        if part is not None:  # colours first, then the texture over them
+            paint_parts(img, mask, part)
+        if texture is not None:
+            scale = seg.shape[1] / 256
+            pattern = _pattern(texture.kind, seg.shape, texture.period * scale, texture.angle, texture.seed)
+            img[mask] *= (1.0 + texture.strength * pattern[mask])[:, None]
     img = np.clip(img * look.gain * np.asarray(look.white_balance)[None, None], 0.0, 1.0) ** look.gamma
     if look.blur_sigma > 0:
         from scipy.ndimage import gaussian_filter
