@@ -171,6 +171,22 @@ def test_generate_is_annotate_then_a_plain_render(kind, single_manifest, clutter
     assert _tree(off) == _tree(gen)
 
 
+def test_a_tools_manifest_renders_anywhere_from_the_ids(tmp_path, monkeypatch):
+    """Procedural objects are named by id in the manifest: a machine with an empty cache rebuilds
+    the same URDFs and renders the same files as the generating run."""
+    monkeypatch.setenv("GRASPSAM_CACHE", str(tmp_path / "cache_a"))
+    settings = dict(SINGLE, objects="tools", split="base")
+    gen = tmp_path / "generated"
+    generate(gen, GenerateConfig(scenes=2, **settings))
+    names = [o["name"] for r in read_manifest(gen / "manifest.jsonl.gz").scenes for o in r["objects"]]
+    assert names and all(n.startswith("tl") for n in names)
+    monkeypatch.setenv("GRASPSAM_CACHE", str(tmp_path / "cache_b"))
+    rendered = tmp_path / "rendered"
+    render_dataset(gen / "manifest.jsonl.gz", rendered)
+    assert _tree(rendered) == _tree(gen)
+    assert {f"{n}.urdf" for n in names} <= {p.name for p in (tmp_path / "cache_b").rglob("*.urdf")}
+
+
 def test_render_is_deterministic_and_the_seed_matters(clutter_manifest, tmp_path):
     trees = []
     for name, seed, workers in (("a", 1, 1), ("b", 1, 2), ("c", 2, 1)):

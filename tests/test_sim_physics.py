@@ -157,3 +157,37 @@ def test_user_objects(tmp_path, world):
         user_object(tmp_path / "part.stl")
     with pytest.raises(ValueError, match="contain no '_'"):
         ObjectSpec("a_b", obj, "base", "x", "user")
+
+
+def test_tools_are_seeded_split_by_id_and_lie_on_the_table(tmp_path, monkeypatch, world):
+    from graspsam.sim import tools
+    from graspsam.sim.objects import object_set, tool_object, tool_split
+
+    monkeypatch.setenv("GRASPSAM_CACHE", str(tmp_path))
+    assert tools.tool_urdf(42) == tools.tool_urdf(42) and tools.tool_urdf(42) != tools.tool_urdf(43)
+    assert tools.tool_kind(5) == "brush" and tools.tool_parts(8)[0] == "marker"
+    assert [tool_split(i) for i in (0, 6, 7, 19)] == ["base", "base", "new", "new"]
+    base, new = object_set("tools", "base"), object_set("tools", "new")
+    assert (len(base), len(new)) == (350, 150) and not {o.name for o in base} & {o.name for o in new}
+    with pytest.raises(ValueError, match="tool id"):
+        tool_split(tools.NUM_TOOLS)
+    spec = tool_object(5)
+    assert spec.path.parent == tmp_path / "sim_objects" / f"tools-v{tools.TOOL_VERSION}"
+    assert spec.path.read_text() == tools.tool_urdf(5) and spec.source == "tools" and spec.text == "brush"
+    # A stale or damaged cached file is written again rather than loaded.
+    spec.path.write_text("<robot/>")
+    assert tool_object(5).path.read_text() == tools.tool_urdf(5)
+
+    # The head is the heavier end: the centre of mass (the link frame) sits off the handle's middle,
+    # towards the head, and the tool comes to rest lying on the table.
+    _, parts = tools.tool_parts(5)
+    lo = min(p.centre[0] - p.extents[0] / 2 for p in parts)
+    hi = max(p.centre[0] + p.extents[0] / 2 for p in parts)
+    mass, com, _ = tools._inertial(parts)
+    assert com[0] > (lo + hi) / 2 and spec.mass == mass
+    assert tools._MASS_RANGE[0] <= mass <= tools._MASS_RANGE[1]
+    world.reset()
+    body = world.add_object(spec, [0, 0, 0.1], [0, 0, 0, 1])
+    world.settle()
+    (x0, y0, _), (x1, y1, z1) = world.aabb(body)
+    assert z1 < 0.06 and max(x1 - x0, y1 - y0) > 0.1  # lying, not standing on its end

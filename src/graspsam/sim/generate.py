@@ -61,7 +61,7 @@ class GenerateConfig:
     scenes: int = 10
     seed: int = 0
     image_size: int | None = None  # None: 1024 single (Jacquard), 416 clutter (Grasp-Anything)
-    objects: str = "random_urdfs"  # object set: random_urdfs | everyday | all
+    objects: str = "random_urdfs"  # object set: random_urdfs | everyday | all | tools
     split: str = "base"  # base | new | all (training data: base)
     candidates_per_object: int | None = None  # None: 32 single, 12 clutter
     randomize_appearance: bool = True

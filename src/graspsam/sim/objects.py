@@ -1,6 +1,6 @@
 """Object sets for simulated scenes, with a deterministic Base/New split.
 
-Three sources, all described by an :class:`ObjectSpec`:
+Four sources, all described by an :class:`ObjectSpec`:
 
 * ``random_urdfs``: the 1,000 procedurally generated objects that ship with ``pybullet_data``
   (``random_urdfs/000`` ... ``999``). They are split by id the way the paper's protocol splits
@@ -9,6 +9,8 @@ Three sources, all described by an :class:`ObjectSpec`:
   machines, so no generated test scene can leak a training object.
 * ``everyday``: a dozen everyday models from ``pybullet_data`` (duck, teddy bear, mug, ...), an extra
   set of categories never seen in training; they are always **New**.
+* ``tools``: 500 procedural tool-like objects of a handle and a head (:mod:`graspsam.sim.tools`),
+  split by id with the ``random_urdfs`` rule (:func:`tool_objects`).
 * user objects: any URDF or OBJ file (:func:`user_object`), split chosen by the user.
 
 Names contain no underscore (``ru042``, ``duck``) because the Jacquard layout joins the view and the
@@ -21,6 +23,8 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from graspsam.sim import tools
 
 NUM_RANDOM_URDFS = 1000
 NEW_LAST_DIGITS = (7, 8, 9)
@@ -40,7 +44,7 @@ class ObjectSpec:
     path: Path
     split: str
     text: str
-    source: str  # "random_urdfs" | "everyday" | "user"
+    source: str  # "random_urdfs" | "everyday" | "tools" | "user"
     scale: float = 1.0
     mass: float = 0.1
     rgba: tuple[float, float, float, float] | None = None  # override colour (None: the model's own)
@@ -72,6 +76,25 @@ def random_urdf_split(object_id: int) -> str:
     if not 0 <= int(object_id) < NUM_RANDOM_URDFS:
         raise ValueError(f"random_urdfs id must be in [0, {NUM_RANDOM_URDFS}), got {object_id}")
     return "new" if int(object_id) % 10 in NEW_LAST_DIGITS else "base"
+
+
+def tool_split(tool_id: int) -> str:
+    """'base' or 'new' for a ``tools`` id, by the ``random_urdfs`` rule (last digit 7, 8 or 9: New)."""
+    tools.tool_kind(tool_id)  # checks the id
+    return "new" if int(tool_id) % 10 in NEW_LAST_DIGITS else "base"
+
+
+def tool_object(tool_id: int) -> ObjectSpec:
+    """Procedural tool ``tool_id`` (:mod:`graspsam.sim.tools`), its URDF written to the cache first."""
+    return ObjectSpec(name=f"tl{int(tool_id):03d}", path=tools.write_tool_urdf(tool_id),
+                      split=tool_split(tool_id), text=tools.tool_kind(tool_id), source="tools",
+                      mass=tools.tool_mass(tool_id))
+
+
+def tool_objects(split: str = "all") -> list[ObjectSpec]:
+    """Every ``tools`` object of a split ('base', 'new' or 'all'), in id order."""
+    _check_split_arg(split)
+    return [tool_object(i) for i in range(tools.NUM_TOOLS) if split in ("all", tool_split(i))]
 
 
 def random_urdf(object_id: int) -> ObjectSpec:
@@ -151,16 +174,18 @@ def user_object(
 
 
 def object_set(name: str, split: str = "all") -> list[ObjectSpec]:
-    """A named set: 'random_urdfs', 'everyday', or 'all' (both), filtered by split."""
+    """A named set: 'random_urdfs', 'everyday', 'all' (those two) or 'tools', filtered by split."""
     _check_split_arg(split)
     if name == "random_urdfs":
         objects = random_urdf_objects(split)
     elif name == "everyday":
         objects = [o for o in everyday_objects() if split in ("all", o.split)]
+    elif name == "tools":
+        objects = tool_objects(split)
     elif name == "all":
         objects = random_urdf_objects(split) + [o for o in everyday_objects() if split in ("all", o.split)]
     else:
-        raise ValueError(f"unknown object set {name!r}; use 'random_urdfs', 'everyday' or 'all'")
+        raise ValueError(f"unknown object set {name!r}; use 'random_urdfs', 'everyday', 'all' or 'tools'")
     if not objects:
         raise ValueError(f"object set {name!r} has no {split!r} objects")
     return objects

@@ -196,12 +196,13 @@ def build_scene(
         for spec in objects:
             text = spec.text
             body = world.add_object(spec, [0, 0, 1.0], _random_quaternion(rng))
-            if spec.source == "random_urdfs" and config.randomize_appearance:
+            # Both procedural sets are grey or one colour: a palette colour names the object.
+            if spec.source in ("random_urdfs", "tools") and config.randomize_appearance:
                 colour = str(rng.choice(list(PALETTE)))
                 colours[body] = (*PALETTE[colour], 1.0)
                 world.client.changeVisualShape(body, -1, rgbaColor=list(colours[body]))
                 text = f"{colour} {spec.text}"
-            elif spec.source == "random_urdfs":
+            elif spec.source in ("random_urdfs", "tools"):
                 text = f"{_nearest_colour(world, body)} {spec.text}"
             lo, hi = world.aabb(body)
             if config.kind == "single":

@@ -130,8 +130,10 @@ def _add_scene_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=1, help="parallel processes on this machine")
     parser.add_argument("--image-size", type=int, default=None,
                         help="square image size in pixels (default 1024 single, 416 clutter)")
-    parser.add_argument("--objects", choices=("random_urdfs", "everyday", "all"), default="random_urdfs",
-                        help="object set (default random_urdfs)")
+    parser.add_argument("--objects", choices=("random_urdfs", "everyday", "all", "tools"),
+                        default="random_urdfs",
+                        help="object set: the procedural blobs, the everyday models, both, or the "
+                             "procedural tools (default random_urdfs)")
     parser.add_argument("--split", choices=("base", "new", "all"), default="base",
                         help="Base (training) objects, New (held-out) objects, or both (default base)")
     parser.add_argument("--candidates", type=int, default=None,
