@@ -245,3 +245,18 @@ def test_eval_zoom_reaches_the_predictor(jacquard, tmp_path, monkeypatch, capsys
         assert main(["eval", "--model", "graspsam", "--data", f"jacquard:{jacquard}", "--splits", "all",
                      *bad, "--quiet"]) == 2
         assert named in capsys.readouterr().err
+
+
+def test_eval_pictures_one_folder_per_model_dataset_and_prompt(jacquard, tmp_path, capsys):
+    out = tmp_path / "pictures"
+    rc = main(["eval", "--model", "oracle", "--data", f"jacquard:{jacquard}", "--splits", "all",
+               "--prompt", "box,1point", "--pictures", str(out), "--json", str(tmp_path / "r.json"),
+               "--quiet"])
+    assert rc == 0
+    report = json.loads((tmp_path / "r.json").read_text())
+    for result in report["results"]:
+        folder = out / "oracle" / "jacquard" / result["prompt"]
+        rows = result["per_sample"]["all"]
+        expected = {f"all_{i:05d}_{'hit' if ok else 'miss'}.jpg"
+                    for i, ok in zip(rows["index"], rows["success"]["1"])}
+        assert {p.name for p in folder.iterdir()} == expected and len(expected) == 14

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from graspsam.evaluation.engine import evaluate, format_table, make_prompt
-from graspsam.inference.detector import GraspPrediction
+from graspsam.inference.detector import GraspPrediction, GroundTruth
 from graspsam.inference.detector_registry import build_detector
 from graspsam.structures.grasps import Grasps
 
@@ -76,6 +76,60 @@ def test_shifted_predictor_scores_zero_and_wrong_mask_fails():
     assert res.details["mean_mask_iou"]["base"] < 0.5
     # A small shift stays within the IoU threshold: the metric is not trivially 0.
     assert evaluate(Shifted(2.0), SPLITS, seed=0).base == 1.0
+
+
+class FirstWrong:
+    """The oracle's best grasp pushed behind a far-off one: a top-1 miss that the top-2 finds."""
+
+    name = "first_wrong"
+
+    def __init__(self) -> None:
+        self.oracle = build_detector("oracle")
+
+    def predict(self, image, prompts, *, depth=None, intrinsics=None, ground_truth=None, top_k=1):
+        out = []
+        for p in self.oracle.predict(image, prompts, ground_truth=ground_truth, top_k=top_k):
+            g = p.grasps
+            far = g[np.arange(1)].translated(45.0, 45.0)
+            both = Grasps(np.concatenate([far.center, g.center]), np.concatenate([far.angle, g.angle]),
+                          np.concatenate([far.width, g.width]), np.concatenate([far.jaw, g.jaw]),
+                          np.concatenate([far.quality, g.quality]))
+            out.append(GraspPrediction(both, p.mask))
+        return out
+
+
+def test_pictures_show_each_sample_named_by_its_outcome(tmp_path):
+    from PIL import Image
+
+    from graspsam.evaluation.pictures import first_match_rank, sample_picture
+
+    res = evaluate(Shifted(40.0), SPLITS, seed=0, pictures=tmp_path / "shifted")
+    names = sorted(p.name for p in (tmp_path / "shifted").iterdir())
+    expected = [f"base_{i:05d}_miss.jpg" for i in range(6)] + [f"new_{i:05d}_miss.jpg" for i in range(4)]
+    assert names == sorted(expected)
+    assert res.h() == 0.0
+    evaluate(build_detector("oracle"), SPLITS, seed=0, pictures=tmp_path / "oracle")
+    assert all(p.name.endswith("_hit.jpg") for p in (tmp_path / "oracle").iterdir())
+    picture = np.asarray(Image.open(tmp_path / "oracle" / "base_00000_hit.jpg"))
+    assert picture.shape[1] == 96 and picture.shape[0] > 96  # the image under a title strip
+
+    # The headline k names the file; the picture says where the first match ranks.
+    evaluate(FirstWrong(), SPLITS, seed=0, top_k=(1, 2), pictures=tmp_path / "first_wrong")
+    assert all(p.name.endswith("_miss.jpg") for p in (tmp_path / "first_wrong").iterdir())
+    sample = SPLITS["base"][0]
+    truth = [GroundTruth(sample["mask"], sample["grasps"])]
+    box = [make_prompt(sample, "box", 0, "base", 0)]
+    pred = FirstWrong().predict(sample["image"], box, ground_truth=truth, top_k=2)[0]
+    assert first_match_rank(pred.grasps, sample["grasps"], 2) == 2
+    assert first_match_rank(pred.grasps, sample["grasps"], 1) is None
+    shifted = Shifted(40.0).predict(sample["image"], box, ground_truth=truth, top_k=2)[0]
+    assert first_match_rank(shifted.grasps, sample["grasps"], 5) is None
+    drawn = sample_picture(sample["image"], None, pred, sample["grasps"], top_k=2, title="t")
+    plain = sample_picture(sample["image"], None, GraspPrediction(Grasps.empty()), sample["grasps"],
+                           top_k=2, title="t")
+    assert drawn.shape == plain.shape and (drawn != plain).any()
+    with pytest.raises(ValueError, match="HWC uint8"):
+        sample_picture(sample["image"][..., 0], None, pred, sample["grasps"], top_k=1)
 
 
 def test_prompts_are_seeded_and_inside_the_object():

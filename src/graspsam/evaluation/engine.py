@@ -16,13 +16,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from graspsam.data.prompts import PromptSampler
 from graspsam.evaluation.metric import GraspSuccessMetric, SampleResult
-from graspsam.inference.detector import GraspDetector, GroundTruth
+from graspsam.inference.detector import GraspDetector, GraspPrediction, GroundTruth
 from graspsam.inference.language import GroundingDINO
 from graspsam.structures.grasps import Grasps
 from graspsam.structures.prompts import Prompt, PromptError
@@ -145,8 +146,12 @@ def evaluate(
     progress: bool = False,
     text_prompts: TextPrompts | None = None,
     metric_kwargs: dict[str, Any] | None = None,
+    pictures: str | Path | None = None,
 ) -> EvalResult:
-    """Score ``detector`` on each split (``{"base": dataset, "new": dataset}``), one prompt type."""
+    """Score ``detector`` on each split (``{"base": dataset, "new": dataset}``), one prompt type.
+
+    ``pictures``: a folder for one picture per scored sample (:mod:`graspsam.evaluation.pictures`).
+    """
     if prompt not in EVAL_PROMPTS:
         raise ValueError(f"unknown prompt {prompt!r}; choose from {', '.join(EVAL_PROMPTS)}")
     top_k = tuple(sorted({int(k) for k in top_k}))
@@ -188,8 +193,11 @@ def evaluate(
             count += 1
             if p is None:
                 no_text_box += 1
-
-                _record(rows, i, metric.update(Grasps.empty(), gt_grasps, split))
+                res = metric.update(Grasps.empty(), gt_grasps, split)
+                _record(rows, i, res)
+                if pictures is not None:
+                    _picture(pictures, split, i, res, sample, None, GraspPrediction(Grasps.empty()),
+                             top_k, f"{dataset_name} {split} #{i} {PROMPT_TITLES[prompt]}: not grounded")
                 continue
             pred = detector.predict(
                 sample["image"],
@@ -199,7 +207,12 @@ def evaluate(
                 ground_truth=[GroundTruth(mask, gt_grasps)],
                 top_k=max(top_k),
             )[0]
-            _record(rows, i, metric.update(pred.grasps, gt_grasps, split, pred_mask=pred.mask, gt_mask=mask))
+            res = metric.update(pred.grasps, gt_grasps, split, pred_mask=pred.mask, gt_mask=mask)
+            _record(rows, i, res)
+            if pictures is not None:
+                iou = "" if res.mask_iou is None else f", mask IoU {res.mask_iou:.2f}"
+                _picture(pictures, split, i, res, sample, p, pred, top_k,
+                         f"{dataset_name} {split} #{i} {PROMPT_TITLES[prompt]}{iou}")
         samples[split] = count
     seconds = time.perf_counter() - t0
     computed = metric.compute()
@@ -224,6 +237,14 @@ def evaluate(
         details,
         seconds,
     )
+
+
+def _picture(folder: str | Path, split: str, index: int, res: SampleResult, sample: dict[str, Any],
+             prompt: Prompt | None, pred: GraspPrediction, top_k: Sequence[int], title: str) -> None:
+    from graspsam.evaluation.pictures import save_sample_picture
+
+    save_sample_picture(folder, split, index, res.success[top_k[0]], sample["image"], prompt, pred,
+                        sample["grasps"], top_k=max(top_k), title=title)
 
 
 def _record(rows: dict[str, Any], index: int, res: SampleResult) -> None:

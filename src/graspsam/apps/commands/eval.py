@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import re
+from pathlib import Path
 from typing import Any
 
 from graspsam.apps.commands.common import UsageError, add_deprecated_alias, canonical_prompt_kind
@@ -79,9 +81,18 @@ def register(subparsers: Any) -> None:
         "(off by default, as in the papers' metric; wrong_object is reported either way)",
     )
     p.add_argument("--json", default=None, metavar="OUT", help="write the results as JSON ('-' = stdout)")
+    p.add_argument("--pictures", default=None, metavar="DIR",
+                   help="one picture per scored sample (the image, the labelled rectangles, the prompt, "
+                   "the predicted mask and top-k grasps), DIR/<model>/<dataset>/<prompt>/"
+                   "<split>_<index>_<hit|miss>.jpg")
     quiet = p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_deprecated_alias(p, "--no-progress", quiet)
     p.set_defaults(func=run)
+
+
+def _folder_name(text: str) -> str:
+    """A model or dataset spec as one folder name (a checkpoint path's separators replaced)."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_.") or "_"
 
 
 def _parse_ints(text: str, name: str) -> list[int]:
@@ -175,6 +186,9 @@ def run(args: argparse.Namespace) -> int:
     for spec, label, data in datasets:
         for model_spec, det in detectors:
             for prompt in prompts:
+                pictures = None
+                if args.pictures is not None:
+                    pictures = Path(args.pictures) / _folder_name(model_spec) / _folder_name(label) / prompt
                 try:
                     r = evaluate(
                         det,
@@ -187,6 +201,7 @@ def run(args: argparse.Namespace) -> int:
                         progress=not args.quiet,
                         text_prompts=text_prompts,
                         metric_kwargs={"mask_iou_threshold": args.mask_iou_threshold},
+                        pictures=pictures,
                     )
                 except LanguageModelUnavailable as exc:
                     raise UsageError(f"--prompt text: {exc}") from None
