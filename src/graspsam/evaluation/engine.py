@@ -241,10 +241,10 @@ def evaluate(
 
 def _picture(folder: str | Path, split: str, index: int, res: SampleResult, sample: dict[str, Any],
              prompt: Prompt | None, pred: GraspPrediction, top_k: Sequence[int], title: str) -> None:
-    from graspsam.evaluation.pictures import save_sample_picture
+    from graspsam.evaluation.pictures import sample_picture, save_sample_picture
 
-    save_sample_picture(folder, split, index, res.success[top_k[0]], sample["image"], prompt, pred,
-                        sample["grasps"], top_k=max(top_k), title=title)
+    picture = sample_picture(sample["image"], prompt, pred, sample["grasps"], top_k=max(top_k), title=title)
+    save_sample_picture(folder, split, index, res.success[top_k[0]], picture)
 
 
 def _record(rows: dict[str, Any], index: int, res: SampleResult) -> None:

@@ -68,23 +68,10 @@ def sample_picture(
     return np.asarray(out)
 
 
-def save_sample_picture(
-    folder: str | Path,
-    split: str,
-    index: int,
-    hit: bool,
-    image: np.ndarray,
-    prompt: Prompt | None,
-    prediction: GraspPrediction,
-    labels: Grasps,
-    *,
-    top_k: int,
-    title: str = "",
-) -> Path:
-    """Write :func:`sample_picture` as ``folder/<split>_<index>_<hit|miss>.jpg``; returns the path."""
+def save_sample_picture(folder: str | Path, split: str, index: int, hit: bool, picture: np.ndarray) -> Path:
+    """Write a :func:`sample_picture` as ``folder/<split>_<index>_<hit|miss>.jpg``; returns the path."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / picture_name(split, index, hit)
-    Image.fromarray(sample_picture(image, prompt, prediction, labels, top_k=top_k, title=title)).save(
-        path, quality=90)
+    Image.fromarray(picture).save(path, quality=90)
     return path
