@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from graspsam.utils.cache import cache_root
+
 __all__ = ["NUM_TOOLS", "TOOL_KINDS", "TOOL_VERSION", "tool_kind", "tool_mass", "tool_parts", "tool_urdf",
            "write_tool_urdf"]
 
@@ -168,9 +170,7 @@ def tool_urdf(tool_id: int) -> str:
 
 def tools_cache_dir() -> Path:
     """``$GRASPSAM_CACHE/sim_objects/tools-v<TOOL_VERSION>`` (default cache ~/.cache/graspsam)."""
-    root = os.environ.get("GRASPSAM_CACHE") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "graspsam")
-    return Path(root) / "sim_objects" / f"tools-v{TOOL_VERSION}"
+    return cache_root() / "sim_objects" / f"tools-v{TOOL_VERSION}"
 
 
 def write_tool_urdf(tool_id: int) -> Path:

@@ -27,6 +27,7 @@ import numpy as np
 
 from graspsam.sim.camera import Camera
 from graspsam.sim.objects import ObjectSpec, pybullet_data_dir
+from graspsam.utils.cache import cache_root
 
 
 def _pybullet() -> Any:
@@ -108,9 +109,7 @@ TEXTURE_VERSION = 1  # bump when _texture_image draws other patterns
 
 def texture_cache_dir() -> Path:
     """Where table textures are cached (``$GRASPSAM_CACHE/sim_textures``, default ~/.cache/graspsam)."""
-    root = os.environ.get("GRASPSAM_CACHE") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "graspsam")
-    return Path(root) / "sim_textures"
+    return cache_root() / "sim_textures"
 
 
 def _texture_image(kind: str, seed: int, size: int = 64) -> np.ndarray:
