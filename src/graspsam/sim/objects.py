@@ -75,13 +75,17 @@ def random_urdf_split(object_id: int) -> str:
     """'base' or 'new' for a ``random_urdfs`` id: the last digit 7, 8 or 9 makes it New (30%)."""
     if not 0 <= int(object_id) < NUM_RANDOM_URDFS:
         raise ValueError(f"random_urdfs id must be in [0, {NUM_RANDOM_URDFS}), got {object_id}")
+    return _split_by_last_digit(object_id)
+
+
+def _split_by_last_digit(object_id: int) -> str:
     return "new" if int(object_id) % 10 in NEW_LAST_DIGITS else "base"
 
 
 def tool_split(tool_id: int) -> str:
     """'base' or 'new' for a ``tools`` id, by the ``random_urdfs`` rule (last digit 7, 8 or 9: New)."""
     tools.tool_kind(tool_id)  # checks the id
-    return "new" if int(tool_id) % 10 in NEW_LAST_DIGITS else "base"
+    return _split_by_last_digit(tool_id)
 
 
 def tool_object(tool_id: int) -> ObjectSpec:
