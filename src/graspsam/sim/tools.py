@@ -61,6 +61,8 @@ class Primitive:
         if self.shape == "box":
             return np.asarray(self.size, float)
         length, radius, _ = self.size
+        if self.shape == "disc":
+            return np.array([2 * radius, 2 * radius, length])
         return np.array([length, 2 * radius, 2 * radius])
 
 
@@ -115,31 +117,21 @@ def _inertial(parts: list[Primitive]) -> tuple[float, np.ndarray, np.ndarray]:
     centres = np.array([p.centre for p in parts], float)
     com = (volumes[:, None] * centres).sum(0) / volumes.sum()
     mass = float(np.clip(volumes.sum() * _DENSITY, *_MASS_RANGE))
-    lo = np.min([np.asarray(p.centre) - _part_extents(p) / 2 for p in parts], axis=0)
-    hi = np.max([np.asarray(p.centre) + _part_extents(p) / 2 for p in parts], axis=0)
+    lo = np.min([np.asarray(p.centre) - p.extents / 2 for p in parts], axis=0)
+    hi = np.max([np.asarray(p.centre) + p.extents / 2 for p in parts], axis=0)
     dx, dy, dz = hi - lo
     inertia = mass / 12 * np.array([dy**2 + dz**2, dx**2 + dz**2, dx**2 + dy**2])
     return mass, com, inertia
-
-
-def _part_extents(p: Primitive) -> np.ndarray:
-    if p.shape == "disc":
-        thickness, radius, _ = p.size
-        return np.array([2 * radius, 2 * radius, thickness])
-    return p.extents
 
 
 def _geometry(p: Primitive, com: np.ndarray) -> str:
     x, y, z = (np.asarray(p.centre) - com).tolist()
     if p.shape == "box":
         geom = '<box size="{:.6f} {:.6f} {:.6f}"/>'.format(*p.size)
-        rpy = "0 0 0"
-    elif p.shape == "disc":
+    else:
         geom = f'<cylinder length="{p.size[0]:.6f}" radius="{p.size[1]:.6f}"/>'
-        rpy = "0 0 0"
-    else:  # a URDF cylinder's axis is z: turned onto x
-        geom = f'<cylinder length="{p.size[0]:.6f}" radius="{p.size[1]:.6f}"/>'
-        rpy = "0 1.5707963 0"
+    # A URDF cylinder's axis is z: a disc keeps it, a handle-like cylinder is turned onto x.
+    rpy = "0 1.5707963 0" if p.shape == "cylinder" else "0 0 0"
     return f'<origin xyz="{x:.6f} {y:.6f} {z:.6f}" rpy="{rpy}"/><geometry>{geom}</geometry>'
 
 
