@@ -260,3 +260,37 @@ def test_eval_pictures_one_folder_per_model_dataset_and_prompt(jacquard, tmp_pat
         expected = {f"all_{i:05d}_{'hit' if ok else 'miss'}.jpg"
                     for i, ok in zip(rows["index"], rows["success"]["1"])}
         assert {p.name for p in folder.iterdir()} == expected and len(expected) == 14
+
+
+def test_eval_several_seeds_gives_the_mean_and_each_draw(jacquard, tmp_path, capsys):
+    out = tmp_path / "r.json"
+    args = ["eval", "--model", "oracle", "--data", f"jacquard:{jacquard}", "--prompt", "1point,box",
+            "--seed", "0-2", "--json", str(out), "--quiet"]
+    assert main(args) == 0
+    report = json.loads(out.read_text())
+    # Clicks are drawn once per seed; a box is the same under every seed, so it runs once.
+    assert [(r["prompt"], r["seed"]) for r in report["results"]] == [
+        ("1point", 0), ("1point", 1), ("1point", 2), ("box", 0)]
+    assert report["seed"] == [0, 1, 2]
+    means = {m["prompt"]: m for m in report["seed_means"]}
+    assert means["1point"]["seeds"] == [0, 1, 2] and means["1point"]["rates"]["base"]["1"] == 1.0
+    assert "seeds" not in means["box"]
+    text = capsys.readouterr().out
+    assert "prompt seeds 0-2" in text and "(seed 0: 1.00, 1: 1.00, 2: 1.00)" in text
+    # The per-seed results pair with another run of the same seeds, item by item.
+    assert main(["compare", str(out), str(out)]) == 0
+    assert "only A 0, only B 0" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("seed", ["2-1", "a", "-1", "0,0", ""])
+def test_eval_refuses_a_bad_seed_list(jacquard, seed, capsys):
+    assert main(["eval", "--model", "oracle", "--data", f"jacquard:{jacquard}", "--seed", seed]) == 2
+    assert "--seed" in capsys.readouterr().err
+
+
+def test_parse_seeds_forms():
+    from graspsam.apps.commands.eval import parse_seeds
+
+    assert parse_seeds("3") == [3]
+    assert parse_seeds("0-4,9") == [0, 1, 2, 3, 4, 9]
+    assert parse_seeds(" 1, 5 ") == [1, 5]

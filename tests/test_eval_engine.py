@@ -178,3 +178,44 @@ def test_table_layout_and_json(tmp_path):
     assert lines[4].split()[0] == "oracle" and "1.00 1.00 1.00" in lines[4]
     assert "0.00 0.00 0.00" in lines[5]
     json.dumps(r1.to_dict())
+
+
+class LeftClicksOnly:
+    """The oracle when the prompt's first click lies left of the object's centre, nothing otherwise:
+    its rate depends on where the clicks fall, as a real model's does."""
+
+    name = "left_clicks"
+
+    def __init__(self) -> None:
+        self.oracle = build_detector("oracle")
+
+    def predict(self, image, prompts, *, depth=None, intrinsics=None, ground_truth=None, top_k=1):
+        preds = self.oracle.predict(image, prompts, ground_truth=ground_truth, top_k=top_k)
+        out = []
+        for p, pred, gt in zip(prompts, preds, ground_truth):
+            centre = np.nonzero(gt.mask)[1].mean()
+            left = p.point_coords is not None and p.point_coords[0, 0] < centre
+            out.append(pred if left else GraspPrediction(Grasps.empty(), pred.mask))
+        return out
+
+
+def test_mean_over_seeds_averages_each_draw():
+    from graspsam.evaluation.engine import mean_over_seeds
+
+    runs = [evaluate(LeftClicksOnly(), SPLITS, prompt="1point", seed=s, top_k=(1, 5)) for s in range(4)]
+    rates = [r.rates["base"][1] for r in runs]
+    assert len(set(rates)) > 1  # the draws differ, so the mean says more than one of them
+    m = mean_over_seeds(runs)
+    assert m.rates["base"][1] == pytest.approx(np.mean(rates))
+    assert m.rates["new"][5] == pytest.approx(np.mean([r.rates["new"][5] for r in runs]))
+    assert m.details["seeds"] == [0, 1, 2, 3]
+    assert m.details["rates_by_seed"]["base"]["1"] == rates
+    assert m.samples == runs[0].samples and "per_sample" not in m.details
+    json.dumps(m.to_dict())
+    with pytest.raises(ValueError, match="each seed once"):
+        mean_over_seeds([runs[0], runs[0]])
+    other = evaluate(LeftClicksOnly(), SPLITS, prompt="10points", seed=5)
+    with pytest.raises(ValueError, match="different cells"):
+        mean_over_seeds([runs[0], other])
+    with pytest.raises(ValueError, match="at least one"):
+        mean_over_seeds([])

@@ -38,6 +38,9 @@ PROMPT_TITLES = {
     "text": "Text",
 }
 SPLITS = ("base", "new")
+# The prompt kinds drawn at random from the mask; a box (the mask's tight box) and a text prompt are
+# the same under every seed.
+SEEDED_PROMPTS = ("1point", "3points", "5points", "10points")
 
 
 @dataclass
@@ -253,6 +256,38 @@ def _record(rows: dict[str, Any], index: int, res: SampleResult) -> None:
         rows["success"][str(k)].append(bool(ok))
     rows["mask_iou"].append(None if res.mask_iou is None else round(float(res.mask_iou), 4))
     rows["wrong_object"].append(bool(res.wrong_object))
+
+
+def mean_over_seeds(results: Sequence[EvalResult]) -> EvalResult:
+    """One cell's results under several prompt seeds (the same detector, data, prompt kind and top-k)
+    as one result whose rates are the means over the seeds.
+
+    One seed's clicks are one draw of where a user might click; on a few dozen samples the rate moves
+    by several points from draw to draw. The mean over draws estimates the detector's rate for that
+    prompt kind; ``details["rates_by_seed"]`` keeps each draw's rate and ``details["seeds"]`` the seeds.
+    The per-sample outcomes stay with the per-seed results (a paired comparison keys them by seed).
+    """
+    if not results:
+        raise ValueError("mean_over_seeds needs at least one result")
+    first = results[0]
+    seeds = [r.seed for r in results]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"each seed once, got seeds {seeds}")
+    for r in results[1:]:
+        same = (r.model, r.dataset, r.prompt, r.top_k, r.samples)
+        if same != (first.model, first.dataset, first.prompt, first.top_k, first.samples):
+            raise ValueError(
+                "mean_over_seeds averages one cell over seeds; got different cells: "
+                f"{(first.model, first.dataset, first.prompt, first.top_k, first.samples)} and {same}"
+            )
+    by_seed = {split: {k: [r.rates[split][k] for r in results] for k in first.top_k} for split in first.rates}
+    rates = {split: {k: float(np.mean(v)) for k, v in by_k.items()} for split, by_k in by_seed.items()}
+    details = {
+        "seeds": seeds,
+        "rates_by_seed": {split: {str(k): v for k, v in by_k.items()} for split, by_k in by_seed.items()},
+    }
+    return EvalResult(first.model, first.dataset, first.prompt, first.seed, first.top_k, rates,
+                      dict(first.samples), details, float(sum(r.seconds for r in results)))
 
 
 def _fmt(x: float | None) -> str:

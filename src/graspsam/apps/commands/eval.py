@@ -7,8 +7,17 @@ import re
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from graspsam.apps.commands.common import UsageError, add_deprecated_alias, canonical_prompt_kind
-from graspsam.evaluation.engine import TextPrompts, evaluate, format_table
+from graspsam.evaluation.engine import (
+    SEEDED_PROMPTS,
+    EvalResult,
+    TextPrompts,
+    evaluate,
+    format_table,
+    mean_over_seeds,
+)
 from graspsam.evaluation.test_sets import build_test_set, read_test_sets
 from graspsam.inference.language import LanguageModelUnavailable
 from graspsam.utils.io import write_json
@@ -39,7 +48,14 @@ def register(subparsers: Any) -> None:
         default="10points",
         help=f"one or more (comma-separated) of {', '.join(PROMPTS)}; default 10points",
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--seed",
+        default="0",
+        metavar="S|S1,S2|A-B",
+        help="prompt seed(s): one (default 0), a comma-separated list or a range A-B (inclusive), e.g. "
+        "0-9; with several, the clicks are drawn once per seed and the table gives the mean over the "
+        "draws, followed by each seed's rate (a box or text prompt does not depend on the seed: one run)",
+    )
     p.add_argument(
         "--top-k", default="1", help="comma-separated k values, e.g. 1,5 (first one is the headline)"
     )
@@ -105,11 +121,58 @@ def _parse_ints(text: str, name: str) -> list[int]:
     return values
 
 
+SEED_FORMS = "give integers >= 0, a list (0,1,2) or a range (0-9)"
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0"``, ``"0,3,5"``, ``"0-9"`` or a mix (``"0-4,9"``) -> the seeds, in order, each once."""
+    seeds: list[int] = []
+    for part in (t.strip() for t in str(text).split(",")):
+        if not part:
+            continue
+        lo, sep, hi = part.partition("-")
+        try:
+            values = list(range(int(lo), int(hi) + 1)) if sep else [int(part)]
+        except ValueError:
+            raise UsageError(f"--seed {text!r}: {SEED_FORMS}") from None
+        if sep and not values:
+            raise UsageError(f"--seed {text!r}: the range {part} is empty (write it low-high)")
+        seeds.extend(values)
+    if not seeds or min(seeds) < 0:
+        raise UsageError(f"--seed {text!r}: {SEED_FORMS}")
+    if len(set(seeds)) != len(seeds):
+        raise UsageError(f"--seed {text!r} names a seed twice")
+    return seeds
+
+
+def _seed_text(seeds: list[int]) -> str:
+    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ",".join(map(str, seeds))
+
+
+def _seed_lines(cells: list[EvalResult]) -> list[str]:
+    """Each averaged cell's headline rate per seed, with the spread."""
+    lines = []
+    for c in cells:
+        by_seed = c.details.get("rates_by_seed")
+        if not by_seed:
+            continue
+        k = str(c.top_k[0])
+        for split, by_k in by_seed.items():
+            v = np.asarray(by_k[k])
+            each = ", ".join(f"{seed}: {x:.2f}" for seed, x in zip(c.details["seeds"], v))
+            lines.append(f"{c.model} | {c.dataset} {split} | {c.prompt} top-{k}: mean {v.mean():.3f}, sd "
+                         f"{v.std(ddof=1):.3f}, {v.min():.2f}-{v.max():.2f} (seed {each})")
+    return lines
+
+
 def run(args: argparse.Namespace) -> int:
     prompts = [canonical_prompt_kind(p, PROMPTS) for p in args.prompt.split(",") if p.strip()]
     if not prompts:
         raise UsageError(f"--prompt {args.prompt!r}: choose from {', '.join(PROMPTS)}")
     top_k = _parse_ints(args.top_k, "--top-k")
+    seeds = parse_seeds(args.seed)
     if args.mask_iou_threshold is not None and not 0.0 <= args.mask_iou_threshold <= 1.0:
         raise UsageError(f"--mask-iou-threshold must be in [0, 1], got {args.mask_iou_threshold}")
     if args.rerank and args.depth is None:
@@ -182,43 +245,60 @@ def run(args: argparse.Namespace) -> int:
                 datasets.append((spec, fmt, data))
         except (ValueError, FileNotFoundError) as exc:
             raise UsageError(f"--data {spec}: {exc}") from None
-    results = []
+    label_suffix = (" (TTA)" if args.tta else "") + (
+        f" (zoom {args.zoom:g})" if args.zoom is not None else "") + (
+        f" (zoom max side {args.zoom_max_side:g})" if args.zoom_max_side is not None else "")
+
+    def score(spec: str, label: str, data: Any, model_spec: str, det: Any, prompt: str,
+              seed: int) -> EvalResult:
+        pictures = None
+        if args.pictures is not None:
+            pictures = Path(args.pictures) / _folder_name(model_spec) / _folder_name(label) / prompt
+            if len(seeds) > 1 and prompt in SEEDED_PROMPTS:
+                pictures = pictures / f"seed_{seed}"
+        try:
+            r = evaluate(
+                det,
+                data,
+                prompt=prompt,
+                seed=seed,
+                top_k=top_k,
+                dataset_name=label,
+                max_samples=args.max_samples,
+                progress=not args.quiet,
+                text_prompts=text_prompts,
+                metric_kwargs={"mask_iou_threshold": args.mask_iou_threshold},
+                pictures=pictures,
+            )
+        except LanguageModelUnavailable as exc:
+            raise UsageError(f"--prompt text: {exc}") from None
+        except ValueError as exc:
+            if args.rerank is None:
+                raise
+            raise UsageError(f"--rerank on --data {spec}: {exc}") from None
+        r.model = model_spec + label_suffix
+        return r
+
+    results = []  # one per (dataset, model, prompt, seed): what a paired comparison reads
+    cells = []  # one per (dataset, model, prompt): the table's rows, averaged over the seeds
     for spec, label, data in datasets:
         for model_spec, det in detectors:
             for prompt in prompts:
-                pictures = None
-                if args.pictures is not None:
-                    pictures = Path(args.pictures) / _folder_name(model_spec) / _folder_name(label) / prompt
-                try:
-                    r = evaluate(
-                        det,
-                        data,
-                        prompt=prompt,
-                        seed=args.seed,
-                        top_k=top_k,
-                        dataset_name=label,
-                        max_samples=args.max_samples,
-                        progress=not args.quiet,
-                        text_prompts=text_prompts,
-                        metric_kwargs={"mask_iou_threshold": args.mask_iou_threshold},
-                        pictures=pictures,
-                    )
-                except LanguageModelUnavailable as exc:
-                    raise UsageError(f"--prompt text: {exc}") from None
-                except ValueError as exc:
-                    if args.rerank is None:
-                        raise
-                    raise UsageError(f"--rerank on --data {spec}: {exc}") from None
-                r.model = model_spec + (" (TTA)" if args.tta else "") + (
-                    f" (zoom {args.zoom:g})" if args.zoom is not None else "") + (
-                    f" (zoom max side {args.zoom_max_side:g})" if args.zoom_max_side is not None else "")
-                results.append(r)
-    print(format_table(results))
+                runs = [score(spec, label, data, model_spec, det, prompt, seed)
+                        for seed in (seeds if prompt in SEEDED_PROMPTS else seeds[:1])]
+                results.extend(runs)
+                cells.append(mean_over_seeds(runs) if len(runs) > 1 else runs[0])
+    print(format_table(cells))
     if len(top_k) > 1:
         for k in top_k[1:]:
             print(f"top-{k}:")
-            print(format_table(results, k=k))
-    first = results[0].to_dict()
+            print(format_table(cells, k=k))
+    if len(seeds) > 1:
+        print(f"prompt seeds {_seed_text(seeds)}: the rates above are means over the draws "
+              f"({', '.join(SEEDED_PROMPTS)}); box and text prompts do not depend on the seed")
+        for line in _seed_lines(cells):
+            print(line)
+    first = cells[0].to_dict()
     report = {
         "base": first["base"],
         "new": first["new"],
@@ -226,9 +306,11 @@ def run(args: argparse.Namespace) -> int:
         "model": first["model"],
         "dataset": first["dataset"],
         "prompt": first["prompt"],
-        "seed": args.seed,
+        "seed": seeds[0] if len(seeds) == 1 else seeds,
         "top_k": first["top_k"],
         "results": [r.to_dict() for r in results],
     }
+    if len(seeds) > 1:
+        report["seed_means"] = [c.to_dict() for c in cells]
     write_json(report, args.json)
     return 0
