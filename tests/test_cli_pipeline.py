@@ -89,3 +89,22 @@ def test_pipeline_refuses_depth_of_another_size() -> None:
                        intrinsics=meta["intrinsics"])
     with pytest.raises(ValueError, match="depth and intrinsics go together"):
         predict_grasps(predictor, [{"point_coords": [[10, 10]]}], depth=np.ones((64, 80), np.float32))
+
+
+def test_predict_zoom_min_side_reaches_the_crop(tmp_path: Path, capsys) -> None:
+    """``--zoom-min-side N`` sets the smallest zoom crop (the crop is at least N px on a side), and
+    without ``--zoom`` it is a usage error that names what it needs."""
+    meta = _scene()
+    x, y = meta["objects"][0]["point"]
+    base = ["predict", str(ASSETS / meta["image"]), "--point", f"{x},{y}", "--top-k", "1"]
+    sides = {}
+    for n in (64, 200):
+        report = tmp_path / f"p{n}.json"
+        assert main([*base, "--zoom", "1", "--zoom-min-side", str(n), "--out", str(tmp_path / f"o{n}"),
+                     "--json", str(report)]) == 0
+        x0, y0, x1, y1 = json.loads(report.read_text())["results"][0]["zoom_box"]
+        sides[n] = min(x1 - x0, y1 - y0)
+    assert sides[200] >= 200 > sides[64]
+    capsys.readouterr()
+    assert main([*base, "--zoom-min-side", "200", "--out", str(tmp_path / "bad")]) == 2
+    assert "--zoom-min-side applies to the object zoom" in capsys.readouterr().err

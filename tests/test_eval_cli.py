@@ -226,22 +226,28 @@ def test_eval_zoom_reaches_the_predictor(jacquard, tmp_path, monkeypatch, capsys
 
     def spy(*args, **kwargs):
         det = graspsam_detector.build_graspsam_detector(*args, **kwargs)
-        built.append((det.predictor.zoom, det.predictor.zoom_max_side))
+        pred = det.predictor
+        built.append((pred.zoom, pred.zoom_min_side, pred.zoom_max_side))
         return det
 
     monkeypatch.setitem(detector_module._DETECTORS, "graspsam", spy)
     reports = []
-    for extra in ([], ["--zoom", "2.5"], ["--zoom", "2.5", "--zoom-max-side", "0.2"]):
+    for extra in ([], ["--zoom", "2.5"], ["--zoom", "2.5", "--zoom-max-side", "0.2"],
+                  ["--zoom", "2.5", "--zoom-min-side", "40"]):
         out = tmp_path / f"r{len(reports)}.json"
         assert main(["eval", "--model", "graspsam", "--data", f"jacquard:{jacquard}", "--prompt", "box",
                      "--splits", "all", "--json", str(out), "--quiet", *extra]) == 0
         reports.append(json.loads(out.read_text()))
-    assert built == [(0.0, None), (2.5, None), (2.5, 0.2)]
+    assert [(z, mx) for z, _, mx in built] == [(0.0, None), (2.5, None), (2.5, 0.2), (2.5, None)]
+    assert built[3][1] == 40 and built[1][1] == 64  # the smallest crop: as given, else the predictor's
     assert reports[1]["results"][0]["model"] == "graspsam (zoom 2.5)"
     assert reports[2]["results"][0]["model"] == "graspsam (zoom 2.5) (zoom max side 0.2)"
+    assert reports[3]["results"][0]["model"] == "graspsam (zoom 2.5) (zoom min side 40)"
     for bad, named in ((["--zoom", "0.5"], "zoom"),
                        (["--zoom", "2", "--zoom-max-side", "1.5"], "zoom_max_side"),
-                       (["--zoom-max-side", "0.2"], "zoom_max_side")):
+                       (["--zoom-max-side", "0.2"], "zoom_max_side"),
+                       (["--zoom-min-side", "40"], "--zoom-min-side applies to the object zoom"),
+                       (["--zoom", "2", "--zoom-min-side", "0"], "zoom_min_side")):
         assert main(["eval", "--model", "graspsam", "--data", f"jacquard:{jacquard}", "--splits", "all",
                      *bad, "--quiet"]) == 2
         assert named in capsys.readouterr().err

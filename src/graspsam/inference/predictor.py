@@ -101,7 +101,9 @@ class GraspPredictor:
             box (containing the prompt, at least ``zoom_min_side`` pixels), and the crop, which the
             model resizes to its input size, gives the returned grasps and mask. It costs one more
             encode per prompt; the first-pass answer is kept when its mask is empty.
-        zoom_min_side: the smallest side of a zoom crop, in original pixels.
+        zoom_min_side: the smallest side of a zoom crop, in original pixels. A crop smaller than the
+            model's input is enlarged past the image's own resolution (docs/inference.md measures 64,
+            192 and 256 px on real photographs).
         zoom_max_side: zoom only objects that are small in the image: where the first answer's
             mask box's longer side is at most this fraction of the image's longer side (None: every
             object). A photograph of objects far from the camera gains from the zoom; in a close-up

@@ -3,7 +3,8 @@
 Each side is one model's JSON report, or several reports pooled (one sim eval report per scenario
 seed, comma-separated): graspsam eval --json results or graspsam sim eval --json reports. The items
 are paired by sample (dataset, prompt, prompt seed, split, index) or by sim eval attempt (scenario
-seed, scene, target); two reports that do not cover the same items are refused.
+seed, scene, target); two reports that do not cover the same items are refused. A report of
+graspsam eval --seed 0-9 holds one result per seed: its items are every sample under every draw.
 
     graspsam compare runs/a/eval.json runs/b/eval.json --by split
     graspsam compare a_seed0.json,a_seed1.json b_seed0.json,b_seed1.json

@@ -79,6 +79,9 @@ def register(subparsers: Any) -> None:
                    help="object zoom: answer each prompt again on a square crop K times the longer side of "
                    "the first answer's mask (K >= 1; default: off); for objects that are small in the "
                    "image (docs/inference.md)")
+    p.add_argument("--zoom-min-side", type=int, default=None, metavar="N",
+                   help="with --zoom: the smallest side of a zoom crop in image pixels (default 64; a crop "
+                   "smaller than the model's input is enlarged past the image's resolution)")
     p.add_argument("--zoom-max-side", type=float, default=None, metavar="F",
                    help="with --zoom: zoom only objects whose first answer's mask box has a longer side "
                    "of at most F times the image's longer side (0 < F <= 1; default: every object)")
@@ -175,6 +178,8 @@ def run(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args.seed)
     if args.mask_iou_threshold is not None and not 0.0 <= args.mask_iou_threshold <= 1.0:
         raise UsageError(f"--mask-iou-threshold must be in [0, 1], got {args.mask_iou_threshold}")
+    if args.zoom_min_side is not None and args.zoom is None:
+        raise UsageError("--zoom-min-side applies to the object zoom: give --zoom K with it")
     if args.rerank and args.depth is None:
         raise UsageError("--rerank needs --depth (the outcome model reads metric depth)")
     splits = [s.strip() for s in args.splits.split(",") if s.strip()]
@@ -217,6 +222,8 @@ def run(args: argparse.Namespace) -> int:
             kwargs["tta"] = True
         if args.zoom is not None:
             kwargs["zoom"] = args.zoom
+        if args.zoom_min_side is not None:
+            kwargs["zoom_min_side"] = args.zoom_min_side
         if args.zoom_max_side is not None:
             kwargs["zoom_max_side"] = args.zoom_max_side
         if args.postprocess != "default":
@@ -247,6 +254,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--data {spec}: {exc}") from None
     label_suffix = (" (TTA)" if args.tta else "") + (
         f" (zoom {args.zoom:g})" if args.zoom is not None else "") + (
+        f" (zoom min side {args.zoom_min_side})" if args.zoom_min_side is not None else "") + (
         f" (zoom max side {args.zoom_max_side:g})" if args.zoom_max_side is not None else "")
 
     def score(spec: str, label: str, data: Any, model_spec: str, det: Any, prompt: str,

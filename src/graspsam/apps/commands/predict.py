@@ -87,6 +87,9 @@ def add_model_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--postprocess", choices=("default", "paper"), default="default",
                    help="maps -> grasps: 'default' (at the map resolution, angle smoothed as a vector) or "
                    "'paper' (the official eval.py decoding: x4 nearest upsampling, the angle map smoothed)")
+    g.add_argument("--zoom-min-side", type=int, default=None, metavar="N",
+                   help="with --zoom: the smallest side of a zoom crop in image pixels (default 64; a crop "
+                   "smaller than the model's input is enlarged past the image's resolution)")
     g.add_argument("--zoom-max-side", type=float, default=None, metavar="F",
                    help="with --zoom: zoom only objects whose first answer's mask box has a longer side "
                    "of at most F times the image's longer side (0 < F <= 1; default: every object)")
@@ -223,6 +226,9 @@ def make_predictor(args: argparse.Namespace) -> Any:
             )
         except LanguageModelUnavailable as exc:
             raise UsageError(str(exc)) from None
+    min_side = getattr(args, "zoom_min_side", None)
+    if min_side is not None and not args.zoom:
+        raise UsageError("--zoom-min-side applies to the object zoom: give --zoom K with it")
     try:
         return GraspPredictor(
             model,
@@ -234,6 +240,7 @@ def make_predictor(args: argparse.Namespace) -> Any:
             zoom=args.zoom,
             zoom_max_side=args.zoom_max_side,
             postprocess=getattr(args, "postprocess", "default"),
+            **({} if min_side is None else {"zoom_min_side": min_side}),
         )
     except ValueError as exc:  # an option's value out of range: a usage error that names it
         raise UsageError(str(exc)) from None
