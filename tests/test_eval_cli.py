@@ -286,6 +286,14 @@ def test_eval_several_seeds_gives_the_mean_and_each_draw(jacquard, tmp_path, cap
     # The per-seed results pair with another run of the same seeds, item by item.
     assert main(["compare", str(out), str(out)]) == 0
     assert "only A 0, only B 0" in capsys.readouterr().out
+    # With pictures, each draw of clicks gets its own folder; the box, drawn once, does not.
+    pics = tmp_path / "pictures"
+    assert main(["eval", "--model", "oracle", "--data", f"jacquard:{jacquard}", "--prompt", "1point,box",
+                 "--seed", "0,1", "--splits", "all", "--pictures", str(pics), "--quiet"]) == 0
+    folder = pics / "oracle" / "jacquard"
+    assert sorted(p.name for p in (folder / "1point").iterdir()) == ["seed_0", "seed_1"]
+    assert len(list((folder / "1point" / "seed_1").glob("all_*_hit.jpg"))) == 14
+    assert all(p.suffix == ".jpg" for p in (folder / "box").iterdir())
 
 
 @pytest.mark.parametrize("seed", ["2-1", "a", "-1", "0,0", ""])
