@@ -26,7 +26,7 @@ from graspsam.evaluation.metric import GraspSuccessMetric, SampleResult
 from graspsam.inference.detector import GraspDetector, GraspPrediction, GroundTruth
 from graspsam.inference.language import GroundingDINO
 from graspsam.structures.grasps import Grasps
-from graspsam.structures.prompts import Prompt, PromptError
+from graspsam.structures.prompts import Prompt, PromptError, clicks_of
 
 EVAL_PROMPTS = ("1point", "3points", "5points", "10points", "box", "text")
 PROMPT_TITLES = {
@@ -38,9 +38,9 @@ PROMPT_TITLES = {
     "text": "Text",
 }
 SPLITS = ("base", "new")
-# The prompt kinds drawn at random from the mask; a box (the mask's tight box) and a text prompt are
-# the same under every seed.
-SEEDED_PROMPTS = ("1point", "3points", "5points", "10points")
+# The prompt kinds drawn at random from the mask (the clicks); a box (the mask's tight box) and a text
+# prompt are the same under every seed.
+SEEDED_PROMPTS = tuple(p for p in EVAL_PROMPTS if clicks_of(p))  # type: ignore[arg-type]
 
 
 @dataclass
