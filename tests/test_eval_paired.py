@@ -118,3 +118,62 @@ def test_compare_cli(tmp_path, capsys):
     assert main(["compare", str(tmp_path / "a.json"), str(tmp_path / "sim.json")]) == 2
     err = capsys.readouterr().err
     assert "no such report file" in err and "not a JSON report" in err and "different items" in err
+
+
+def _seeded_report(model: str, passes: dict[int, list[bool]], prompt: str = "1point") -> dict:
+    """A ``graspsam eval --seed`` report: per seed, which of the samples ``0..n-1`` passed."""
+    cells = []
+    for seed, ok in passes.items():
+        cells.append({"model": model, "dataset": "toy", "prompt": prompt, "seed": seed, "rates": {},
+                      "metric": {"top_k": [1]},
+                      "per_sample": {"all": {"index": list(range(len(ok))), "success": {"1": ok}}}})
+    return {"results": cells}
+
+
+def test_draws_of_one_sample_are_one_unit():
+    # Sample 0 passes under A and fails under B in every one of ten draws; the rest pass under both.
+    a = _seeded_report("a", {s: [True] * 8 for s in range(10)})
+    b = _seeded_report("b", {s: [False] + [True] * 7 for s in range(10)})
+    c = compare_reports([a], [b])["all"]
+    assert (c.only_a, c.only_b, c.items) == (10, 0, 80)
+    assert (c.units, c.units_a, c.units_b) == (8, 1, 0)
+    # One photograph is no evidence, however many draws it was clicked in (items alone: p = 0.002).
+    assert c.p_value == 1.0
+    assert "of 8 samples, A ahead on 1, B on 0; exact sign test over samples p = 1.000" in str(c)
+    # Six photographs that favour A in every draw: the sign test over six units.
+    b6 = _seeded_report("b", {s: [False] * 6 + [True] * 2 for s in range(10)})
+    c6 = compare_reports([a], [b6])["all"]
+    assert (c6.only_a, c6.units_a, c6.units_b) == (60, 6, 0)
+    assert c6.p_value == pytest.approx(2 / 64)
+
+
+def test_a_unit_split_between_draws_counts_for_the_side_with_more_passes():
+    # Sample 0: A passes draws 0-2, B passes draws 3-4 (A ahead 3 to 2); sample 1: B ahead; sample 2
+    # level (A in draw 0, B in draw 1): a tie, which favours neither.
+    a = _seeded_report("a", {0: [True, False, True], 1: [True, False, False], 2: [True, False, False],
+                             3: [False, False, False], 4: [False, True, False]})
+    b = _seeded_report("b", {0: [False, True, False], 1: [False, True, True], 2: [False, True, False],
+                             3: [True, True, False], 4: [True, True, False]})
+    c = compare_reports([a], [b])["all"]
+    assert (c.units, c.units_a, c.units_b) == (3, 1, 1)
+    assert c.p_value == 1.0
+    assert c.to_dict()["test"] == "exact sign test over samples"
+
+
+def test_prompts_of_one_sample_pool_into_one_unit():
+    a = [_seeded_report("a", {0: [True, True]}, p)["results"][0] for p in ("1point", "10points", "box")]
+    b = [_seeded_report("b", {0: [False, True]}, p)["results"][0] for p in ("1point", "10points", "box")]
+    c = compare_reports([{"results": a}], [{"results": b}], by="dataset")
+    assert (c["all"].only_a, c["all"].units, c["all"].units_a) == (3, 2, 1)
+    # Within one prompt and one draw a unit is one item: McNemar, as for a single-draw report.
+    per_prompt = c["toy box"]
+    assert (per_prompt.units, per_prompt.items, per_prompt.test) == (2, 2, "exact McNemar")
+    assert per_prompt.p_value == mcnemar_exact(1, 0)
+
+
+def test_sim_attempts_are_their_own_units():
+    a = [_sim_report(0, [True, True, False, True])]
+    b = [_sim_report(0, [True, False, False, False])]
+    c = compare_reports(a, b)["all"]
+    assert (c.units, c.units_a, c.units_b) == (4, 2, 0) and c.test == "exact McNemar"
+    assert c.p_value == mcnemar_exact(2, 0)

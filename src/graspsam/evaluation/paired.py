@@ -14,6 +14,15 @@ The items are keyed so that only the same item is paired:
   sample prompted with other clicks is another item.
 * ``graspsam sim eval`` reports: ``(scenario seed, scene, target)``. Several seeds' reports are pooled.
 
+Items are not always independent. A report of ``graspsam eval --seed 0-9`` scores each sample under
+ten draws of clicks, and a report of several prompts scores it under each prompt: one photograph
+that favours model A does so in most of its draws, so counting its ten items as ten would make four
+photographs look like forty (a p-value far too small). The test is therefore taken over the
+independent *units*: a test sample ``(dataset, split, index)`` with all its prompts and draws, or a
+sim eval attempt. A unit favours A where A passes more of its items than B; the exact sign test on
+the units that favour one side is the McNemar test when every unit holds one item, so a report of
+one prompt and one draw is tested exactly as before.
+
     >>> from graspsam.evaluation.paired import compare_reports
     >>> c = compare_reports([report_a], [report_b])  # doctest: +SKIP
     >>> c.only_a, c.only_b, c.p_value  # doctest: +SKIP
@@ -43,12 +52,20 @@ def mcnemar_exact(only_a: int, only_b: int) -> float:
 
 @dataclass(frozen=True)
 class PairedComparison:
-    """Counts of two models' outcomes on the same items, with the exact McNemar p-value."""
+    """Counts of two models' outcomes on the same items, and the exact test over independent units.
+
+    ``only_a`` / ``only_b`` count items; ``units_a`` / ``units_b`` count the units (samples with all
+    their prompts and draws, or sim attempts) on which A, or B, passed more items. ``p_value`` is the
+    exact sign test on those units: McNemar's when every unit is one item (``units == items``).
+    """
 
     both: int
     only_a: int
     only_b: int
     neither: int
+    units: int
+    units_a: int
+    units_b: int
 
     @property
     def items(self) -> int:
@@ -64,16 +81,24 @@ class PairedComparison:
 
     @property
     def p_value(self) -> float:
-        return mcnemar_exact(self.only_a, self.only_b)
+        return mcnemar_exact(self.units_a, self.units_b)
+
+    @property
+    def test(self) -> str:
+        return "exact McNemar" if self.units == self.items else "exact sign test over samples"
 
     def to_dict(self) -> dict[str, Any]:
         return {"items": self.items, "a_successes": self.a_successes, "b_successes": self.b_successes,
                 "both": self.both, "only_a": self.only_a, "only_b": self.only_b, "neither": self.neither,
-                "p_value": self.p_value}
+                "units": self.units, "units_a": self.units_a, "units_b": self.units_b,
+                "test": self.test, "p_value": self.p_value}
 
     def __str__(self) -> str:
-        return (f"A {self.a_successes} / B {self.b_successes} of {self.items}; only A {self.only_a}, "
-                f"only B {self.only_b}; exact McNemar p = {self.p_value:.3f}")
+        text = (f"A {self.a_successes} / B {self.b_successes} of {self.items}; only A {self.only_a}, "
+                f"only B {self.only_b}; ")
+        if self.units != self.items:
+            text += f"of {self.units} samples, A ahead on {self.units_a}, B on {self.units_b}; "
+        return text + f"{self.test} p = {self.p_value:.3f}"
 
 
 def compare_outcomes(a: Mapping[Hashable, bool], b: Mapping[Hashable, bool]) -> PairedComparison:
@@ -90,10 +115,26 @@ def compare_outcomes(a: Mapping[Hashable, bool], b: Mapping[Hashable, bool]) -> 
     if not a:
         raise ValueError("nothing to compare: the results hold no items")
     counts = {(True, True): 0, (True, False): 0, (False, True): 0, (False, False): 0}
+    lead: dict[Hashable, int] = {}  # per unit: A's passes minus B's
     for key, ok in a.items():
-        counts[(bool(ok), bool(b[key]))] += 1
+        pair = (bool(ok), bool(b[key]))
+        counts[pair] += 1
+        unit = unit_of(key)
+        lead[unit] = lead.get(unit, 0) + int(pair[0]) - int(pair[1])
     return PairedComparison(counts[(True, True)], counts[(True, False)], counts[(False, True)],
-                            counts[(False, False)])
+                            counts[(False, False)], units=len(lead),
+                            units_a=sum(d > 0 for d in lead.values()),
+                            units_b=sum(d < 0 for d in lead.values()))
+
+
+def unit_of(key: Hashable) -> Hashable:
+    """The independent unit an item belongs to: a grasp-success item ``(dataset, prompt, seed, split,
+    index)`` is one draw of one prompt on the sample ``(dataset, split, index)``; any other key (a sim
+    eval attempt) is its own unit."""
+    if isinstance(key, tuple) and len(key) == 5:
+        dataset, _, _, split, index = key
+        return (dataset, split, index)
+    return key
 
 
 def _eval_cells(report: Mapping[str, Any]) -> list[Mapping[str, Any]]:

@@ -1,10 +1,13 @@
-"""graspsam compare: is model B better than model A on the same test items? (exact McNemar)
+"""graspsam compare: is model B better than model A on the same test items? (exact paired test)
 
 Each side is one model's JSON report, or several reports pooled (one sim eval report per scenario
 seed, comma-separated): graspsam eval --json results or graspsam sim eval --json reports. The items
 are paired by sample (dataset, prompt, prompt seed, split, index) or by sim eval attempt (scenario
 seed, scene, target); two reports that do not cover the same items are refused. A report of
 graspsam eval --seed 0-9 holds one result per seed: its items are every sample under every draw.
+The p-value is taken over the samples, not the items: a sample's draws and prompts are not
+independent, so a sample counts once, for the model that passed more of its items (the exact sign
+test, which is McNemar's test when each sample is scored once).
 
     graspsam compare runs/a/eval.json runs/b/eval.json --by split
     graspsam compare a_seed0.json,a_seed1.json b_seed0.json,b_seed1.json
@@ -18,7 +21,8 @@ from graspsam.apps.commands.common import UsageError
 from graspsam.evaluation.paired import compare_reports
 from graspsam.utils.io import write_json
 
-HELP = "paired comparison of two models' eval / sim eval reports on the same items (exact McNemar)"
+HELP = ("paired comparison of two models' eval / sim eval reports on the same items (exact McNemar / "
+        "sign test over samples)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
